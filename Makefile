@@ -1,0 +1,48 @@
+# bgloco: every target is idempotent. `make demo` and `make test` do all set-up.
+SHELL := /bin/bash
+PYTHON ?= python3
+VENV := .venv
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.installed
+LCM_FILES := $(wildcard lcm_types/*.lcm)
+PYTEST_ARGS ?=
+
+.PHONY: venv messages test test-slow spy demo bench train-deps clean-messages help
+
+help:
+	@echo "make demo        set up (venv, LCM bindings) and run the main job headless"
+	@echo "make test        set up and run the test suite (slow and bench marks excluded)"
+	@echo "make test-slow   the slow suites"
+	@echo "make spy         lcm-spy with every bgloco type"
+	@echo "make bench       benchmarks, JSON in out/bench.json"
+	@echo "make train-deps  add the training extra (torch CPU, stable-baselines3) to the venv"
+
+venv: $(STAMP)
+.venv: $(STAMP)
+
+$(STAMP): requirements.txt requirements-dev.txt constraints.txt pyproject.toml
+	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --disable-pip-version-check -q -r requirements.txt -r requirements-dev.txt -c constraints.txt
+	$(PY) -m pip install --disable-pip-version-check -q --no-deps -e .
+	@touch $@
+
+# The Python LCM bindings are generated from lcm_types/ (not committed).
+messages: messages/bglcm/__init__.py
+messages/bglcm/__init__.py: $(LCM_FILES) $(STAMP)
+	rm -rf messages/bglcm
+	$(VENV)/bin/lcm-gen -p --ppath messages $(LCM_FILES)
+
+test: $(STAMP) messages
+	$(PY) -m pytest -m "not slow and not bench" $(PYTEST_ARGS)
+
+test-slow: $(STAMP) messages
+	$(PY) -m pytest -m "slow" $(PYTEST_ARGS)
+
+spy: $(STAMP) messages
+	$(VENV)/bin/bgloco spy
+
+train-deps: $(STAMP)
+	$(PY) -m pip install --disable-pip-version-check -q -r requirements-train.txt
+
+clean-messages:
+	rm -rf messages/bglcm

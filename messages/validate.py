@@ -1,0 +1,158 @@
+"""validate(): reject messages that are not safe to act on.
+
+Works for every generated type from the bindings' own metadata
+(`__slots__`, `__typenames__`, `__dimensions__` and the `const` values):
+
+- floats must be finite (no NaN, no inf);
+- arrays must have the length their count field (or fixed size) says;
+- integers must fit their LCM type;
+- enum fields (a field `mode` with constants `MODE_*`) must hold one of them;
+  bit-set fields must hold only known bits;
+- a few physical limits (gains >= 0, resolution > 0, unit quaternions).
+
+Each failure raises ValidationError naming the type, the field (with index),
+the value and the limit.
+"""
+
+from __future__ import annotations
+
+import math
+
+from . import bglcm
+
+_INT_RANGES = {
+    "int8_t": (-(2**7), 2**7 - 1),
+    "int16_t": (-(2**15), 2**15 - 1),
+    "int32_t": (-(2**31), 2**31 - 1),
+    "int64_t": (-(2**63), 2**63 - 1),
+    "byte": (0, 255),
+}
+_FLOATS = {"double", "float"}
+
+# (type, field) -> constant-name prefix of a bit-set field.
+_BITSETS = {("status_t", "faults"): "FAULT_"}
+
+# (type, field) -> (low, high) inclusive physical limits on every element.
+_LIMITS = {
+    ("joint_command_t", "kp"): (0.0, math.inf),
+    ("joint_command_t", "kd"): (0.0, math.inf),
+    ("heightmap_t", "resolution"): (1e-6, math.inf),
+    ("heightmap_t", "num_samples"): (1, 100000),
+}
+# (type, field) of unit quaternions (w, x, y, z), checked to |norm - 1| <= 1e-3.
+_QUATERNIONS = {("imu_t", "quat"), ("estimate_t", "quat_WB")}
+
+
+class ValidationError(ValueError):
+    """A message field is malformed; the message names the field, value and limit."""
+
+
+def _enum_values(cls, field: str) -> dict[int, str] | None:
+    prefix = field.upper() + "_"
+    values = {
+        getattr(cls, name): name
+        for name in dir(cls)
+        if name.startswith(prefix) and name.isupper() and isinstance(getattr(cls, name), int)
+    }
+    return values or None
+
+
+def enum_fields(cls) -> dict[str, dict[int, str]]:
+    """Field name -> {value: constant name} for every enum field of `cls`."""
+    out = {}
+    for field, tname in zip(cls.__slots__, cls.__typenames__):
+        if tname in _INT_RANGES and (cls.__name__, field) not in _BITSETS:
+            values = _enum_values(cls, field)
+            if values:
+                out[field] = values
+    return out
+
+
+def _check_scalar(tname: str, value, where: str, limit=None):
+    if tname in _FLOATS:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ValidationError(f"{where} = {value!r}: expected a number")
+        if not math.isfinite(value):
+            raise ValidationError(f"{where} = {value!r}: must be finite (no NaN/inf)")
+    elif tname in _INT_RANGES:
+        lo, hi = _INT_RANGES[tname]
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ValidationError(f"{where} = {value!r}: expected an integer ({tname})")
+        if not lo <= value <= hi:
+            raise ValidationError(f"{where} = {value!r}: outside {tname} range [{lo}, {hi}]")
+    elif tname == "boolean":
+        if not isinstance(value, (bool, int)) or value not in (0, 1):
+            raise ValidationError(f"{where} = {value!r}: expected a boolean")
+    elif tname == "string":
+        if not isinstance(value, str):
+            raise ValidationError(f"{where} = {value!r}: expected a string")
+    if limit is not None:
+        lo, hi = limit
+        if not lo <= value <= hi:
+            raise ValidationError(f"{where} = {value!r}: outside the limit [{lo}, {hi}]")
+
+
+def _check_array(msg, tname, value, dims, where, limit):
+    size = dims[0]
+    expected = getattr(msg, size) if isinstance(size, str) else int(size)
+    if not isinstance(value, (list, tuple)) and not hasattr(value, "__len__"):
+        raise ValidationError(f"{where}: expected an array, got {value!r}")
+    if len(value) != expected:
+        src = f"count field {size} = {expected}" if isinstance(size, str) else f"fixed size {expected}"
+        raise ValidationError(f"{where}: has {len(value)} elements, but {src}")
+    for i, item in enumerate(value):
+        if len(dims) > 1:
+            _check_array(msg, tname, item, dims[1:], f"{where}[{i}]", limit)
+        else:
+            _check_scalar(tname, item, f"{where}[{i}]", limit)
+
+
+def validate(msg) -> None:
+    """Raise ValidationError if `msg` (any generated bglcm type) is malformed."""
+    cls = type(msg)
+    tname_cls = cls.__name__
+    if not hasattr(cls, "__typenames__"):
+        raise ValidationError(f"{msg!r} is not an LCM message")
+    for field, tname, dims in zip(cls.__slots__, cls.__typenames__, cls.__dimensions__):
+        where = f"{tname_cls}.{field}"
+        value = getattr(msg, field)
+        limit = _LIMITS.get((tname_cls, field))
+        if dims is None:
+            _check_scalar(tname, value, where, limit)
+            prefix = _BITSETS.get((tname_cls, field))
+            if prefix is not None:
+                known = 0
+                for name in dir(cls):
+                    if name.startswith(prefix):
+                        known |= getattr(cls, name)
+                if value & ~known:
+                    raise ValidationError(
+                        f"{where} = {value}: unknown bits {value & ~known:#x} (known {prefix}* mask {known:#x})"
+                    )
+            else:
+                values = _enum_values(cls, field) if tname in _INT_RANGES else None
+                if values is not None and value not in values:
+                    listed = ", ".join(f"{v} ({n})" for v, n in sorted(values.items()))
+                    raise ValidationError(f"{where} = {value}: not one of {listed}")
+        else:
+            _check_array(msg, tname, value, dims, where, limit)
+    for field in (f for (t, f) in _QUATERNIONS if t == tname_cls):
+        norm = math.sqrt(sum(x * x for x in getattr(msg, field)))
+        if abs(norm - 1.0) > 1e-3:
+            raise ValidationError(f"{tname_cls}.{field}: norm {norm:.6f} is not 1 (tolerance 1e-3)")
+
+
+def decode(cls, data: bytes):
+    """Decode `data` as `cls` and validate it; any failure is a ValidationError."""
+    try:
+        msg = cls.decode(data)
+    except Exception as exc:  # lcm's decoders raise ValueError, struct.error, UnicodeDecodeError, ...
+        raise ValidationError(f"{cls.__name__}: cannot decode {len(data)} bytes: {exc}") from None
+    validate(msg)
+    return msg
+
+
+ALL_TYPES = tuple(
+    getattr(bglcm, name) for name in sorted(dir(bglcm)) if name.endswith("_t")
+)
+"""Every generated message type."""

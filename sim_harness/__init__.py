@@ -1,0 +1,1 @@
+"""bgloco.sim_harness"""

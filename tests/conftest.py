@@ -1,0 +1,22 @@
+"""Shared test helpers."""
+
+from __future__ import annotations
+
+import os
+import random
+
+import pytest
+
+
+
+@pytest.fixture
+def private_lcm_url(monkeypatch):
+    """A udpm URL on a random port, so parallel runs on this host do not hear each other."""
+    port = random.SystemRandom().randint(20000, 60000)
+    url = f"udpm://239.255.76.67:{port}?ttl=0"
+    monkeypatch.setenv("LCM_DEFAULT_URL", url)
+    return url
+
+
+def ci() -> bool:
+    return os.environ.get("CI", "").lower() in ("1", "true", "yes")
