@@ -7,6 +7,9 @@ import random
 
 import pytest
 
+# Offscreen rendering (robots render, videos) must be chosen before mujoco is imported.
+os.environ.setdefault("MUJOCO_GL", "egl")
+
 
 
 @pytest.fixture

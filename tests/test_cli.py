@@ -23,6 +23,7 @@ def registered_commands() -> list[str]:
 # for real (its own suite tests it further). A command registered without one fails.
 SMOKE = {
     "spy": lambda tmp: ["spy", "--build-only", "--out-dir", str(tmp)],
+    "robots": lambda tmp: ["robots", "show", "tello"],
 }
 
 

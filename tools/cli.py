@@ -13,6 +13,7 @@ import sys
 
 COMMAND_MODULES = [
     "bgloco.tools.spy",
+    "bgloco.tools.robots_cmd",
 ]
 
 
