@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from . import bglcm
 
 _INT_RANGES = {
@@ -107,8 +109,84 @@ def _check_array(msg, tname, value, dims, where, limit):
             _check_scalar(tname, item, f"{where}[{i}]", limit)
 
 
+_PLANS: dict[type, list] = {}
+
+
+def _plan(cls):
+    """Per-type check plan, built once: what the fast path checks for each field."""
+    plan = _PLANS.get(cls)
+    if plan is None:
+        plan = []
+        for field, tname, dims in zip(cls.__slots__, cls.__typenames__, cls.__dimensions__):
+            limit = _LIMITS.get((cls.__name__, field))
+            enum = None
+            if dims is None and tname in _INT_RANGES and (cls.__name__, field) not in _BITSETS:
+                values = _enum_values(cls, field)
+                enum = frozenset(values) if values else None
+            plan.append((field, tname, dims, limit, enum))
+        _PLANS[cls] = plan
+    return plan
+
+
+def _fast_ok(msg) -> bool:
+    """Vectorised checks of the common case; False means: run the detailed path."""
+    cls = type(msg)
+    for field, tname, dims, limit, enum in _plan(cls):
+        value = getattr(msg, field)
+        if dims is None:
+            if tname in _FLOATS:
+                if type(value) is not float or not math.isfinite(value):
+                    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                        return False
+            elif tname in _INT_RANGES:
+                lo, hi = _INT_RANGES[tname]
+                if type(value) is not int or not lo <= value <= hi or (enum is not None and value not in enum):
+                    return False
+            if limit is not None and not limit[0] <= value <= limit[1]:
+                return False
+            continue
+        shape = tuple(getattr(msg, d) if isinstance(d, str) else int(d) for d in dims)
+        if tname in _FLOATS:
+            try:
+                arr = np.asarray(value, dtype=float)
+            except (TypeError, ValueError):
+                return False
+            if arr.shape != shape or not np.isfinite(arr).all():
+                return False
+            if limit is not None and arr.size and (arr.min() < limit[0] or arr.max() > limit[1]):
+                return False
+        elif len(value) != shape[0]:
+            return False
+        elif len(shape) > 1 or tname not in ("boolean", "string"):
+            return False  # integer and nested non-float arrays: the detailed path checks ranges
+        elif tname == "boolean" and not all(x in (0, 1) for x in value):
+            return False
+        elif tname == "string" and not all(isinstance(x, str) for x in value):
+            return False
+    for (t, field) in _BITSETS:
+        if t == cls.__name__:
+            return False  # rare types: the detailed path knows the bits
+    for (t, field) in _QUATERNIONS:
+        if t == cls.__name__ and abs(math.sqrt(sum(x * x for x in getattr(msg, field))) - 1.0) > 1e-3:
+            return False
+    return True
+
+
 def validate(msg) -> None:
-    """Raise ValidationError if `msg` (any generated bglcm type) is malformed."""
+    """Raise ValidationError if `msg` (any generated bglcm type) is malformed.
+
+    A vectorised pass accepts the common case quickly; anything it doubts goes
+    through the element-by-element pass, which names the field and index.
+    """
+    cls = type(msg)
+    if not hasattr(cls, "__typenames__"):
+        raise ValidationError(f"{msg!r} is not an LCM message")
+    if _fast_ok(msg):
+        return
+    _validate_detailed(msg)
+
+
+def _validate_detailed(msg) -> None:
     cls = type(msg)
     tname_cls = cls.__name__
     if not hasattr(cls, "__typenames__"):

@@ -24,6 +24,7 @@ def registered_commands() -> list[str]:
 SMOKE = {
     "spy": lambda tmp: ["spy", "--build-only", "--out-dir", str(tmp)],
     "robots": lambda tmp: ["robots", "show", "tello"],
+    "harness": lambda tmp: ["harness", "--robot", "tello", "--course", "stairs_5x0.1", "--print-config"],
 }
 
 

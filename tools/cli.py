@@ -14,6 +14,7 @@ import sys
 COMMAND_MODULES = [
     "bgloco.tools.spy",
     "bgloco.tools.robots_cmd",
+    "bgloco.tools.harness_cmd",
 ]
 
 

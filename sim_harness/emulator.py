@@ -1,0 +1,297 @@
+"""The emulated robot: physics, motor firmware, devices and judge, with no transport.
+
+`Emulator` owns one MuJoCo model/data built from a robot and a course. The
+harness (harness.py) moves it forward and turns what its devices deliver into
+LCM messages; tests drive it directly.
+
+Time is counted in integer physics steps (`step`, timestep `dt`), so device
+schedules, command timeouts and pushes are exact and repeat from run to run.
+
+Motor firmware (docs/sim_protocol.md): the newest command is held (zero-order
+hold) and at every physics step each motor applies
+
+    tau = clamp(kp (q_des - q) + kd (qd_des - qd) + tau_ff, -tau_max, tau_max)
+
+with the true joint state (the motor's own encoder). It is evaluated inside
+MuJoCo: each robot motor is an affine actuator (scene.py) with, for gear g,
+
+    force = gain0 * ctrl + bias1 * length + bias2 * velocity,   ctrl = 1,
+    gain0 = (kp q_des + kd qd_des + tau_ff) / g,  bias1 = -kp / g^2,  bias2 = -kd / g^2,
+
+since length = g q and velocity = g qd; `forcerange` = +-tau_max / g is the
+clamp. MODE_DAMP commands apply tau = -kd qd. No accepted command for
+`command_timeout` s: damping, tau = -kd_damp qd (the robot's damping gains),
+counted in `command_timeouts`.
+
+Device timing: encoders read q, qd at the sample step exactly and the torque
+of the firmware law at that state; the IMU and the CoM (for the height map
+and the judge) come from MuJoCo's sensors of the last physics step, i.e. one
+step (0.5 ms) old, which is part of the IMU's latency.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from bgloco.messages import bglcm, joint_order_hash
+from bgloco.sim_harness import devices as dev
+from bgloco.sim_harness.courses import Course
+from bgloco.sim_harness.judge import Judge, JudgeConfig
+from bgloco.sim_harness.scene import SceneConfig, build_scene
+
+
+@dataclass(frozen=True)
+class Deliveries:
+    """The newest sample of each device delivered since the last `take` (None: nothing new)."""
+
+    encoders: dev.EncoderSample | None
+    imu: dev.ImuSample | None
+    heightmap: dev.HeightMapSample | None
+
+
+def _as_slice(idx: np.ndarray):
+    """A contiguous index array as a slice (indexing is then a cheap view), else the array."""
+    if len(idx) and np.array_equal(idx, np.arange(idx[0], idx[0] + len(idx))):
+        return slice(int(idx[0]), int(idx[0]) + len(idx))
+    return idx
+
+
+class Emulator:
+    """Physics + firmware + devices + judge of one robot on one course."""
+
+    def __init__(
+        self,
+        robot,
+        course: Course,
+        *,
+        seed: int = 0,
+        scene_config: SceneConfig = SceneConfig(),
+        devices_config: dev.DevicesConfig = dev.DevicesConfig(),
+        judge_config: JudgeConfig = JudgeConfig(),
+        command_timeout: float = 0.02,
+        carry_box_kg: float = 0.0,
+        take_every: int | None = None,
+    ):
+        """`take_every`: in lockstep, the control period in physics steps (`take` is called only
+        then, so device samples superseded before it are not computed); None: every sample."""
+        self.robot = robot
+        self.scene_config = scene_config
+        self.devices_config = devices_config
+        self.judge_config = judge_config
+        self.carry_box_kg = carry_box_kg
+        self.take_every = take_every
+        self.dt = scene_config.timestep
+        self.timeout_steps = int(round(command_timeout / self.dt))
+        self.joint_hash = joint_order_hash(robot.joint_names)
+        self.n = len(robot.joint_names)
+        self.tau_max = np.array(robot.limits.tau_max, dtype=float)
+        self.kd_damp = np.array(robot.limits.kd_damp, dtype=float)
+        dc = devices_config
+        self.clocks = {
+            "encoders": dev.SampleClock("encoders", dc.encoders.rate, dc.encoders.latency, self.dt),
+            "imu": dev.SampleClock("imu", dc.imu.rate, dc.imu.latency, self.dt),
+            "heightmap": dev.SampleClock("heightmap", dc.heightmap.rate, dc.heightmap.latency, self.dt),
+        }
+        # counters over the emulator's life (kept across resets)
+        self.command_timeouts = 0  # times the firmware fell back to damping for lack of commands
+        self.damping_steps = 0  # physics steps spent in timeout damping
+        self.commands_accepted = 0
+        self.commands_rejected = 0
+        self.reject_reasons: dict[str, int] = {}
+        self.course = None
+        self.reset(course, seed)
+
+    # ------------------------------------------------------------------ setup
+
+    def reset(self, course: Course | None = None, seed: int | None = None) -> None:
+        """Back to the start pose (a new course rebuilds the scene); devices re-seeded from `seed`."""
+        if course is not None and course != self.course:
+            self.course = course
+            self.scene = build_scene(self.robot, course, self.scene_config, carry_box_kg=self.carry_box_kg)
+            self.model = self.scene.model
+            self.data = mujoco.MjData(self.model)
+            s = self.scene
+            self._qi, self._vi, self._ai = s.joint_qpos_idx, s.joint_dof_idx, s.actuator_idx
+            self._gear = s.actuator_gear
+            self._gear_one = bool(np.all(self._gear == 1.0))
+            self._qi, self._vi, self._ai = (_as_slice(i) for i in (self._qi, self._vi, self._ai))
+            self._free_qadr = int(self.model.jnt_qposadr[self.model.body_jntadr[s.torso_body]])
+            self.judge = Judge(course, s, self.robot.config.base_height_nominal, self.judge_config)
+        if seed is not None:
+            self.seed = int(seed)
+        ss = np.random.SeedSequence(self.seed % 2**64)  # any int64 (sim_control_t.seed may be negative)
+        r_enc, r_imu, r_hm = (np.random.default_rng(s) for s in ss.spawn(3))
+        dc = self.devices_config
+        self.encoders = dev.JointEncoders(dc.encoders, self.n, r_enc)
+        self.imu = dev.Imu(dc.imu, r_imu)
+        self.scanner = dev.HeightScanner(dc.heightmap, r_hm)
+        for c in self.clocks.values():
+            c.reset()
+        m, d = self.model, self.data
+        mujoco.mj_resetData(m, d)
+        d.qpos[:] = self.scene.qpos_start
+        d.ctrl[self._ai] = 1.0
+        self.step = 0
+        self.last_command_step: int | None = None  # step of the newest accepted command
+        self.timed_out = False  # True while in timeout damping
+        self.command = None  # newest accepted joint_command_t
+        self._push_end = -1  # step at which the current push ends (-1: none)
+        d.xfrc_applied[:] = 0.0
+        self._set_damping()
+        mujoco.mj_forward(m, d)
+        self.judge.reset(d)
+        self._sample(0)
+        for c in self.clocks.values():  # the devices ran before t = 0: first samples already delivered
+            c.deliver_all_now(0)
+
+    # ------------------------------------------------------------------ time
+
+    @property
+    def t(self) -> float:
+        """Simulation time, s."""
+        return self.step * self.dt
+
+    def utime(self, step: int | None = None) -> int:
+        """Simulation time in microseconds (exact integer arithmetic)."""
+        return int(round((self.step if step is None else step) * self.dt * 1e6))
+
+    # ------------------------------------------------------------------ firmware
+
+    def _set_gains(self, q_des, qd_des, kp, kd, tau_ff) -> None:
+        m, g = self.model, self._gear
+        a = self._ai
+        c = kp * q_des + kd * qd_des + tau_ff
+        if self._gear_one:
+            m.actuator_gainprm[a, 0] = c
+            m.actuator_biasprm[a, 1] = -kp
+            m.actuator_biasprm[a, 2] = -kd
+        else:
+            m.actuator_gainprm[a, 0] = c / g
+            m.actuator_biasprm[a, 1] = -kp / g**2
+            m.actuator_biasprm[a, 2] = -kd / g**2
+        self._law = (c, kp, kd)
+
+    def _set_damping(self, kd=None) -> None:
+        z = np.zeros(self.n)
+        self._set_gains(z, z, z, self.kd_damp if kd is None else kd, z)
+
+    def joint_torque(self) -> np.ndarray:
+        """(n,) N*m: the firmware law's torque at the current state (what the motors apply)."""
+        d = self.data
+        c, kp, kd = self._law
+        tau = c - kp * d.qpos[self._qi] - kd * d.qvel[self._vi]
+        return np.clip(tau, -self.tau_max, self.tau_max)
+
+    def apply_command(self, cmd) -> bool:
+        """Hold `cmd` (a validated joint_command_t) from now on; False (and counted) if it does
+        not fit this robot (joint-order hash or joint count)."""
+        if cmd.joint_order_hash != self.joint_hash:
+            return self._reject("joint_order_hash")
+        if cmd.num_joints != self.n:
+            return self._reject("num_joints")
+        if cmd.mode == bglcm.joint_command_t.MODE_DAMP:
+            self._set_damping(np.array(cmd.kd, dtype=float))
+        else:
+            q_des, qd_des, kp, kd, tau_ff = np.array((cmd.q_des, cmd.qd_des, cmd.kp, cmd.kd, cmd.tau_ff), dtype=float)
+            self._set_gains(q_des, qd_des, kp, kd, tau_ff)
+        self.command = cmd
+        self.last_command_step = self.step
+        self.timed_out = False
+        self.commands_accepted += 1
+        return True
+
+    def _reject(self, why: str) -> bool:
+        self.commands_rejected += 1
+        self.reject_reasons[why] = self.reject_reasons.get(why, 0) + 1
+        return False
+
+    # ------------------------------------------------------------------ pushes
+
+    def push(self, wrench_W: np.ndarray, duration: float) -> None:
+        """Apply force (3, N) and torque (3, N*m), world frame, on the torso for `duration` s from now."""
+        self.data.xfrc_applied[self.scene.torso_body] = np.asarray(wrench_W, dtype=float)
+        self._push_end = self.step + max(1, int(round(duration / self.dt)))
+
+    # ------------------------------------------------------------------ stepping
+
+    def _next_event(self, limit: int) -> int:
+        k = self.step
+        nxt = limit
+        for c in self.clocks.values():
+            nxt = min(nxt, c.next_needed(k, self.take_every))
+            due = c.next_delivery()
+            if due is not None and due > k:
+                nxt = min(nxt, due)
+        if self._push_end > k:
+            nxt = min(nxt, self._push_end)
+        if self.last_command_step is not None and not self.timed_out:
+            nxt = min(nxt, max(k + 1, self.last_command_step + self.timeout_steps + 1))
+        return nxt
+
+    def advance(self, num_steps: int, on_step=None) -> None:
+        """Step physics `num_steps` times, sampling devices, ending pushes and timing out
+        commands at their exact steps. `on_step(emulator)` is called at every event step."""
+        target = self.step + num_steps
+        m, d = self.model, self.data
+        while self.step < target:
+            nxt = self._next_event(target)
+            n = nxt - self.step
+            if self.timed_out:
+                self.damping_steps += n
+            mujoco.mj_step(m, d, n)
+            self.step = nxt
+            if self.step == self._push_end:
+                d.xfrc_applied[self.scene.torso_body] = 0.0
+                self._push_end = -1
+            if (self.last_command_step is not None and not self.timed_out
+                    and self.step - self.last_command_step > self.timeout_steps):
+                self.timed_out = True
+                self.command_timeouts += 1
+                self._set_damping()
+            self._sample(self.step)
+            if on_step is not None:
+                on_step(self)
+
+    # ------------------------------------------------------------------ devices
+
+    def _sample(self, k: int) -> None:
+        d, s, t = self.data, self.scene, k * self.dt
+        ck, te = self.clocks, self.take_every
+        if ck["encoders"].due(k) and ck["encoders"].needed(k, te):
+            ck["encoders"].push(k, self.encoders.measure(
+                t, d.qpos[self._qi].copy(), d.qvel[self._vi].copy(), self.joint_torque()))
+        sd = d.sensordata
+        if ck["imu"].due(k) and ck["imu"].needed(k, te):
+            ck["imu"].push(k, self.imu.measure(
+                t, sd[s.imu_quat_adr:s.imu_quat_adr + 4].copy(), sd[s.imu_gyro_adr:s.imu_gyro_adr + 3].copy(),
+                sd[s.imu_accel_adr:s.imu_accel_adr + 3].copy()))
+        if ck["heightmap"].due(k) and ck["heightmap"].needed(k, te):
+            ck["heightmap"].push(k, self.scanner.measure(
+                t, self.course, sd[s.com_adr:s.com_adr + 3], self.torso_yaw(), float(d.qpos[self._free_qadr + 2])))
+
+    def take(self) -> Deliveries:
+        """The newest delivered sample of each device (each None if nothing new since last take)."""
+        k = self.step
+        ck = self.clocks
+        return Deliveries(ck["encoders"].deliver(k), ck["imu"].deliver(k), ck["heightmap"].deliver(k))
+
+    def torso_yaw(self) -> float:
+        """Torso heading about world +z, rad (from the true orientation)."""
+        w, x, y, z = self.data.qpos[self._free_qadr + 3:self._free_qadr + 7]
+        return float(np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
+
+    # ------------------------------------------------------------------ truth
+
+    def com(self) -> tuple[np.ndarray, np.ndarray]:
+        """(p_WCoM, v_WCoM) of the robot (torso subtree), world, m and m/s."""
+        sd, s = self.data.sensordata, self.scene
+        return sd[s.com_adr:s.com_adr + 3].copy(), sd[s.com_vel_adr:s.com_vel_adr + 3].copy()
+
+    def judge_update(self):
+        return self.judge.update(self.t, self.data)
+
+
+__all__ = ["Emulator", "Deliveries"]

@@ -1,0 +1,605 @@
+"""The harness process: the emulated robot on LCM, as docs/sim_protocol.md says.
+
+    summary = run(HarnessConfig(robot="tello", course="gap_0.3", seed=1, mode="lockstep"))
+
+Publishes on the control channels exactly what the robot's drivers publish
+(BG_IMU, BG_HEIGHTMAP, BG_JOINT_STATE) and ground truth on BG_SIM_TRUTH;
+listens to BG_JOINT_COMMAND and BG_SIM_CONTROL. Two time modes:
+
+- lockstep: per control period T, publish IMU, height map (when a new scan is
+  delivered), joint state seq n, truth; wait for the command with
+  state_seq == n; advance physics by T. Before the first answer the first
+  period's messages are re-sent unchanged every `startup_repeat` s (the daemon
+  may still be starting); a daemon that then stays silent for
+  `lockstep_timeout` s is "daemon lost". Bit-reproducible for a seed.
+- realtime: physics follows the wall clock, devices publish at their own rates
+  and latencies, the newest command is held (firmware timeout -> damping).
+  Physics starts with the first command (until then the robot hangs at its
+  start pose and the devices report it every 10 ms).
+
+The run ends on the judge's verdict (unless `stop_on_verdict` is false), at
+`duration` (the judge's "timeout"), on COMMAND_STOP, SIGINT/SIGTERM, or when
+the daemon is lost; the summary is written in every case.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import select
+import signal
+import sys
+import threading
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+
+from bgloco import messages
+from bgloco.messages import bglcm, channels
+from bgloco.sim_harness import courses as courses_mod
+from bgloco.sim_harness.courses import Course, CourseGenConfig
+from bgloco.sim_harness.devices import DevicesConfig
+from bgloco.sim_harness.emulator import Emulator
+from bgloco.sim_harness.judge import FAILURE, RUNNING, SUCCESS, JudgeConfig
+from bgloco.sim_harness.scene import SceneConfig
+from bgloco.sim_harness.video import VideoConfig, check_video_path
+from bgloco.tools import typed_config
+
+
+@dataclass(frozen=True)
+class PushConfig:
+    """A scheduled push on the torso (world frame)."""
+
+    t: float  # s, sim time at which it starts (applied at the next control period)
+    force: tuple[float, float, float] = (0.0, 0.0, 0.0)  # N, world frame, at the torso CoM
+    torque: tuple[float, float, float] = (0.0, 0.0, 0.0)  # N*m, world frame
+    duration: float = 0.1  # s
+
+
+@dataclass(frozen=True)
+class HarnessConfig:
+    """Everything a harness run needs (CLI flags map onto the first fields)."""
+
+    robot: str = "tello"  # robots/<name>
+    course: str = "flat"  # "random" (validation course from seed), a shipped name, or a .toml/.json file
+    seed: int = 0  # seeds the emulated devices and, with course = "random", the course
+    mode: Literal["lockstep", "realtime"] = "lockstep"  # time mode (docs/sim_protocol.md)
+    duration: float = 30.0  # s of sim time; reaching it without a verdict is the failure "timeout"
+    lcm_url: str = ""  # LCM URL; "" = $LCM_DEFAULT_URL or bgloco.messages.DEFAULT_URL
+    summary_json: str = ""  # write the HarnessSummary here as JSON ("" = don't)
+    pushes: tuple[PushConfig, ...] = ()  # scheduled pushes
+    carry_box_kg: float = 0.0  # > 0: a box of this mass welded between the hands
+    control_period: float = 0.002  # s, T of lockstep (the daemon's 500 Hz tick)
+    command_timeout: float = 0.02  # s without a command -> firmware damping (kp = 0, kd = kd_damp)
+    lockstep_timeout: float = 5.0  # s (wall) to wait for the command answering a state -> "daemon lost"
+    startup_timeout: float = 60.0  # s (wall) to wait for the daemon's first command
+    startup_repeat: float = 0.2  # s (wall) between re-sends of the first state before the first answer
+    stop_on_verdict: bool = True  # end the run at the judge's success/failure
+    truth_every: int = 1  # publish BG_SIM_TRUTH every this many control periods
+    scene: SceneConfig = SceneConfig()  # terrain, timestep, start x, payload size
+    devices: DevicesConfig = DevicesConfig()  # encoder / IMU / height-map emulation
+    judge: JudgeConfig = JudgeConfig()  # failure thresholds
+    course_gen: CourseGenConfig = CourseGenConfig()  # size ranges of --course random
+    video: str = ""  # write an offscreen video here (.gif; .mp4 needs ffmpeg), "" = none
+    video_config: VideoConfig = VideoConfig()  # frame rate, size, camera
+
+    def __post_init__(self):
+        if self.duration <= 0 or self.control_period <= 0:
+            raise ValueError("duration and control_period must be > 0")
+        steps = self.control_period / self.scene.timestep
+        if abs(steps - round(steps)) > 1e-6 or round(steps) < 1:
+            raise ValueError(f"control_period {self.control_period} s is not a whole number of "
+                             f"{self.scene.timestep} s physics steps")
+        if self.carry_box_kg < 0:
+            raise ValueError("carry_box_kg must be >= 0")
+        if self.truth_every < 1:
+            raise ValueError("truth_every must be >= 1")
+        if self.video:
+            check_video_path(self.video)
+
+
+@dataclass(frozen=True)
+class HarnessSummary:
+    """What a run gives back (also written as JSON: `to_json`)."""
+
+    robot: str
+    course: str  # course name
+    seed: int
+    mode: str
+    success: bool  # the judge's verdict is success
+    reason: str  # failure reason ("" on success): judge reasons, "timeout", "daemon lost", "stopped", "interrupted (SIGTERM)", ...
+    distance: float  # m, CoM x travelled
+    sim_time: float  # s
+    wall_time: float  # s, whole run including start-up
+    command_timeouts: int  # times the firmware fell back to damping
+    realtime_factor: float  # sim time / wall time since physics started
+    max_lag: float = 0.0  # s, realtime mode: largest lag of sim time behind the wall clock
+    course_length: float = 0.0  # m
+    obstacles_passed: int = 0  # obstacles whose far end the CoM passed
+    obstacles_total: int = 0
+    obstacles: tuple = ()  # per obstacle: {"kind", "x_start", "x_end", "passed"}
+    damping_time: float = 0.0  # s of sim time spent in timeout damping
+    states_published: int = 0  # distinct BG_JOINT_STATE messages (seqs; lockstep: periods)
+    published: dict = field(default_factory=dict)  # channel -> messages sent, re-sent first states included
+    commands_accepted: int = 0
+    commands_rejected: int = 0  # invalid messages, wrong joint-order hash or joint count
+    commands_stale: int = 0  # lockstep: commands answering an older state (e.g. a repeated first state)
+    pushes: int = 0
+    carry_box_kg: float = 0.0
+    video: str = ""  # path of the video written ("" = none)
+    video_frames: int = 0
+    course_json: str = ""  # the course as run (Course.to_json)
+    config: dict = field(default_factory=dict)  # the effective HarnessConfig
+
+    def to_json(self) -> str:
+        return json.dumps(asdict(self), indent=2)
+
+
+class _Stop(Exception):
+    """Ends the run (the reason is in Harness.stop_reason)."""
+
+
+class _Reset(Exception):
+    """A COMMAND_RESET was handled while waiting for a command: start the period over."""
+
+
+def _log(msg: str) -> None:
+    print(f"bgloco harness: {msg}", file=sys.stderr, flush=True)
+
+
+def _fill_imu(msg, s, utime, seq):
+    msg.utime, msg.seq = utime, seq
+    msg.quat, msg.gyro, msg.accel = s.quat.tolist(), s.gyro.tolist(), s.accel.tolist()
+    return msg.encode()
+
+
+def _fill_heightmap(msg, s, utime, seq):
+    msg.utime, msg.seq = utime, seq
+    msg.origin, msg.yaw, msg.resolution = s.origin.tolist(), s.yaw, s.resolution
+    msg.num_samples = len(s.heights)
+    msg.heights = s.heights.tolist()
+    return msg.encode()
+
+
+def _fill_joint_state(msg, s, utime, seq):
+    msg.utime, msg.seq = utime, seq
+    msg.q, msg.qd, msg.tau = s.q.tolist(), s.qd.tolist(), s.tau.tolist()
+    return msg.encode()
+
+
+class Harness:
+    """One harness run over LCM (use `run(config)`)."""
+
+    def __init__(self, config: HarnessConfig, *, stop_event: threading.Event | None = None, lc=None):
+        from bgloco import robots  # heavy (pinocchio): imported when a harness is made
+
+        self.config = config
+        self.stop_event = stop_event or threading.Event()
+        self.stop_reason = ""
+        self.robot = robots.load(config.robot)
+        self.course = courses_mod.resolve(config.course, config.seed, config.course_gen)
+        self.period_steps = int(round(config.control_period / config.scene.timestep))
+        self.emu = Emulator(
+            self.robot, self.course, seed=config.seed, scene_config=config.scene,
+            devices_config=config.devices, judge_config=config.judge,
+            command_timeout=config.command_timeout, carry_box_kg=config.carry_box_kg,
+            take_every=self.period_steps if config.mode == "lockstep" else None,
+        )
+        self._given_lc = lc is not None
+        self.lc = lc if lc is not None else messages.connect(config.lcm_url or None)
+        self._subs = [
+            self.lc.subscribe(channels.JOINT_COMMAND, self._on_command),
+            self.lc.subscribe(channels.SIM_CONTROL, self._on_control),
+        ]
+        n = len(self.robot.joint_names)
+        self._js = bglcm.joint_state_t()
+        self._js.joint_order_hash, self._js.num_joints = self.emu.joint_hash, n
+        self._imu = bglcm.imu_t()
+        self._hm = bglcm.heightmap_t()
+        self._truth = bglcm.sim_truth_t()
+        self.seq = {"js": 0, "imu": 0, "hm": 0, "truth": 0}
+        self._last_enc = None
+        self._pending_cmd = None  # lockstep: newest valid command not yet applied
+        self._controls: list = []  # sim_control_t waiting to be handled
+        self._pushes_due = sorted(config.pushes, key=lambda p: p.t)
+        self.pushes_applied = 0
+        self.commands_stale = 0
+        self.messages_rejected = 0
+        self.periods = 0
+        self._utime0 = 0  # realtime: monotonic microseconds at physics start
+        self.physics_started: float | None = None
+        self.paused = False
+        self._timeouts_logged = 0
+        self.max_lag = 0.0  # realtime: largest lag of sim time behind the wall clock, s
+        self.published: dict[str, int] = {}  # channel -> messages sent, re-sends included
+        self.video = None
+        if config.video:
+            from bgloco.sim_harness.video import VideoRecorder
+
+            self.video = VideoRecorder(self.emu.model, config.video, self.emu.scene.torso_body, config.video_config)
+
+    # ------------------------------------------------------------------ LCM handlers
+
+    def _on_command(self, channel, data):
+        try:
+            cmd = messages.decode(bglcm.joint_command_t, data)
+        except messages.ValidationError as exc:
+            self.messages_rejected += 1
+            _log(f"rejected {channel}: {exc}")
+            return
+        if self.config.mode == "lockstep":
+            self._pending_cmd = cmd
+        else:
+            if self.emu.apply_command(cmd) and self.physics_started is None:
+                self.physics_started = time.perf_counter()
+
+    def _on_control(self, channel, data):
+        try:
+            self._controls.append(messages.decode(bglcm.sim_control_t, data))
+        except messages.ValidationError as exc:
+            self.messages_rejected += 1
+            _log(f"rejected {channel}: {exc}")
+
+    def _handle_controls(self) -> bool:
+        """Act on queued sim-control messages; True if a reset happened."""
+        did_reset = False
+        C = bglcm.sim_control_t
+        while self._controls:
+            c = self._controls.pop(0)
+            if c.command == C.COMMAND_STOP:
+                self._stop("stopped")
+            elif c.command == C.COMMAND_PUSH:
+                self.emu.push(np.array(c.push), c.duration)
+                self.pushes_applied += 1
+                _log(f"push {list(c.push)} for {c.duration} s at t = {self.emu.t:.3f} s")
+            elif c.command == C.COMMAND_RESET:
+                course = Course.from_json(c.course) if c.course else None
+                self.emu.reset(course, c.seed)
+                if course is not None:
+                    self.course = course
+                self._pushes_due = sorted(self.config.pushes, key=lambda p: p.t)
+                self._last_enc = None
+                did_reset = True
+                _log(f"reset: course {self.course.name}, seed {c.seed}")
+            elif c.command == C.COMMAND_PAUSE:
+                self.paused = True
+            elif c.command == C.COMMAND_RESUME:
+                self.paused = False
+        return did_reset
+
+    def _stop(self, reason: str):
+        if not self.stop_reason:
+            self.stop_reason = reason
+        raise _Stop(reason)
+
+    def _check_stop(self):
+        if self.stop_event.is_set():
+            self._stop(self.stop_reason or "stopped")
+
+    # ------------------------------------------------------------------ publishing
+
+    def _publish(self, channel: str, data: bytes) -> None:
+        self.lc.publish(channel, data)
+        self.published[channel] = self.published.get(channel, 0) + 1
+
+    def _utime(self, t_sim: float) -> int:
+        us = int(round(t_sim * 1e6))
+        return us if self.config.mode == "lockstep" else self._utime0 + us
+
+    def _publish_deliveries(self, d, *, joint_state: bool, send: bool = True) -> list[tuple[str, bytes]]:
+        """Encode (and with `send` publish) IMU, height map, joint state in protocol order;
+        returns the (channel, bytes) list."""
+        out = []
+        if d.imu is not None:
+            out.append((channels.IMU, _fill_imu(self._imu, d.imu, self._utime(d.imu.t), self.seq["imu"])))
+            self.seq["imu"] += 1
+        if d.heightmap is not None:
+            out.append((channels.HEIGHTMAP, _fill_heightmap(
+                self._hm, d.heightmap, self._utime(d.heightmap.t), self.seq["hm"])))
+            self.seq["hm"] += 1
+        if d.encoders is not None:
+            self._last_enc = d.encoders
+        if (d.encoders is not None or joint_state) and self._last_enc is not None:
+            enc = self._last_enc
+            out.append((channels.JOINT_STATE, _fill_joint_state(self._js, enc, self._utime(enc.t), self.seq["js"])))
+            self.seq["js"] += 1
+        if send:
+            for ch, data in out:
+                self._publish(ch, data)
+        return out
+
+    def _truth_bytes(self) -> bytes:
+        e, m = self.emu, self._truth
+        d = e.data
+        v = e.judge.verdict
+        p, vel = e.com()
+        left, right, _ = e.judge.last_contacts
+        m.utime, m.seq = self._utime(e.t), self.seq["truth"]
+        m.nq, m.nv = e.model.nq, e.model.nv
+        m.qpos, m.qvel = d.qpos.tolist(), d.qvel.tolist()
+        m.p_WCoM, m.v_WCoM = p.tolist(), vel.tolist()
+        m.foot_contact = [left, right]
+        m.judge = {RUNNING: m.JUDGE_RUNNING, SUCCESS: m.JUDGE_SUCCESS, FAILURE: m.JUDGE_FAILURE}[v.status]
+        m.reason, m.distance = v.reason, float(v.distance)
+        self.seq["truth"] += 1
+        return m.encode()
+
+    def _publish_truth(self) -> bytes:
+        data = self._truth_bytes()
+        self._publish(channels.SIM_TRUTH, data)
+        return data
+
+    # ------------------------------------------------------------------ per period
+
+    def _record(self):
+        if self.video is not None:
+            if self.video.model is not self.emu.model:  # a reset changed the course
+                self.video.set_model(self.emu.model, self.emu.scene.torso_body)
+            self.video.maybe_record(self.emu.t, self.emu.data)
+
+    def _start_pushes(self):
+        while self._pushes_due and self.emu.t + 1e-12 >= self._pushes_due[0].t:
+            p = self._pushes_due.pop(0)
+            self.emu.push(np.array([*p.force, *p.torque]), p.duration)
+            self.pushes_applied += 1
+            _log(f"push force {p.force} torque {p.torque} for {p.duration} s at t = {self.emu.t:.3f} s")
+
+    def _judge(self):
+        """Judge after a period; raise _Stop on a verdict (if configured) or at the duration."""
+        if self.emu.command_timeouts != self._timeouts_logged:
+            self._timeouts_logged = self.emu.command_timeouts
+            _log(f"no command for {self.config.command_timeout * 1e3:.0f} ms at t = {self.emu.t:.3f} s: "
+                 f"firmware damping (kp = 0, kd = kd_damp); {self._timeouts_logged} timeout(s) so far")
+        v = self.emu.judge_update()
+        if v.status == RUNNING and self.emu.t >= self.config.duration - 1e-9:
+            v = self.emu.judge.timeout(self.emu.t)
+            self._publish_truth()
+            self._stop("duration")
+        if v.status != RUNNING and self.config.stop_on_verdict:
+            self._publish_truth()
+            self._stop("verdict")
+
+    # ------------------------------------------------------------------ lockstep
+
+    def _wait(self, timeout: float) -> bool:
+        """Handle LCM for up to `timeout` s of wall time; True if something was handled."""
+        fd = self.lc.fileno()
+        r, _, _ = select.select([fd], [], [], max(timeout, 0.0))
+        if r:
+            self.lc.handle()
+            return True
+        return False
+
+    def _await_command(self, seq: int, first_msgs: list | None) -> None:
+        """Block until the command answering state `seq` arrived (lockstep step 3)."""
+        cfg = self.config
+        start = time.perf_counter()
+        limit = cfg.startup_timeout if first_msgs is not None else cfg.lockstep_timeout
+        next_repeat = start + cfg.startup_repeat
+        while True:
+            self._check_stop()
+            if self._controls and self._handle_controls():
+                raise _Reset()
+            c = self._pending_cmd
+            if c is not None:
+                self._pending_cmd = None
+                if c.state_seq == seq:
+                    if self.emu.apply_command(c):
+                        if not self.paused:
+                            return
+                        self._paused_wait()
+                        return
+                    _log(f"command rejected: {self.emu.reject_reasons}")
+                else:
+                    self.commands_stale += 1
+            now = time.perf_counter()
+            if now - start > limit:
+                self._stop("daemon lost")
+            if first_msgs is not None and now >= next_repeat:
+                for ch, data in first_msgs:
+                    self._publish(ch, data)
+                next_repeat = now + cfg.startup_repeat
+            self._wait(min(0.05, max(1e-4, next_repeat - now)) if first_msgs is not None else 0.05)
+
+    def _paused_wait(self):
+        while self.paused:
+            self._check_stop()
+            self._wait(0.05)
+            if self._controls:
+                self._handle_controls()
+
+    def _run_lockstep(self):
+        first = True
+        while True:
+            self._start_pushes()
+            # encode everything first and send it back to back: the daemon, woken by the first
+            # message, then finds the whole period's messages queued (fewer wake-ups)
+            sent = self._publish_deliveries(self.emu.take(), joint_state=True, send=False)
+            n = self.seq["js"] - 1
+            if self.periods % self.config.truth_every == 0:
+                sent.append((channels.SIM_TRUTH, self._truth_bytes()))
+            for ch, data in sent:
+                self._publish(ch, data)
+            try:
+                self._await_command(n, sent if first else None)
+            except _Reset:
+                first = True
+                continue
+            if first:
+                first = False
+                self.physics_started = time.perf_counter()
+                _log("first command: physics running")
+            self.emu.advance(self.period_steps)
+            self.periods += 1
+            self._record()
+            self._judge()
+
+    # ------------------------------------------------------------------ real time
+
+    def _run_realtime(self):
+        cfg = self.config
+        per = self.period_steps
+        dt = self.emu.dt
+        chunk = max(1, int(round(0.001 / dt)))
+        start = time.perf_counter()
+        d0 = self.emu.take()
+        self._utime0 = int(time.monotonic() * 1e6)
+        self._publish_deliveries(d0, joint_state=True)
+        while self.physics_started is None:  # hang on the gantry until the first command
+            self._check_stop()
+            if self._controls:
+                self._handle_controls()
+            if time.perf_counter() - start > cfg.startup_timeout:
+                self._stop("daemon lost")
+            if not self._wait(0.01) and self.physics_started is None:
+                self._utime0 = int(time.monotonic() * 1e6)
+                self._publish_deliveries(self.emu.take(), joint_state=True)
+        _log("first command: physics running")
+        t_phys = self.physics_started
+        self._utime0 = int(time.monotonic() * 1e6) - self.emu.utime()
+        step0 = self.emu.step
+
+        def on_step(emu):
+            self._publish_deliveries(emu.take(), joint_state=False)
+            if emu.step % per == 0:
+                self.periods += 1
+                self._record()
+                self._start_pushes()
+                self._judge()
+                if self.periods % cfg.truth_every == 0:
+                    self._publish_truth()
+
+        paused_at = None
+        while True:
+            self._check_stop()
+            while self._wait(0.0):
+                pass
+            if self._controls:
+                if self._handle_controls():
+                    step0 = self.emu.step
+                    t_phys = time.perf_counter()
+                    self._utime0 = int(time.monotonic() * 1e6)
+            if self.paused:
+                paused_at = paused_at or time.perf_counter()
+                self._wait(0.01)
+                continue
+            if paused_at is not None:
+                t_phys += time.perf_counter() - paused_at
+                paused_at = None
+            target = step0 + int((time.perf_counter() - t_phys) / dt)
+            self.max_lag = max(self.max_lag, (target - self.emu.step) * dt)
+            if target > self.emu.step:
+                # at most 1 ms per chunk (and never across a period boundary), so a new command
+                # is applied within about 1 ms of its arrival
+                self.emu.advance(min(target - self.emu.step, chunk, per - self.emu.step % per), on_step)
+            else:
+                self._wait(dt * 0.5)
+
+    # ------------------------------------------------------------------ run
+
+    def run(self) -> HarnessSummary:
+        cfg = self.config
+        wall0 = time.perf_counter()
+        where = "a given LCM object" if self._given_lc else messages.transport.lcm_url(cfg.lcm_url or None)
+        _log(f"robot {self.robot.name}, course {self.course.name} ({self.course.length:.2f} m, "
+             f"{len(self.course.obstacles)} obstacles), seed {cfg.seed}, mode {cfg.mode}, LCM {where}")
+        self.error = None
+        try:
+            if cfg.mode == "lockstep":
+                self._run_lockstep()
+            else:
+                self._run_realtime()
+        except _Stop:
+            pass
+        except Exception as exc:  # a bug or a broken transport: still give a summary, then re-raise
+            self.error = exc
+            self.stop_reason = f"harness error: {type(exc).__name__}: {exc}"
+        finally:
+            for s in self._subs:
+                try:
+                    self.lc.unsubscribe(s)
+                except Exception:  # noqa: BLE001 - best effort on teardown
+                    pass
+            if self.video is not None:
+                self.video.close()
+                _log(f"video: {self.video.num_frames} frames -> {self.video.path}")
+        wall = time.perf_counter() - wall0
+        return self._summary(wall)
+
+    def _summary(self, wall: float) -> HarnessSummary:
+        e, cfg = self.emu, self.config
+        v = e.judge.verdict
+        if self.stop_reason == "daemon lost":
+            v = e.judge.fail(e.t, "daemon lost")
+        elif v.status == RUNNING:
+            reason = self.stop_reason if self.stop_reason not in ("", "verdict", "duration") else "stopped"
+            v = e.judge.fail(e.t, reason)
+        phys_wall = time.perf_counter() - self.physics_started if self.physics_started else 0.0
+        com_x = float(e.com()[0][0])
+        obstacles = tuple(
+            {"kind": o.kind, "x_start": o.x_start, "x_end": o.x_end, "passed": bool(com_x > o.x_end)}
+            for o in self.course.obstacles
+        )
+        return HarnessSummary(
+            robot=self.robot.name, course=self.course.name, seed=cfg.seed, mode=cfg.mode,
+            success=v.status == SUCCESS, reason=v.reason, distance=float(v.distance),
+            sim_time=e.t, wall_time=wall, command_timeouts=e.command_timeouts,
+            realtime_factor=(e.t / phys_wall) if phys_wall > 0 else 0.0, max_lag=self.max_lag,
+            course_length=self.course.length,
+            obstacles_passed=sum(o["passed"] for o in obstacles), obstacles_total=len(obstacles),
+            obstacles=obstacles, damping_time=e.damping_steps * e.dt,
+            states_published=self.seq["js"], published=dict(self.published), commands_accepted=e.commands_accepted,
+            commands_rejected=e.commands_rejected + self.messages_rejected,
+            commands_stale=self.commands_stale,
+            pushes=self.pushes_applied, carry_box_kg=cfg.carry_box_kg,
+            video=str(self.video.path) if self.video else "", video_frames=self.video.num_frames if self.video else 0,
+            course_json=self.course.to_json(), config=typed_config.to_dict(cfg),
+        )
+
+
+
+def write_summary(summary: HarnessSummary, path: str | os.PathLike) -> None:
+    """Write the summary JSON atomically (a reader never sees half a file)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(summary.to_json())
+    os.replace(tmp, path)
+
+
+def run(config: HarnessConfig, *, stop_event: threading.Event | None = None, lc=None) -> HarnessSummary:
+    """Run the harness until its end (see the module docstring); writes `config.summary_json`.
+
+    In the main thread SIGINT and SIGTERM stop the run cleanly (the summary is
+    still written). `stop_event` stops it from another thread; `lc` is an
+    LCM object to use instead of `messages.connect(config.lcm_url)`.
+    """
+    harness = Harness(config, stop_event=stop_event, lc=lc)
+    old = {}
+    if threading.current_thread() is threading.main_thread():
+        def on_signal(signum, _frame):
+            harness.stop_reason = harness.stop_reason or f"interrupted ({signal.Signals(signum).name})"
+            harness.stop_event.set()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            old[sig] = signal.signal(sig, on_signal)
+    try:
+        summary = harness.run()
+    finally:
+        for sig, h in old.items():
+            signal.signal(sig, h)
+    if config.summary_json:
+        write_summary(summary, config.summary_json)
+    if harness.error is not None:
+        raise harness.error
+    _log(f"{'SUCCESS' if summary.success else 'FAILURE'}"
+         f"{': ' + summary.reason if summary.reason else ''}; distance {summary.distance:.2f} m, "
+         f"sim {summary.sim_time:.3f} s, wall {summary.wall_time:.2f} s, "
+         f"real-time factor {summary.realtime_factor:.1f}, command timeouts {summary.command_timeouts}")
+    return summary
+
+
+__all__ = ["HarnessConfig", "PushConfig", "HarnessSummary", "Harness", "run", "write_summary"]
+

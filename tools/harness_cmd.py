@@ -1,0 +1,112 @@
+"""`bgloco harness`: the MuJoCo hardware-emulation harness (bgloco.sim_harness.harness).
+
+    bgloco harness --robot tello --course gap_0.3 --seed 1 --mode lockstep \
+        --duration 20 --summary-json runs/h.json --push "t=2,force=0:30:0,duration=0.1"
+
+Exit status: 0 when the run ended normally (whatever the verdict: read the
+summary), 2 on bad arguments or configuration, 3 when the daemon was lost
+(lockstep: no answer in time).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import sys
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # --video renders offscreen; read when mujoco is first imported
+
+from bgloco.tools import typed_config
+
+
+def parse_push(text: str):
+    """"t=2,force=fx:fy:fz,duration=0.1[,torque=tx:ty:tz]" -> PushConfig (units s, N, N*m)."""
+    from bgloco.sim_harness.harness import PushConfig
+
+    fields = {}
+    for part in text.split(","):
+        key, sep, value = part.partition("=")
+        key = key.strip()
+        if not sep or key not in ("t", "force", "torque", "duration"):
+            raise ValueError(f"--push {text!r}: {part!r} is not t=S, force=FX:FY:FZ, torque=TX:TY:TZ or duration=S")
+        try:
+            if key in ("force", "torque"):
+                vec = tuple(float(v) for v in value.split(":"))
+                if len(vec) != 3:
+                    raise ValueError
+                fields[key] = vec
+            else:
+                fields[key] = float(value)
+        except ValueError:
+            raise ValueError(f"--push {text!r}: cannot read {key} = {value!r}") from None
+    if "t" not in fields:
+        raise ValueError(f"--push {text!r}: t=S (start time) is required")
+    return PushConfig(**fields)
+
+
+def config_from_args(args):
+    """HarnessConfig from the parsed flags (a --config file first, flags override it)."""
+    from bgloco.sim_harness.harness import HarnessConfig
+
+    base = typed_config.load(HarnessConfig, args.config) if args.config else HarnessConfig()
+    over = {}
+    for name in ("robot", "course", "seed", "mode", "duration", "summary_json", "lcm_url", "video"):
+        value = getattr(args, name)
+        if value is not None:
+            over[name] = value
+    if args.carry_box is not None:
+        over["carry_box_kg"] = args.carry_box
+    if args.push:
+        over["pushes"] = tuple(parse_push(p) for p in args.push)
+    if args.no_stop_on_verdict:
+        over["stop_on_verdict"] = False
+    return dataclasses.replace(base, **over)
+
+
+def _main(args) -> int:
+    from bgloco.messages.transport import LcmUnavailable
+    from bgloco.sim_harness import harness
+    from bgloco.sim_harness.courses import CourseError
+
+    try:
+        config = config_from_args(args)
+        if args.print_config:
+            print(json.dumps(typed_config.to_dict(config), indent=2))
+            return 0
+        summary = harness.run(config)
+    except (ValueError, RuntimeError, CourseError, LcmUnavailable) as exc:  # ConfigError, RobotModelError: ValueErrors
+        print(f"bgloco harness: error: {exc}", file=sys.stderr)
+        return 2
+    if not args.quiet:
+        out = {k: v for k, v in dataclasses.asdict(summary).items() if k not in ("config", "course_json")}
+        print(json.dumps(out, indent=2))
+    return 3 if summary.reason == "daemon lost" else 0
+
+
+def register(subparsers) -> None:
+    """Add the `harness` sub-command."""
+    p = subparsers.add_parser(
+        "harness",
+        help="run the MuJoCo hardware-emulation harness (the robot, in simulation, on LCM)",
+        description=__doc__.split("\n\n")[0],
+    )
+    p.add_argument("--robot", default=None, help="robot name (robots/<name>; default tello)")
+    p.add_argument("--course", default=None,
+                   help="flat | random | a shipped course name (gap_0.3, platform_0.15, stairs_5x0.1) | a .toml/.json file")
+    p.add_argument("--seed", type=int, default=None, help="device-noise seed; with --course random also the course")
+    p.add_argument("--mode", choices=("lockstep", "realtime"), default=None, help="time mode (default lockstep)")
+    p.add_argument("--duration", type=float, default=None, help="sim seconds before the judge's 'timeout' (default 30)")
+    p.add_argument("--summary-json", dest="summary_json", default=None, help="write the run summary here")
+    p.add_argument("--push", action="append", default=[], metavar="SPEC",
+                   help='push the torso: "t=2,force=fx:fy:fz,duration=0.1[,torque=tx:ty:tz]" (world frame; repeatable)')
+    p.add_argument("--carry-box", dest="carry_box", type=float, default=None, metavar="KG",
+                   help="carry a box of this mass between the hands")
+    p.add_argument("--video", default=None, metavar="PATH",
+                   help="record an offscreen video (EGL) of the run: .gif, or .mp4 when ffmpeg is on PATH")
+    p.add_argument("--lcm-url", dest="lcm_url", default=None, help="LCM URL (default $LCM_DEFAULT_URL or the bgloco default)")
+    p.add_argument("--config", default=None, help="HarnessConfig TOML/JSON file (flags override it)")
+    p.add_argument("--no-stop-on-verdict", action="store_true", help="keep running after success/failure until --duration")
+    p.add_argument("--print-config", action="store_true", help="print the effective config as JSON and exit")
+    p.add_argument("--quiet", action="store_true", help="do not print the summary on stdout")
+    p.set_defaults(func=_main)
