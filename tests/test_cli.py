@@ -25,7 +25,28 @@ SMOKE = {
     "spy": lambda tmp: ["spy", "--build-only", "--out-dir", str(tmp)],
     "robots": lambda tmp: ["robots", "show", "tello"],
     "harness": lambda tmp: ["harness", "--robot", "tello", "--course", "stairs_5x0.1", "--print-config"],
+    "daemon": lambda tmp: ["daemon", "--robot", "tello", "--mode", "realtime", "--duration", "0.2",
+                           "--lcm-url", _private_url(), "--quiet"],
+    "sim": lambda tmp: ["sim", "--robot", "tello", "--course", "flat", "--duration", "0.5",
+                        "--log", str(tmp / "s.lcmlog"), "--summary-json", str(tmp / "s.json"), "--quiet"],
+    "log": lambda tmp: ["log", "summary", _tiny_log(tmp)],
+    "bench": lambda tmp: ["bench", "sim", "--duration", "0.5", "--json", str(tmp / "b.json")],
 }
+
+
+def _private_url() -> str:
+    import random
+    return f"udpm://239.255.76.67:{random.randint(20000, 60000)}?ttl=0"
+
+
+def _tiny_log(tmp) -> str:
+    import lcm
+    path = str(tmp / "tiny.lcmlog")
+    log = lcm.EventLog(path, "w", overwrite=True)
+    for i in range(10):
+        log.write_event(i * 1000, "BG_TEST", b"x" * 10)
+    log.close()
+    return path
 
 
 def test_every_registered_command_has_a_smoke_run():

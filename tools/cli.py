@@ -15,6 +15,10 @@ COMMAND_MODULES = [
     "bgloco.tools.spy",
     "bgloco.tools.robots_cmd",
     "bgloco.tools.harness_cmd",
+    "bgloco.tools.daemon_cmd",
+    "bgloco.tools.sim_cmd",
+    "bgloco.tools.log_cmd",
+    "bgloco.tools.bench_cmd",
 ]
 
 

@@ -1,0 +1,484 @@
+"""The daemon: LCM in, one controller tick per period, LCM out; `run(config) -> DaemonSummary`.
+
+    BG_JOINT_STATE, BG_IMU, BG_HEIGHTMAP, BG_OPERATOR
+        │ bgloco.messages.decode (validate every message; rejects counted)
+        ▼
+    newest valid messages ──▶ SafetyChecker.pre_check ──▶ Controller.step ──▶ post_check
+        │                         │ cannot run                                 │ veto
+        │                         ▼                                            ▼
+        │                  damping_command (the one damping path) ◀────────────┘
+        ▼
+    BG_JOINT_COMMAND (every tick, state_seq = seq of the joint state used), BG_STATUS (50 Hz)
+
+Time modes (docs/sim_protocol.md):
+- realtime: a 500 Hz `FixedRateLoop` on the monotonic clock; LCM is serviced while the
+  loop waits for its next deadline; each tick uses the newest messages (zero-order hold),
+  and a joint state or IMU older than `safety.state_timeout_s` (receive time) means damping.
+- lockstep: no timer; one tick per received BG_JOINT_STATE, answered with
+  state_seq = its seq and utime = its utime. A joint state that fails validation is still
+  answered (with damping) when its seq can be read, so the harness never waits on a reject.
+  A re-sent state (same seq and utime as the last one answered: the harness repeats its
+  first state until it hears an answer) gets the same answer again, byte for byte, without
+  a tick, so the messages of a lockstep run do not depend on process start-up timing.
+  BG_STATUS goes out every 1/status_hz of simulated time.
+
+Validation: every message goes through `bgloco.messages.decode` (decode + validate).
+Joint states must also have the robot's joint count and joint-order hash.
+Every rejected message is counted per channel (BG_STATUS.rejects is the total).
+
+The daemon never subscribes to BG_SIM_TRUTH.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import select
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+
+from bgloco.messages import bglcm, channels, decode, joint_order_hash
+from bgloco.messages.transport import connect, lcm_url
+from bgloco.messages.validate import ValidationError, validate
+from bgloco.tools.typed_config import to_dict
+
+from .controller import (Controller, ControllerInputs, ControllerMode, HeightMap,
+                         ModeRequest, OperatorRequest, RobotFacts, make_controller, robot_facts)
+from .loop import Clock, FixedRateLoop, MonotonicClock
+from .safety import Fault, SafetyChecker, SafetyConfig, fault_names
+
+SUBSCRIBED = (channels.JOINT_STATE, channels.IMU, channels.HEIGHTMAP, channels.OPERATOR)
+"""The channels the daemon listens to (exact names; never BG_SIM_TRUTH)."""
+
+
+@dataclass(frozen=True)
+class RatesConfig:
+    """Loop rates."""
+
+    tick_hz: float = 500.0      # controller tick rate in real time (lockstep: one tick per joint state), Hz
+    status_hz: float = 50.0     # BG_STATUS publish rate, Hz (lockstep: in simulated time)
+
+
+@dataclass(frozen=True)
+class DaemonConfig:
+    """Everything `run` needs; loaded with bgloco.tools.typed_config or built from CLI flags."""
+
+    robot: str = "tello"                                   # robot name (folder under robots/)
+    mode: Literal["lockstep", "realtime"] = "realtime"     # time mode (docs/sim_protocol.md)
+    controller: str = "hold"                               # controller name (bgloco.daemon.controller.CONTROLLERS)
+    lcm_url: str = ""                                      # LCM URL; "" = $LCM_DEFAULT_URL or the default
+    duration_s: float = 0.0                                # stop after this long, s (lockstep: simulated time); 0 = until stopped
+    rates: RatesConfig = field(default_factory=RatesConfig)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
+
+    def __post_init__(self):
+        if self.rates.tick_hz <= 0 or self.rates.status_hz <= 0:
+            raise ValueError("rates must be > 0")
+        if self.duration_s < 0:
+            raise ValueError(f"duration_s = {self.duration_s}: must be >= 0")
+
+
+@dataclass(frozen=True)
+class DaemonSummary:
+    """What one daemon run did (times in s)."""
+
+    robot: str
+    mode: str
+    controller: str
+    lcm_url: str
+    ticks: int                         # ticks run
+    commands: int                      # BG_JOINT_COMMAND messages published
+    status_published: int              # BG_STATUS messages published
+    repeated_answers: int              # lockstep: re-sent joint states answered with the same bytes
+    controller_ticks: int              # ticks where the controller's command left
+    damping_ticks: int                 # ticks that sent the damping command
+    states: int                        # valid joint states received
+    tick_runtime_p50_s: float
+    tick_runtime_p99_s: float
+    tick_runtime_max_s: float
+    tick_jitter_max_s: float           # largest |start - scheduled start| (real time; 0 in lockstep)
+    overruns: int                      # ticks whose runtime exceeded the period
+    missed_deadlines: int              # real-time deadlines dropped after overruns
+    rejects: int                       # messages rejected by validation
+    rejects_by_channel: dict[str, int]
+    last_reject: str                   # the last reject's reason ("" if none)
+    vetoes: int                        # controller commands replaced by damping after the post-check
+    faults_seen: list[str]             # every fault that was active at some tick
+    sim_time_s: float                  # time span of the joint states answered (their utime)
+    wall_time_s: float
+    cpu_time_s: float                  # this process's CPU time during run() (no start-up)
+    config: dict                       # effective DaemonConfig
+
+    def to_json(self) -> str:
+        return json.dumps(dataclasses.asdict(self), indent=2, sort_keys=False)
+
+
+class Daemon:
+    """One daemon instance: subscriptions, latest messages, the loop, the safety layer.
+
+    Built once (all buffers allocated here); `run` drives it in the configured time mode.
+    """
+
+    def __init__(self, config: DaemonConfig, robot: RobotFacts, controller: Controller, lc,
+                 clock: Clock | None = None):
+        self.config = config
+        self.robot = robot
+        self.controller = controller
+        self.lc = lc
+        self.clock: Clock = clock or MonotonicClock()
+        self.lockstep = config.mode == "lockstep"
+        self.loop = FixedRateLoop(1.0 / config.rates.tick_hz, self.clock)
+        self.safety = SafetyChecker(robot, config.safety)
+        self.hash = joint_order_hash(robot.joint_names)
+        n = robot.num_joints
+        self._n = n
+        # newest valid messages and their receive times (daemon clock, s)
+        self._state: bglcm.joint_state_t | None = None
+        self._state_rx: float | None = None
+        self._imu: bglcm.imu_t | None = None
+        self._imu_rx: float | None = None
+        self._heightmap: HeightMap | None = None
+        self._operator = OperatorRequest()
+        # the joint state the next lockstep tick answers
+        self._pending = False
+        self._answer_seq = -1
+        self._answer_utime = 0
+        self._answer_rejected = False
+        self._last_answer = (-1, -1)          # (seq, utime) of the last state answered
+        self._last_cmd_bytes: bytes | None = None
+        # counters (fields, not statics)
+        self.states = 0
+        self.commands = 0
+        self.controller_ticks = 0
+        self.damping_ticks = 0
+        self.repeated_answers = 0          # lockstep: re-sent states answered again (same bytes)
+        self.rejects_by_channel = {c: 0 for c in SUBSCRIBED}
+        self.last_reject = ""
+        self.faults = Fault.NONE
+        self.faults_seen = Fault.NONE
+        self.message = ""
+        self._controller_running = False
+        self._first_utime: int | None = None
+        self._last_utime: int | None = None
+        self._status_seq = 0
+        self._next_status = -math.inf
+        self._status_period = 1.0 / config.rates.status_hz
+        self._cmd = bglcm.joint_command_t()
+        self._cmd.num_joints = n
+        self._cmd.joint_order_hash = self.hash
+        self._status = bglcm.status_t()
+        self._status.controller = controller.name
+        self._status.period = self.loop.period
+        self._subs = [
+            lc.subscribe(channels.JOINT_STATE, self._on_joint_state),
+            lc.subscribe(channels.IMU, self._on_imu),
+            lc.subscribe(channels.HEIGHTMAP, self._on_heightmap),
+            lc.subscribe(channels.OPERATOR, self._on_operator),
+        ]
+        self._t_start_wall = time.monotonic()
+        self._cpu_start = time.process_time()
+
+    # ------------------------------------------------------------------ receive
+    @property
+    def rejects(self) -> int:
+        return sum(self.rejects_by_channel.values())
+
+    def _reject(self, channel: str, reason: str) -> None:
+        self.rejects_by_channel[channel] += 1
+        self.last_reject = f"{channel}: {reason}"
+        self.message = f"rejected {self.last_reject}"
+
+    def _on_joint_state(self, channel: str, data: bytes) -> None:
+        try:
+            msg = decode(bglcm.joint_state_t, data)
+            if msg.num_joints != self._n:
+                raise ValidationError(f"joint_state_t.num_joints = {msg.num_joints}, robot "
+                                      f"{self.robot.name} has {self._n}")
+            if msg.joint_order_hash != self.hash:
+                raise ValidationError(f"joint_state_t.joint_order_hash = {msg.joint_order_hash}, "
+                                      f"expected {self.hash} (joint order of {self.robot.name})")
+        except ValidationError as exc:
+            self._reject(channel, str(exc))
+            if self.lockstep:
+                self._answer_rejected_state(data)
+            return
+        if (self.lockstep and msg.seq == self._last_answer[0] and msg.utime == self._last_answer[1]
+                and self._last_cmd_bytes is not None):
+            # The harness re-sends a state until it hears the answer (its first one, at start):
+            # repeat the same answer, byte for byte, without a new tick, so a lockstep run's
+            # messages do not depend on how fast the processes came up.
+            self.lc.publish(channels.JOINT_COMMAND, self._last_cmd_bytes)
+            self.repeated_answers += 1
+            return
+        self._state = msg
+        self._state_rx = self.clock.now()
+        self.states += 1
+        if self.lockstep:
+            self._pending = True
+            self._answer_seq = msg.seq
+            self._answer_utime = msg.utime
+            self._answer_rejected = False
+
+    def _answer_rejected_state(self, data: bytes) -> None:
+        """Lockstep: answer a rejected joint state with damping if its seq can be read."""
+        try:
+            raw = bglcm.joint_state_t.decode(data)
+            seq, utime = int(raw.seq), int(raw.utime)
+        except Exception:  # undecodable: nothing to answer
+            return
+        self._pending = True
+        self._answer_seq = seq
+        self._answer_utime = utime
+        self._answer_rejected = True
+
+    def _on_imu(self, channel: str, data: bytes) -> None:
+        try:
+            msg = decode(bglcm.imu_t, data)
+        except ValidationError as exc:
+            self._reject(channel, str(exc))
+            return
+        self._imu = msg
+        self._imu_rx = self.clock.now()
+
+    def _on_heightmap(self, channel: str, data: bytes) -> None:
+        try:
+            msg = decode(bglcm.heightmap_t, data)
+        except ValidationError as exc:
+            self._reject(channel, str(exc))
+            return
+        self._heightmap = HeightMap(utime=msg.utime, origin=msg.origin, yaw=msg.yaw,
+                                    resolution=msg.resolution, heights=msg.heights)
+
+    def _on_operator(self, channel: str, data: bytes) -> None:
+        try:
+            msg = decode(bglcm.operator_t, data)
+        except ValidationError as exc:
+            self._reject(channel, str(exc))
+            return
+        request = ModeRequest(msg.mode_request)
+        self._operator = OperatorRequest(mode_request=request, nominal_speed=msg.nominal_speed,
+                                         yaw_rate=msg.yaw_rate, carry=bool(msg.carry))
+        self.safety.operator_request(request)
+        if request != ModeRequest.NONE:
+            self.message = f"operator requested {request.name}"
+
+    # ------------------------------------------------------------------ tick
+    def _inputs(self) -> ControllerInputs:
+        s, imu = self._state, self._imu
+        joints = np.array((s.q, s.qd, s.tau))            # (3, n): one conversion, then views
+        joints.flags.writeable = False
+        sensors = np.array((*imu.quat, *imu.gyro, *imu.accel))   # (10,)
+        sensors.flags.writeable = False
+        return ControllerInputs(t=s.utime * 1e-6, state_seq=s.seq, q=joints[0], qd=joints[1],
+                                tau=joints[2], imu_quat=sensors[0:4], imu_gyro=sensors[4:7],
+                                imu_accel=sensors[7:10], heightmap=self._heightmap,
+                                operator=self._operator)
+
+    def tick(self) -> None:
+        """One control tick: checks, controller or damping, publish (and BG_STATUS when due)."""
+        now = self.clock.now()
+        if self.lockstep:
+            seq, utime, rejected = self._answer_seq, self._answer_utime, self._answer_rejected
+        else:
+            rejected = False
+            if self._state is not None:
+                seq, utime = self._state.seq, self._state.utime
+            else:
+                seq, utime = -1, int(now * 1e6)
+        imu_quat = self._imu.quat if self._imu is not None else (1.0, 0.0, 0.0, 0.0)
+        faults = self.safety.pre_check(now, self._state_rx, self._imu_rx, imu_quat,
+                                       check_age=not self.lockstep)
+        if rejected:
+            faults |= Fault.STALE_STATE
+        cmd = None
+        if faults == Fault.NONE and not self.safety.damp_requested:
+            try:
+                inputs = self._inputs()
+                if not self._controller_running:
+                    self.controller.reset(inputs)
+                    self._controller_running = True
+                    self.message = f"controller {self.controller.name} started"
+                cmd = self.controller.step(inputs)
+                why = self.safety.post_check(cmd)
+            except Exception as exc:  # a controller bug must end in damping, not a dead daemon
+                why = f"controller {self.controller.name} raised {type(exc).__name__}: {exc}"
+            if why:
+                cmd = self.safety.veto(why)
+                faults |= Fault.LIMIT
+                if self.message != f"veto: {why}":  # once per new reason, not every tick
+                    print(f"bgloco daemon: t = {utime * 1e-6:.3f} s: command vetoed, damping: {why}",
+                          file=sys.stderr)
+                self.message = f"veto: {why}"
+                self._controller_running = False
+            else:
+                self.controller_ticks += 1
+        if cmd is None:
+            cmd = self.safety.damping
+            if self._controller_running:
+                self.message = ("damping: " + fault_names(faults)) if faults else "damping: operator request"
+            self._controller_running = False
+        if cmd is self.safety.damping:
+            self.damping_ticks += 1
+        self._publish_command(cmd, seq, utime)
+        if self.loop.last_overran:
+            faults |= Fault.OVERRUN
+        self.faults = faults
+        self.faults_seen |= faults
+        if seq >= 0:
+            if self._first_utime is None:
+                self._first_utime = utime
+            self._last_utime = utime
+        t_status = utime * 1e-6 if self.lockstep else now
+        if t_status >= self._next_status:
+            self.publish_status(utime if self.lockstep else int(now * 1e6))
+            self._next_status = (t_status + self._status_period
+                                 if self._next_status == -math.inf
+                                 else max(self._next_status + self._status_period, t_status))
+
+    def _publish_command(self, cmd, seq: int, utime: int) -> None:
+        m = self._cmd
+        m.utime = utime
+        m.seq = self.commands
+        m.state_seq = seq
+        m.mode = int(cmd.mode)
+        m.q_des, m.qd_des, m.kp, m.kd, m.tau_ff = cmd.rows.tolist()
+        data = m.encode()
+        self.lc.publish(channels.JOINT_COMMAND, data)
+        self.commands += 1
+        self._last_cmd_bytes = data
+        self._last_answer = (seq, utime)
+
+    def status_mode(self) -> ControllerMode:
+        if self.safety.estop_latched:
+            return ControllerMode.ESTOP
+        if self._state is None:
+            return ControllerMode.INIT
+        if not self._controller_running:
+            return ControllerMode.DAMP
+        return self.controller.mode
+
+    def publish_status(self, utime: int) -> None:
+        s = self._status
+        loop = self.loop
+        s.utime = utime
+        s.seq = self._status_seq
+        s.mode = int(self.status_mode())
+        s.tick = loop.ticks
+        s.last_runtime = loop.last_runtime
+        s.max_runtime = loop.max_runtime
+        s.jitter = loop.max_jitter
+        s.overruns = loop.overruns
+        # a controller with a state estimator reports its health (status_t.ESTIMATOR_HEALTH_*)
+        s.estimator_health = int(getattr(self.controller, "estimator_health",
+                                         bglcm.status_t.ESTIMATOR_HEALTH_OK))
+        s.faults = int(self.faults)
+        s.rejects = self.rejects
+        s.message = self.message
+        self.lc.publish(channels.STATUS, s.encode())
+        self._status_seq += 1
+
+    # ------------------------------------------------------------------ run
+    def _wait_until(self, deadline: float, stop: threading.Event) -> None:
+        """Real time: handle LCM messages until the clock reaches `deadline`."""
+        fd = self.lc.fileno()
+        clock = self.clock
+        while not stop.is_set():
+            dt = deadline - clock.now()
+            if dt <= 0:
+                return
+            readable, _, _ = select.select([fd], [], [], dt)
+            if readable:
+                self.lc.handle()
+
+    def run(self, stop: threading.Event | None = None) -> DaemonSummary:
+        """Run until `stop` is set or the configured duration is over; return the summary."""
+        stop = stop or threading.Event()
+        self._t_start_wall = time.monotonic()
+        self._cpu_start = time.process_time()
+        duration = self.config.duration_s
+        self.publish_status(0 if self.lockstep else int(self.clock.now() * 1e6))  # "I am up"
+        if self.lockstep:
+            idle_status_at = time.monotonic() + 0.5
+            while not stop.is_set():
+                try:
+                    got = self.lc.handle_timeout(50)
+                except OSError:  # interrupted by a signal
+                    continue
+                if self._pending:
+                    self._pending = False
+                    self.loop.tick_now(self.tick)
+                    if duration and self._answer_utime * 1e-6 >= duration:
+                        break
+                elif got <= 0 and time.monotonic() >= idle_status_at:
+                    # no states: still say we are alive (wall clock, 2 Hz)
+                    self.publish_status(self._last_utime or 0)
+                    idle_status_at = time.monotonic() + 0.5
+        else:
+            t_end = self.clock.now() + duration if duration else math.inf
+
+            def should_stop() -> bool:
+                return stop.is_set() or self.clock.now() >= t_end
+
+            self.loop.run_realtime(self.tick, should_stop,
+                                   lambda t: self._wait_until(min(t, t_end), stop))
+        return self.summary()
+
+    def summary(self) -> DaemonSummary:
+        st = self.loop.stats()
+        span = 0.0
+        if self._first_utime is not None:
+            span = (self._last_utime - self._first_utime) * 1e-6
+        return DaemonSummary(
+            robot=self.robot.name, mode=self.config.mode, controller=self.controller.name,
+            lcm_url=lcm_url(self.config.lcm_url or None), ticks=st.ticks, commands=self.commands,
+            status_published=self._status_seq, repeated_answers=self.repeated_answers,
+            controller_ticks=self.controller_ticks, damping_ticks=self.damping_ticks,
+            states=self.states, tick_runtime_p50_s=st.runtime_p50,
+            tick_runtime_p99_s=st.runtime_p99, tick_runtime_max_s=st.max_runtime,
+            tick_jitter_max_s=st.max_jitter, overruns=st.overruns,
+            missed_deadlines=st.missed_deadlines, rejects=self.rejects,
+            rejects_by_channel=dict(self.rejects_by_channel), last_reject=self.last_reject,
+            vetoes=self.safety.vetoes,
+            faults_seen=fault_names(self.faults_seen).split(",") if self.faults_seen else [],
+            sim_time_s=span, wall_time_s=time.monotonic() - self._t_start_wall,
+            cpu_time_s=time.process_time() - self._cpu_start,
+            config=to_dict(self.config))
+
+    def close(self) -> None:
+        for sub in self._subs:
+            try:
+                self.lc.unsubscribe(sub)
+            except Exception:
+                pass
+        self._subs = []
+
+
+def run(config: DaemonConfig, *, stop: threading.Event | None = None,
+        robot: RobotFacts | None = None, lc=None, clock: Clock | None = None) -> DaemonSummary:
+    """Run the daemon described by `config` until `stop` is set (or its duration ends).
+
+    `robot` defaults to `robot_facts(config.robot)`; `lc` to a new LCM on config.lcm_url.
+    """
+    robot = robot or robot_facts(config.robot)
+    controller = make_controller(config.controller, robot)
+    lc = lc or connect(config.lcm_url or None)
+    daemon = Daemon(config, robot, controller, lc, clock=clock)
+    try:
+        return daemon.run(stop)
+    finally:
+        daemon.close()
+
+
+def write_summary(summary: DaemonSummary, path: str | Path) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(summary.to_json() + "\n")
+    tmp.replace(path)

@@ -1,0 +1,56 @@
+"""Real-time process set-up: SCHED_FIFO, CPU affinity, mlockall.
+
+Each request is optional (from the daemon config) and reported: when the
+process is not permitted (no CAP_SYS_NICE / RLIMIT_RTPRIO, RLIMIT_MEMLOCK too
+small) the report says so and how to allow it, and the daemon goes on without.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import os
+from dataclasses import dataclass
+
+MCL_CURRENT, MCL_FUTURE = 1, 2
+
+
+@dataclass(frozen=True)
+class RealtimeConfig:
+    fifo_priority: int = 0      # SCHED_FIFO priority 1..99; 0 = leave the scheduler alone
+    cpus: tuple[int, ...] = ()  # CPU affinity; () = leave it alone
+    lock_memory: bool = False   # mlockall(MCL_CURRENT | MCL_FUTURE): no page faults in the loop
+
+
+def apply(config: RealtimeConfig) -> list[str]:
+    """Apply `config`; return one human-readable line per request (granted or why not)."""
+    lines = []
+    if config.fifo_priority:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(config.fifo_priority))
+            lines.append(f"SCHED_FIFO priority {config.fifo_priority}: granted")
+        except PermissionError:
+            lines.append(
+                f"SCHED_FIFO priority {config.fifo_priority}: NOT permitted (needs CAP_SYS_NICE or "
+                "LimitRTPRIO= in the systemd unit / `ulimit -r`); running with the default scheduler"
+            )
+        except (OSError, ValueError) as exc:
+            lines.append(f"SCHED_FIFO priority {config.fifo_priority}: failed: {exc}")
+    if config.cpus:
+        try:
+            os.sched_setaffinity(0, set(config.cpus))
+            lines.append(f"CPU affinity {list(config.cpus)}: granted")
+        except (OSError, ValueError) as exc:
+            lines.append(f"CPU affinity {list(config.cpus)}: NOT applied ({exc}); cpus here: "
+                         f"{sorted(os.sched_getaffinity(0))}")
+    if config.lock_memory:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        if libc.mlockall(MCL_CURRENT | MCL_FUTURE) == 0:
+            lines.append("mlockall: granted")
+        else:
+            err = ctypes.get_errno()
+            lines.append(
+                f"mlockall: NOT permitted ({os.strerror(err)}; needs LimitMEMLOCK=infinity in the "
+                "systemd unit or `ulimit -l unlimited`)"
+            )
+    return lines

@@ -1,0 +1,278 @@
+"""`bgloco sim`: orchestration of harness + daemon processes over a private LCM URL.
+
+Uses a protocol-exact fake harness (this file run as a script: the lockstep/real-time
+exchange of docs/sim_protocol.md with a trivial plant) so the orchestration, the daemon
+process, the log and the summary merge are tested without MuJoCo; and, when
+`bgloco harness` is registered, the real end-to-end run on Tello.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+HERE = Path(__file__).resolve()
+
+
+# ----------------------------------------------------------------------------- fake harness
+def fake_harness_main(argv=None) -> int:
+    """A minimal harness speaking the protocol: IMU, JOINT_STATE (seq n), SIM_TRUTH; waits for
+    the command with state_seq == n (lockstep) or runs on the wall clock (realtime)."""
+    import signal
+
+    import numpy as np
+
+    from bgloco.daemon.controller import robot_facts
+    from bgloco.messages import bglcm, channels, connect, decode, joint_order_hash
+
+    p = argparse.ArgumentParser()
+    for flag in ("--robot", "--course", "--mode", "--summary-json"):
+        p.add_argument(flag)
+    p.add_argument("--seed", type=int)
+    p.add_argument("--duration", type=float)
+    args, _ = p.parse_known_args(argv)
+    stop = [False]
+    signal.signal(signal.SIGINT, lambda *_: stop.__setitem__(0, True))
+    robot = robot_facts(args.robot)
+    n = robot.num_joints
+    lc = connect()
+    got = {}
+
+    def on_cmd(_c, data):
+        m = decode(bglcm.joint_command_t, data)
+        got[m.state_seq] = m
+
+    lc.subscribe(channels.JOINT_COMMAND, on_cmd)
+    q = robot.q_nominal + 0.05          # starts displaced; the hold PD pulls it back
+    qd = np.zeros(n)
+    T = 0.002
+    steps = int(round(args.duration / T))
+    published = {channels.IMU: 0, channels.JOINT_STATE: 0, channels.SIM_TRUTH: 0}
+    lost = ""
+    t0 = time.monotonic()
+    for k in range(steps):
+        if stop[0]:
+            break
+        utime = k * 2000 if args.mode == "lockstep" else int(time.monotonic() * 1e6)
+        imu = bglcm.imu_t()
+        imu.utime, imu.seq, imu.quat, imu.gyro, imu.accel = utime, k, [1, 0, 0, 0], [0] * 3, [0, 0, 9.81]
+        lc.publish(channels.IMU, imu.encode())
+        js = bglcm.joint_state_t()
+        js.utime, js.seq, js.joint_order_hash, js.num_joints = utime, k, joint_order_hash(robot.joint_names), n
+        js.q, js.qd, js.tau = q.tolist(), qd.tolist(), [0.0] * n
+        lc.publish(channels.JOINT_STATE, js.encode())
+        tr = bglcm.sim_truth_t()
+        tr.utime, tr.seq, tr.nq, tr.qpos, tr.nv, tr.qvel = utime, k, n, q.tolist(), n, qd.tolist()
+        tr.p_WCoM = tr.v_WCoM = [0.0] * 3
+        tr.foot_contact = [True, True]
+        tr.distance = 0.001 * k
+        lc.publish(channels.SIM_TRUTH, tr.encode())
+        for ch in published:
+            published[ch] += 1
+        cmd = None
+        if args.mode == "lockstep":
+            deadline = time.monotonic() + 5.0
+            while k not in got:
+                if time.monotonic() > deadline:
+                    lost = f"daemon lost at seq {k}"
+                    break
+                lc.handle_timeout(100)
+            if lost:
+                break
+            cmd = got.pop(k)
+        else:
+            while lc.handle_timeout(0) > 0:
+                pass
+            if got:
+                cmd = got[max(got)]
+                got.clear()
+            sleep = t0 + (k + 1) * T - time.monotonic()
+            if sleep > 0:
+                time.sleep(sleep)
+        if cmd is not None:  # unit-inertia joints, firmware PD law
+            tau = (np.array(cmd.kp) * (np.array(cmd.q_des) - q) + np.array(cmd.kd) * (np.array(cmd.qd_des) - qd)
+                   + np.array(cmd.tau_ff))
+            qd = qd + T * tau / 0.05
+            q = q + T * qd
+    err = float(np.max(np.abs(q - robot.q_nominal)))
+    Path(args.summary_json).write_text(json.dumps({
+        "success": not lost, "reason": lost, "distance": 0.001 * max(0, k), "sim_time": (k + 1) * T,
+        "published": published, "final_pose_error": err}))
+    return 0
+
+
+# ----------------------------------------------------------------------------- tests
+def run_sim(tmp_path, *extra, mode="lockstep", duration=0.5, fake=True, timeout=90):
+    log = tmp_path / "run.lcmlog"
+    out = tmp_path / "summary.json"
+    cmd = [sys.executable, "-m", "bgloco.tools.sim_cmd", "--robot", "tello", "--course", "flat",
+           "--mode", mode, "--duration", str(duration), "--log", str(log), "--summary-json", str(out),
+           "--quiet", *extra]
+    if fake:
+        cmd += ["--harness-cmd", f"{sys.executable} {HERE}"]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+    return r, (json.loads(out.read_text()) if out.exists() else None), log
+
+
+def robots_ready() -> bool:
+    try:
+        from bgloco.daemon.controller import robot_facts
+
+        robot_facts("tello")
+        return True
+    except Exception:
+        return False
+
+
+needs_robot = pytest.mark.skipif(not robots_ready(), reason="bgloco.robots.load('tello') does not work yet")
+
+
+@needs_robot
+def test_sim_lockstep_with_fake_harness_logs_every_message(tmp_path):
+    r, s, log = run_sim(tmp_path, duration=0.5)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "bgloco sim" in r.stdout and "tick" in r.stdout
+    assert s["success"] is True and s["error"] == ""
+    d, h = s["daemon"], s["harness"]
+    assert d["ticks"] == 250 and d["commands"] == 250 and d["rejects"] == 0
+    assert d["controller_ticks"] == 250 and d["damping_ticks"] == 0
+    assert h["final_pose_error"] < 0.05          # the hold PD pulled the joints back
+    assert s["sim_time_s"] == pytest.approx(0.5)
+    assert s["tick_runtime_p99_s"] > 0 and s["overruns"] is not None
+    lc = s["log_check"]
+    assert lc["complete"], lc
+    assert lc["channels"]["BG_JOINT_STATE"]["logged"] == 250
+    assert lc["channels"]["BG_JOINT_COMMAND"]["logged"] == 250
+    assert lc["channels"]["BG_STATUS"]["logged"] == d["status_published"]
+    assert "BG_SIM_TRUTH" in lc["channels"]
+    # the log summary tool reads the same log
+    from bgloco.tools.log_tools import summarize_log
+
+    assert summarize_log(log).counts()["BG_JOINT_COMMAND"] == 250
+    # the effective config is the log's first event
+    import lcm
+
+    first = next(iter(lcm.EventLog(str(log), "r")))
+    assert first.channel == "BGLOCO_RUN_CONFIG"
+    assert json.loads(first.data)["sim"]["duration_s"] == 0.5
+
+
+@needs_robot
+def test_sim_realtime_with_fake_harness(tmp_path):
+    r, s, _ = run_sim(tmp_path, mode="realtime", duration=1.0)
+    assert r.returncode == 0, r.stdout + r.stderr
+    d = s["daemon"]
+    # ~500 ticks a second (the daemon starts before the harness, so a little more)
+    assert d["ticks"] >= 400
+    assert d["controller_ticks"] > 200
+    assert s["daemon"]["mode"] == "realtime"
+    assert s["log_check"]["channels"]["BG_JOINT_COMMAND"]["logged"] == d["commands"]
+
+
+@needs_robot
+def test_sim_reports_a_harness_that_fails(tmp_path):
+    r, s, _ = run_sim(tmp_path, "--harness-cmd", f"{sys.executable} -c 'import sys; sys.exit(3)'",
+                      fake=False)
+    assert r.returncode == 1
+    assert "harness exited with 3" in s["error"]
+    assert s["exit_codes"]["daemon"] == 0     # the daemon was still stopped cleanly
+
+
+@needs_robot
+def test_sim_ctrl_c_stops_both_and_writes_the_summary(tmp_path):
+    import signal
+
+    out = tmp_path / "s.json"
+    cmd = [sys.executable, "-m", "bgloco.tools.sim_cmd", "--robot", "tello", "--mode", "realtime",
+           "--duration", "60", "--summary-json", str(out), "--quiet",
+           "--harness-cmd", f"{sys.executable} {HERE}"]
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    time.sleep(4.0)
+    p.send_signal(signal.SIGINT)
+    stdout, stderr = p.communicate(timeout=60)
+    assert p.returncode == 130, stdout + stderr
+    s = json.loads(out.read_text())
+    assert s["interrupted"] is True
+    assert s["exit_codes"]["daemon"] == 0 and s["exit_codes"]["harness"] == 0
+    assert s["daemon"]["ticks"] > 0 and s["harness"]["sim_time"] < 60
+
+
+@needs_robot
+def test_daemon_cmd_sigterm_writes_summary(tmp_path):
+    import random
+    import signal
+
+    import lcm
+
+    from bgloco.messages import channels
+
+    url = f"udpm://239.255.76.67:{random.randint(20000, 60000)}?ttl=0"
+    lc = lcm.LCM(url)
+    heard = []
+    lc.subscribe(channels.STATUS, lambda c, d: heard.append(d))
+    out = tmp_path / "d.json"
+    p = subprocess.Popen([sys.executable, "-m", "bgloco.tools.daemon_cmd", "--robot", "tello",
+                          "--mode", "realtime", "--lcm-url", url, "--summary-json", str(out),
+                          "--quiet"], stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 30
+    while len(heard) < 5 and time.monotonic() < deadline:
+        lc.handle_timeout(100)
+    p.send_signal(signal.SIGTERM)
+    _, err = p.communicate(timeout=30)
+    assert p.returncode == 0, err
+    s = json.loads(out.read_text())
+    assert s["mode"] == "realtime" and s["ticks"] > 0
+    assert s["damping_ticks"] == s["ticks"]          # no hardware: damping from the first tick
+    assert "STALE_STATE" in s["faults_seen"]
+    assert len(heard) >= 5
+
+
+def harness_available() -> bool:
+    """`bgloco harness` (bgloco.tools.harness_cmd with the MuJoCo harness) can be imported."""
+    try:
+        import bgloco.sim_harness.harness  # noqa: F401
+        import bgloco.tools.harness_cmd  # noqa: F401
+    except Exception:
+        return False
+    return True
+
+
+@needs_robot
+@pytest.mark.skipif(not harness_available(), reason="the MuJoCo harness (bgloco.tools.harness_cmd) is not there yet")
+def test_sim_end_to_end_tello_flat_lockstep(tmp_path):
+    r, s, log = run_sim(tmp_path, duration=2.0, fake=False, timeout=180)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert s["sim_time_s"] == pytest.approx(2.0, abs=0.01)
+    d = s["daemon"]
+    assert d["rejects"] == 0 and d["ticks"] >= 999
+    assert s["log_check"]["complete"], s["log_check"]
+    # hold keeps Tello standing: no fall, so the judge's only complaint is the unfinished course
+    assert s["success"] is False and s["reason"] == "timeout"
+    h = s["harness"]
+    assert h["command_timeouts"] == 0 and h["commands_rejected"] == 0
+    assert h["commands_accepted"] == d["commands"]
+    assert abs(s["distance_m"]) < 0.05
+
+
+
+
+@needs_robot
+@pytest.mark.skipif(not harness_available(), reason="the MuJoCo harness (bgloco.tools.harness_cmd) is not there yet")
+def test_sim_end_to_end_tello_flat_realtime(tmp_path):
+    r, s, _ = run_sim(tmp_path, mode="realtime", duration=1.0, fake=False, timeout=180)
+    assert r.returncode == 0, r.stdout + r.stderr
+    d, h = s["daemon"], s["harness"]
+    assert d["mode"] == "realtime" and d["rejects"] == 0
+    assert d["ticks"] >= 250                     # its own 500 Hz timer (loose: shared CI cores)
+    assert h["commands_accepted"] > 100 and h["commands_rejected"] == 0
+    assert s["log_check"]["channels"]["BG_JOINT_COMMAND"]["logged"] == d["commands"]
+
+
+if __name__ == "__main__":
+    sys.exit(fake_harness_main())
