@@ -8,6 +8,7 @@ LCM_FILES := $(wildcard lcm_types/*.lcm)
 PYTEST_ARGS ?=
 
 .PHONY: venv messages test test-slow spy demo bench train-deps clean-messages help
+DEMO_OUT := out/demo
 
 help:
 	@echo "make demo        set up (venv, LCM bindings) and run the main job headless"
@@ -40,6 +41,17 @@ test-slow: $(STAMP) messages
 
 spy: $(STAMP) messages
 	$(VENV)/bin/bgloco spy
+
+# The main job, headless: Tello on a random course (seed 1) in lockstep; summary + log.
+demo: $(STAMP) messages
+	@mkdir -p $(DEMO_OUT)
+	$(VENV)/bin/bgloco sim --robot tello --course random --seed 1 --mode lockstep --duration 5 \
+		--log $(DEMO_OUT)/demo.lcmlog --summary-json $(DEMO_OUT)/summary.json
+	$(VENV)/bin/bgloco log summary $(DEMO_OUT)/demo.lcmlog
+
+bench: $(STAMP) messages
+	@mkdir -p out
+	$(VENV)/bin/bgloco bench sim --robot tello --duration 10 --json out/bench_sim.json
 
 train-deps: $(STAMP)
 	$(PY) -m pip install --disable-pip-version-check -q -r requirements-train.txt
