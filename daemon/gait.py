@@ -18,8 +18,9 @@ at the right foot). The sequences, knot k covering [k·dt, (k+1)·dt):
           R: stance 0-0.2 s, swing 0.2-0.4 s, stance 0.4-0.6 s
           (both feet together: push off, flight, land: onto/off platforms)
 
-Every sequence ends with the right foot landing at 0.6 s on its new foothold
-`step_x_right`, so the next action again starts from a right stance. A foot
+Every sequence ends with the right foot in stance on its new foothold
+`step_x_right` (walk and leap: it lands at 0.6 s; jump: both feet land at
+0.4 s), so the next action again starts from a right stance. A foot
 that has swung stands on its new foothold (`step_x_left` / `step_x_right`);
 before its first swing it stands where it was. Toe and heel of a foot are in
 contact together (flat line foot); the per-point table keeps room for

@@ -30,7 +30,7 @@ SMOKE = {
     "sim": lambda tmp: ["sim", "--robot", "tello", "--course", "flat", "--duration", "0.5",
                         "--log", str(tmp / "s.lcmlog"), "--summary-json", str(tmp / "s.json"), "--quiet"],
     "log": lambda tmp: ["log", "summary", _tiny_log(tmp)],
-    "bench": lambda tmp: ["bench", "sim", "--duration", "0.5", "--json", str(tmp / "b.json")],
+    "bench": lambda tmp: ["bench", "mpc", "--solves", "20", "--json", str(tmp / "b.json")],
 }
 
 

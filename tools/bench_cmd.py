@@ -10,6 +10,7 @@ import importlib
 
 BENCH_MODULES = [
     "bgloco.tools.bench_sim",
+    "bgloco.tools.bench_mpc",
 ]
 
 

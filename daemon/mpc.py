@@ -1,0 +1,930 @@
+"""Convex MPC on a 3D single rigid body (seed paper, "Model Predictive Control").
+
+State (paper eq. for x): x = [p_WC, R_WB, v_WC, w_B]
+    p_WC (3,)   CoM position, world, m
+    R_WB (3,3)  body orientation, body -> world
+    v_WC (3,)   CoM velocity, world, m/s
+    w_B  (3,)   angular velocity of the body, BODY frame, rad/s (the paper's
+                "angular velocity of the body frame"; with it the inertia I_B
+                is constant and R_{k+1} = R_k exp([w] dt) as in the paper)
+Inputs: 4 point forces f_W (4, 3), world frame, N, at the contact points
+gait.CONTACT_POINTS (left toe, left heel, right toe, right heel).
+
+Continuous single-rigid-body dynamics (the "true" nonlinear SRB):
+    m dv/dt      = sum_i f_i + m g_W
+    I dw/dt + w x I w = R^T sum_i (p_i - p) x f_i
+    dR/dt        = R [w]x
+
+Discrete model, knot of length dt with zero-order-hold forces (see `srb_step`):
+translation exact; torque about the knot's time-mean CoM (exact for the
+translational motion) at the mid-knot attitude; w by Euler with that mean
+torque; R by the exponential of the integral of w (torque about the
+(dt - s)-weighted mean CoM). Second order in dt for the rotation, which matters
+for a humanoid whose CoM travels ~2.5 cm per knot over feet that carry its
+whole weight (the plain explicit scheme is off by ~1e-3 rad per knot).
+
+Convexification (the paper's "linear around the reference trajectory"): the
+map is linearised about a nominal trajectory (x̄_k, f̄_k):
+  - warm start: the previous plan shifted to the new knots (from its predicted
+    state at t0, the model rolled out with its forces sampled at the new knot
+    midpoints), i.e. the real-time-iteration shift; the measured state enters
+    as dx_0 = x_0 ⊖ x̄_0, so a push does not make the nominal diverge;
+  - cold start: the reference trajectory with static-equilibrium forces, then
+    `cold_start_passes - 1` re-linearisations about the rollout of the last
+    solution (sequential convex programming; converges in 2-3 passes).
+Errors live on the manifold: R = R̄ Exp(xi). With the defect
+d_k = F(x̄_k, f̄_k) ⊖ x̄_{k+1}: dx_{k+1} = A_k dx_k + B_k (f_k - f̄_k) + d_k, and
+the condensed prediction dX = s + S (F - F̄) leaves only forces as decision
+variables (dense QP). The plan's states are the nonlinear model rolled out
+with the optimal forces (so they obey the true SRB to discretisation accuracy);
+`MpcPlan.linearization_error` says how far the QP's linear prediction was.
+
+Cost (paper's cost "in similar fashion as the 2D trajectory optimisation,
+except the orientation part"):
+    sum_k |p_k - p^des_k|^2_Qp + |e_R,k|^2_QR + |v_k - v^des_k|^2_Qv
+          + |w_k - w^des_k|^2_Qw + |f_k|^2_Qf
+with the paper's orientation error
+    R^err_k = R^des_k^T R_k,   e_R,k = ((R^err_k - R^err_k^T)/2)^vee
+(small-angle form of theta·axis), linearised as e_R ≈ ē_R + ½(tr(M̄) I - M̄^T) xi,
+M̄ = R^des^T R̄. The reference orientation is propagated with the paper's
+third-order expansion R^des_{k+1} = R^des_k (I + [w]dt + [w]^2dt^2/2 + [w]^3dt^3/6).
+
+Constraints per contact point and knot: friction pyramid |fx|, |fy| <= mu fz
+(world z is the contact normal: the project's terrain is made of horizontal
+patches), f_min <= fz <= f_max in contact, f = 0 out of contact (so flight
+knots predict a ballistic motion).
+
+QP: proxsuite dense, over the forces of the (knot, point) pairs in contact only
+(the others are zero by the schedule and are left out), in units of m g;
+bounds as box constraints, the pyramid as 4 rows per pair. One QP object per
+possible size is allocated at construction (at most 44 pairs), each with
+initial_guess = WARM_START set before its init(); each solve re-inits the QP of
+its size and warm-starts it from the nominal forces.
+
+Knots: nominal 0.05 s (the gait grid, daemon/gait.py). Knot boundaries are put
+on the absolute 0.05 s gait grid, so a contact switch always falls on a knot
+boundary; the first and last knots absorb the offset of t0 (a knot shorter
+than 0.2·dt is merged into its neighbour). The horizon is exactly 0.5 s,
+with 10 or 11 knots. Finer knots were not needed: with the second-order
+rotation the prediction error against the continuous SRB over the horizon is
+~2 mrad / 5 mrad/s (tests/test_mpc.py), and the dense solve grows as N^3.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from proxsuite import proxqp
+
+from bgloco.daemon.gait import KNOT_DT
+from bgloco.daemon.schedule import ContactWindow
+
+GRAVITY = 9.81
+"""Gravity magnitude, m/s^2 (g_W = [0, 0, -GRAVITY])."""
+NUM_POINTS = 4
+"""Contact points (gait.CONTACT_POINTS)."""
+NX = 12
+"""Error-state size: [dp, xi, dv, dw]."""
+NU = 3 * NUM_POINTS
+"""Forces per knot."""
+
+_G_W = np.array([0.0, 0.0, -GRAVITY])
+_I3 = np.eye(3)
+_INF = 1e20  # proxsuite's "no bound"
+_STATUS = {proxqp.PROXQP_SOLVED: "solved", proxqp.PROXQP_MAX_ITER_REACHED: "max_iter",
+           proxqp.PROXQP_PRIMAL_INFEASIBLE: "primal_infeasible", proxqp.PROXQP_DUAL_INFEASIBLE: "dual_infeasible",
+           proxqp.PROXQP_SOLVED_CLOSEST_PRIMAL_FEASIBLE: "closest_feasible"}
+
+
+# --------------------------------------------------------------------------
+# SO(3) helpers
+def hat(w: np.ndarray) -> np.ndarray:
+    """(3,) -> (3,3) skew matrix [w]x."""
+    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+
+
+def _hat_batch(w: np.ndarray) -> np.ndarray:
+    """(..., 3) -> (..., 3, 3) skew matrices."""
+    out = np.zeros(w.shape[:-1] + (3, 3))
+    out[..., 0, 1] = -w[..., 2]
+    out[..., 0, 2] = w[..., 1]
+    out[..., 1, 0] = w[..., 2]
+    out[..., 1, 2] = -w[..., 0]
+    out[..., 2, 0] = -w[..., 1]
+    out[..., 2, 1] = w[..., 0]
+    return out
+
+
+def vee(S: np.ndarray) -> np.ndarray:
+    """(3,3) -> (3,): inverse of `hat` applied to the skew part of S."""
+    return 0.5 * np.array([S[2, 1] - S[1, 2], S[0, 2] - S[2, 0], S[1, 0] - S[0, 1]])
+
+
+def so3_exp(phi: np.ndarray) -> np.ndarray:
+    """Rodrigues: exp([phi]x), (3,) rad -> (3,3)."""
+    theta2 = float(phi @ phi)
+    K = hat(phi)
+    if theta2 < 1e-12:
+        return _I3 + K + 0.5 * (K @ K)
+    theta = math.sqrt(theta2)
+    return _I3 + (math.sin(theta) / theta) * K + ((1.0 - math.cos(theta)) / theta2) * (K @ K)
+
+
+def so3_log(R: np.ndarray) -> np.ndarray:
+    """Inverse of so3_exp for rotation angles < pi: (3,3) -> (3,) rad."""
+    c = min(max(0.5 * (np.trace(R) - 1.0), -1.0), 1.0)
+    theta = math.acos(c)
+    w = vee(R) * 2.0  # = 2 sin(theta) axis
+    if theta < 1e-6:
+        return 0.5 * w
+    return (theta / (2.0 * math.sin(theta))) * w
+
+
+def so3_right_jacobian(phi: np.ndarray) -> np.ndarray:
+    """Right Jacobian J_r(phi): Exp(phi + d) ≈ Exp(phi) Exp(J_r(phi) d)."""
+    theta2 = float(phi @ phi)
+    K = hat(phi)
+    if theta2 < 1e-10:
+        return _I3 - 0.5 * K + (K @ K) / 6.0
+    theta = math.sqrt(theta2)
+    return _I3 - ((1.0 - math.cos(theta)) / theta2) * K + ((theta - math.sin(theta)) / (theta2 * theta)) * (K @ K)
+
+
+def _exp_batch(phi: np.ndarray) -> np.ndarray:
+    """Rodrigues for (N,3) rotation vectors -> (N,3,3)."""
+    t2 = np.einsum("ni,ni->n", phi, phi)
+    small = t2 < 1e-12
+    t = np.sqrt(np.where(small, 1.0, t2))
+    a = np.where(small, 1.0 - t2 / 6.0, np.sin(t) / t)
+    b = np.where(small, 0.5 - t2 / 24.0, (1.0 - np.cos(t)) / np.where(small, 1.0, t2))
+    K = _hat_batch(phi)
+    return _I3 + a[:, None, None] * K + b[:, None, None] * (K @ K)
+
+
+def _log_batch(R: np.ndarray) -> np.ndarray:
+    """so3_log for (N,3,3) rotations (angles < pi) -> (N,3)."""
+    c = np.clip(0.5 * (np.trace(R, axis1=1, axis2=2) - 1.0), -1.0, 1.0)
+    theta = np.arccos(c)
+    w = np.stack([R[:, 2, 1] - R[:, 1, 2], R[:, 0, 2] - R[:, 2, 0], R[:, 1, 0] - R[:, 0, 1]], axis=1)
+    small = theta < 1e-6
+    k = np.where(small, 0.5, theta / (2.0 * np.sin(np.where(small, 1.0, theta))))
+    return k[:, None] * w
+
+
+def _right_jacobian_batch(phi: np.ndarray) -> np.ndarray:
+    """so3_right_jacobian for (N,3) -> (N,3,3)."""
+    t2 = np.einsum("ni,ni->n", phi, phi)
+    small = t2 < 1e-10
+    t = np.sqrt(np.where(small, 1.0, t2))
+    a = np.where(small, 0.5 - t2 / 24.0, (1.0 - np.cos(t)) / np.where(small, 1.0, t2))
+    b = np.where(small, 1.0 / 6.0 - t2 / 120.0, (t - np.sin(t)) / (np.where(small, 1.0, t2) * t))
+    K = _hat_batch(phi)
+    return _I3 - a[:, None, None] * K + b[:, None, None] * (K @ K)
+
+
+def expm3(K: np.ndarray) -> np.ndarray:
+    """Paper's third-order expansion of the matrix exponential, I + K + K^2/2 + K^3/6."""
+    K2 = K @ K
+    return _I3 + K + 0.5 * K2 + (K2 @ K) / 6.0
+
+
+def rotz(yaw: float) -> np.ndarray:
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def yaw_of(R_WB: np.ndarray) -> float:
+    """Heading of the body x axis about world z, rad."""
+    return math.atan2(R_WB[1, 0], R_WB[0, 0])
+
+
+def rpy_of(R_WB: np.ndarray) -> np.ndarray:
+    """(3,) roll, pitch, yaw (ZYX: R = Rz(yaw) Ry(pitch) Rx(roll)), rad."""
+    pitch = math.asin(max(-1.0, min(1.0, -R_WB[2, 0])))
+    return np.array([math.atan2(R_WB[2, 1], R_WB[2, 2]), pitch, math.atan2(R_WB[1, 0], R_WB[0, 0])])
+
+
+def _rpy_batch(R: np.ndarray) -> np.ndarray:
+    """rpy_of for (N,3,3) -> (N,3)."""
+    return np.stack([np.arctan2(R[:, 2, 1], R[:, 2, 2]), np.arcsin(np.clip(-R[:, 2, 0], -1.0, 1.0)),
+                     np.arctan2(R[:, 1, 0], R[:, 0, 0])], axis=1)
+
+
+def orientation_error(R_des: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """Paper's orientation error ((R_err - R_err^T)/2)^vee, R_err = R_des^T R; (3,), rad (small angles)."""
+    return vee(R_des.T @ R)
+
+
+def _frozen(a, dtype=float) -> np.ndarray:
+    out = np.array(a, dtype=dtype)
+    out.setflags(write=False)
+    return out
+
+
+# --------------------------------------------------------------------------
+# State, discrete model
+@dataclass(frozen=True)
+class SrbState:
+    """Single-rigid-body state.
+
+    p_WC: (3,) CoM position, world, m.   R_WB: (3,3) body -> world.
+    v_WC: (3,) CoM velocity, world, m/s. w_B: (3,) body angular velocity, body frame, rad/s.
+    """
+
+    p_WC: np.ndarray
+    R_WB: np.ndarray
+    v_WC: np.ndarray
+    w_B: np.ndarray
+
+    def __post_init__(self):
+        for name, shape in (("p_WC", (3,)), ("R_WB", (3, 3)), ("v_WC", (3,)), ("w_B", (3,))):
+            a = np.asarray(getattr(self, name), dtype=float)
+            if a.shape != shape or not np.all(np.isfinite(a)):
+                raise ValueError(f"SrbState.{name}: expected finite {shape}, got {a!r}")
+            object.__setattr__(self, name, _frozen(a))
+
+
+def srb_step(p, R, v, w, f_W, p_W, dt, mass, I_B, I_B_inv):
+    """One knot of the discrete SRB model with zero-order-hold forces.
+
+    p (3,) world m; R (3,3); v (3,) world m/s; w (3,) body rad/s; f_W (4,3) world N;
+    p_W (4,3) contact points, world m; dt s; mass kg; I_B, I_B_inv (3,3) body kg m^2.
+
+        a      = sum f / m + g                     (constant over the knot)
+        p+     = p + v dt + a dt^2/2,  v+ = v + a dt        (exact)
+        p_mean = p + v dt/2 + a dt^2/6             (time-mean CoM over the knot)
+        tau_B  = Exp(-w dt/2) R^T sum (p_i - p_mean) x f_i
+                 (mean torque: exact for the translation, mid-knot attitude)
+        wdot   = I^-1 (tau_B - w x I w),   w+ = w + wdot dt
+        R+     = R Exp(phi),  phi = int_0^dt w = w dt + dt^2/2 I^-1 (tau_B' - w x I w)
+        tau_B' = the same torque about p_w = p + v dt/3 + a dt^2/12, the CoM weighted by
+                 (dt - s) (the torque changes linearly in time as the CoM moves: the
+                 rotation integrates it twice; with tau_B there it would be off by
+                 dtau/dt dt^3 / (12 I), 1e-3 rad per knot at walking speed)
+
+    Returns (p+, R+, v+, w+, aux) where aux = (p_mean, tau_W, tau_B, wdot, phi, p_w,
+    tau_W') for the Jacobians. Written on Python floats: a knot costs a few microseconds, where
+    the same on 3-vectors of numpy costs ~40 (numpy's per-call overhead).
+    """
+    out = _step_floats(np.asarray(p, float).tolist(), np.asarray(R, float).ravel().tolist(),
+                       np.asarray(v, float).tolist(), np.asarray(w, float).tolist(),
+                       np.asarray(f_W, float).ravel().tolist(), np.asarray(p_W, float).ravel().tolist(),
+                       float(dt), float(mass), np.asarray(I_B, float).ravel().tolist(),
+                       np.asarray(I_B_inv, float).ravel().tolist())
+    p1, R1, v1, w1, pm, tw, tb, wd, ph, pw, tw2 = (np.array(x) for x in out)
+    return p1, R1.reshape(3, 3), v1, w1, (pm, tw, tb, wd, ph, pw, tw2)
+
+
+def _exp_floats(phi):
+    """Rodrigues on a 3-list; row-major 3x3 list."""
+    x, y, z = phi
+    t2 = x * x + y * y + z * z
+    if t2 < 1e-12:
+        a, b = 1.0 - t2 / 6.0, 0.5 - t2 / 24.0
+    else:
+        t = math.sqrt(t2)
+        a, b = math.sin(t) / t, (1.0 - math.cos(t)) / t2
+    # I + a K + b K^2,  K^2 = phi phi^T - t2 I
+    return [1.0 + b * (x * x - t2), -a * z + b * x * y, a * y + b * x * z,
+            a * z + b * x * y, 1.0 + b * (y * y - t2), -a * x + b * y * z,
+            -a * y + b * x * z, a * x + b * y * z, 1.0 + b * (z * z - t2)]
+
+
+def _step_floats(p, R, v, w, f, c, dt, mass, I, Iinv):
+    """`srb_step` on lists: p, v, w 3-lists; R, I, Iinv row-major 9-lists; f, c 12-lists."""
+    Fx = f[0] + f[3] + f[6] + f[9]
+    Fy = f[1] + f[4] + f[7] + f[10]
+    Fz = f[2] + f[5] + f[8] + f[11]
+    ax, ay, az = Fx / mass, Fy / mass, Fz / mass - GRAVITY
+    h = 0.5 * dt * dt
+    s6 = dt * dt / 6.0
+    p1 = [p[0] + dt * v[0] + h * ax, p[1] + dt * v[1] + h * ay, p[2] + dt * v[2] + h * az]
+    v1 = [v[0] + dt * ax, v[1] + dt * ay, v[2] + dt * az]
+    pm = [p[0] + 0.5 * dt * v[0] + s6 * ax, p[1] + 0.5 * dt * v[1] + s6 * ay, p[2] + 0.5 * dt * v[2] + s6 * az]
+    s12 = dt * dt / 12.0
+    pw = [p[0] + dt / 3.0 * v[0] + s12 * ax, p[1] + dt / 3.0 * v[1] + s12 * ay, p[2] + dt / 3.0 * v[2] + s12 * az]
+    # sum_i c_i x f_i once; then tau about q = sum c_i x f_i - q x F
+    cx = cy = cz = 0.0
+    for i in range(0, 12, 3):
+        fx, fy, fz = f[i], f[i + 1], f[i + 2]
+        rx, ry, rz = c[i], c[i + 1], c[i + 2]
+        cx += ry * fz - rz * fy
+        cy += rz * fx - rx * fz
+        cz += rx * fy - ry * fx
+    tw = [cx - (pm[1] * Fz - pm[2] * Fy), cy - (pm[2] * Fx - pm[0] * Fz), cz - (pm[0] * Fy - pm[1] * Fx)]
+    tw2 = [cx - (pw[1] * Fz - pw[2] * Fy), cy - (pw[2] * Fx - pw[0] * Fz), cz - (pw[0] * Fy - pw[1] * Fx)]
+    # body-frame torques at the mid-knot attitude R Exp(w dt/2): Exp(-w dt/2) R^T tau_W
+    e = _exp_floats([-0.5 * dt * w[0], -0.5 * dt * w[1], -0.5 * dt * w[2]])
+    # Mt = Eh R^T (row-major), written out: this function is the MPC's inner loop
+    m0 = e[0] * R[0] + e[1] * R[1] + e[2] * R[2]
+    m1 = e[0] * R[3] + e[1] * R[4] + e[2] * R[5]
+    m2 = e[0] * R[6] + e[1] * R[7] + e[2] * R[8]
+    m3 = e[3] * R[0] + e[4] * R[1] + e[5] * R[2]
+    m4 = e[3] * R[3] + e[4] * R[4] + e[5] * R[5]
+    m5 = e[3] * R[6] + e[4] * R[7] + e[5] * R[8]
+    m6 = e[6] * R[0] + e[7] * R[1] + e[8] * R[2]
+    m7 = e[6] * R[3] + e[7] * R[4] + e[8] * R[5]
+    m8 = e[6] * R[6] + e[7] * R[7] + e[8] * R[8]
+    tb = [m0 * tw[0] + m1 * tw[1] + m2 * tw[2], m3 * tw[0] + m4 * tw[1] + m5 * tw[2],
+          m6 * tw[0] + m7 * tw[1] + m8 * tw[2]]
+    tb2 = [m0 * tw2[0] + m1 * tw2[1] + m2 * tw2[2], m3 * tw2[0] + m4 * tw2[1] + m5 * tw2[2],
+           m6 * tw2[0] + m7 * tw2[1] + m8 * tw2[2]]
+    w0, w1_, w2 = w
+    Iw0 = I[0] * w0 + I[1] * w1_ + I[2] * w2
+    Iw1 = I[3] * w0 + I[4] * w1_ + I[5] * w2
+    Iw2 = I[6] * w0 + I[7] * w1_ + I[8] * w2
+    g0, g1, g2 = w1_ * Iw2 - w2 * Iw1, w2 * Iw0 - w0 * Iw2, w0 * Iw1 - w1_ * Iw0
+    x0, x1, x2 = tb[0] - g0, tb[1] - g1, tb[2] - g2
+    wd = [Iinv[0] * x0 + Iinv[1] * x1 + Iinv[2] * x2, Iinv[3] * x0 + Iinv[4] * x1 + Iinv[5] * x2,
+          Iinv[6] * x0 + Iinv[7] * x1 + Iinv[8] * x2]
+    x0, x1, x2 = tb2[0] - g0, tb2[1] - g1, tb2[2] - g2
+    wd2 = [Iinv[0] * x0 + Iinv[1] * x1 + Iinv[2] * x2, Iinv[3] * x0 + Iinv[4] * x1 + Iinv[5] * x2,
+           Iinv[6] * x0 + Iinv[7] * x1 + Iinv[8] * x2]
+    w1 = [w0 + dt * wd[0], w1_ + dt * wd[1], w2 + dt * wd[2]]
+    h2 = 0.5 * dt * dt
+    ph = [dt * w0 + h2 * wd2[0], dt * w1_ + h2 * wd2[1], dt * w2 + h2 * wd2[2]]
+    E = _exp_floats(ph)
+    R1 = [R[0] * E[0] + R[1] * E[3] + R[2] * E[6], R[0] * E[1] + R[1] * E[4] + R[2] * E[7],
+          R[0] * E[2] + R[1] * E[5] + R[2] * E[8],
+          R[3] * E[0] + R[4] * E[3] + R[5] * E[6], R[3] * E[1] + R[4] * E[4] + R[5] * E[7],
+          R[3] * E[2] + R[4] * E[5] + R[5] * E[8],
+          R[6] * E[0] + R[7] * E[3] + R[8] * E[6], R[6] * E[1] + R[7] * E[4] + R[8] * E[7],
+          R[6] * E[2] + R[7] * E[5] + R[8] * E[8]]
+    return p1, R1, v1, w1, pm, tw, tb, wd, ph, pw, tw2
+
+
+# --------------------------------------------------------------------------
+# Reference, plan
+@dataclass(frozen=True)
+class MpcReference:
+    """Desired states at the knot boundaries (index 0 = t0, not penalised).
+
+    p_WC (N+1,3) m, R_WB (N+1,3,3), v_WC (N+1,3) m/s, w_B (N+1,3) rad/s body frame.
+    """
+
+    p_WC: np.ndarray
+    R_WB: np.ndarray
+    v_WC: np.ndarray
+    w_B: np.ndarray
+
+
+def make_reference(t_knots: np.ndarray, state: SrbState, v_des: np.ndarray | float, yaw_rate: float,
+                   com_height: float, ground_z: np.ndarray) -> MpcReference:
+    """Reference from the desired speed along the heading and the operator's yaw rate.
+
+    t_knots: (N+1,) knot boundaries, s. v_des: (N,) or scalar forward speed along the
+    heading, m/s (per knot: the action active there). yaw_rate: rad/s about world z.
+    com_height: nominal CoM height over the terrain, m. ground_z: (N+1,) terrain height
+    under the CoM at each boundary, m (ContactWindow.support_z or a height map).
+
+    Seed paper: "the reference trajectory ... generated by integrating the desired
+    forward velocity ...; height and angle set by nominal robot height from the
+    ground, zero pitch angle and zero angular velocity" (here: the yaw rate the
+    operator commands). R^des starts at the measured heading with zero roll and pitch
+    and is propagated with the paper's third-order exponential.
+    """
+    t_knots = np.asarray(t_knots, dtype=float)
+    n = len(t_knots) - 1
+    dt = np.diff(t_knots)
+    v_des = np.broadcast_to(np.asarray(v_des, dtype=float), (n,))
+    w_des = np.array([0.0, 0.0, float(yaw_rate)])
+    K = hat(w_des)
+    p = np.zeros((n + 1, 3))
+    R = np.zeros((n + 1, 3, 3))
+    v = np.zeros((n + 1, 3))
+    yaw0 = yaw_of(state.R_WB)
+    R[0] = rotz(yaw0)
+    p[0, :2] = state.p_WC[:2]
+    for k in range(n):
+        R[k + 1] = R[k] @ expm3(K * dt[k])  # paper: R^des_{k+1} = R^des_k (I + [w]dt + ...)
+        yaw_mid = yaw0 + yaw_rate * (t_knots[k] + 0.5 * dt[k] - t_knots[0])
+        heading = np.array([math.cos(yaw_mid), math.sin(yaw_mid), 0.0])
+        p[k + 1, :2] = p[k, :2] + dt[k] * v_des[k] * heading[:2]
+        v[k + 1] = v_des[k] * heading
+    v[0] = v[1] if n else 0.0
+    p[:, 2] = np.asarray(ground_z, dtype=float) + com_height
+    w = np.tile(w_des, (n + 1, 1))
+    return MpcReference(_frozen(p), _frozen(R), _frozen(v), _frozen(w))
+
+
+@dataclass(frozen=True)
+class PlanSample:
+    """The plan read at one time t (what the WBIC asks each tick).
+
+    f_W: (4,3) reaction forces, world, N (zero-order hold). contact: (4,) bool.
+    p_WC (3,) m, R_WB (3,3), v_WC (3,) m/s, w_B (3,) body rad/s: predicted state,
+    linearly interpolated between knots (R along the geodesic).
+    """
+
+    t: float
+    f_W: np.ndarray
+    contact: np.ndarray
+    p_WC: np.ndarray
+    R_WB: np.ndarray
+    v_WC: np.ndarray
+    w_B: np.ndarray
+
+
+@dataclass(frozen=True)
+class MpcPlan:
+    """One MPC solution, time-stamped.
+
+    t0: absolute time the plan was computed for (the state's time), s.
+    t_knots: (N+1,) absolute knot boundaries, s; dt: (N,) knot lengths, s (nominal 0.05).
+    p_WC (N+1,3) m, R_WB (N+1,3,3), rpy (N+1,3) rad (ZYX), v_WC (N+1,3) m/s,
+        w_B (N+1,3) rad/s body: predicted states at the boundaries (index 0 = measured),
+        the nonlinear model rolled out with the solution forces.
+    f_W: (N,4,3) forces per knot per contact point, world, N.
+    contact: (N,4) bool schedule used; p_W_contacts: (N,4,3) contact points, world, m.
+    reference: the desired states used.
+    solve_time_s: wall time of `solve` (build + QP + rollout), s; qp_time_s: proxsuite's
+        part (update + solve), s.
+    status: proxsuite's outcome: "solved", "max_iter" (forces = the last iterate),
+        "primal_infeasible", "dual_infeasible", "closest_feasible" (forces = the nominal
+        ones); forces are always projected onto the bounds and the pyramid.
+    iterations: QP iterations (last pass); linearization_error: max |linear prediction -
+        rollout| over positions (m) and attitudes (~rad), a check of the convexification.
+    covered: whether the contact schedule covered the horizon.
+    """
+
+    t0: float
+    t_knots: np.ndarray
+    dt: np.ndarray
+    p_WC: np.ndarray
+    R_WB: np.ndarray
+    rpy: np.ndarray
+    v_WC: np.ndarray
+    w_B: np.ndarray
+    f_W: np.ndarray
+    contact: np.ndarray
+    p_W_contacts: np.ndarray
+    reference: MpcReference
+    solve_time_s: float
+    qp_time_s: float
+    status: str
+    iterations: int
+    linearization_error: float
+    covered: bool
+
+    @property
+    def horizon(self) -> float:
+        return float(self.t_knots[-1] - self.t_knots[0])
+
+    def _knot(self, t: float) -> int:
+        k = int(np.searchsorted(self.t_knots, t, side="right")) - 1
+        return min(max(k, 0), len(self.dt) - 1)
+
+    def sample(self, t: float) -> PlanSample:
+        """Forces (zero-order hold) and interpolated CoM/orientation plan at absolute t, s.
+
+        Outside [t0, t0 + horizon] the first / last knot is held.
+        """
+        k = self._knot(t)
+        s = min(max((t - self.t_knots[k]) / self.dt[k], 0.0), 1.0) if self.dt[k] > 0 else 0.0
+        lerp = lambda a: (1.0 - s) * a[k] + s * a[k + 1]  # noqa: E731
+        R = self.R_WB[k] @ so3_exp(s * so3_log(self.R_WB[k].T @ self.R_WB[k + 1]))
+        return PlanSample(float(t), self.f_W[k].copy(), self.contact[k].copy(), lerp(self.p_WC), R,
+                          lerp(self.v_WC), lerp(self.w_B))
+
+
+# --------------------------------------------------------------------------
+@dataclass(frozen=True)
+class MpcSettings:
+    """Tuning of the convex MPC (typed config; robot facts go to the constructor).
+
+    Weights are per unit of error at a nominal 0.05 s knot and are scaled by
+    each knot's length.
+    """
+
+    horizon: float = 0.5            # prediction horizon, s (paper: 0.5 s)
+    knot_dt: float = KNOT_DT        # nominal knot length, s (gait grid)
+    merge_fraction: float = 0.2     # knots shorter than this * knot_dt are merged
+    q_p: tuple[float, float, float] = (50.0, 50.0, 300.0)      # CoM position, 1/m^2
+    q_rot: tuple[float, float, float] = (300.0, 300.0, 50.0)   # orientation error, 1/rad^2
+    q_v: tuple[float, float, float] = (5.0, 5.0, 10.0)         # CoM velocity, s^2/m^2
+    q_w: tuple[float, float, float] = (1.0, 1.0, 1.0)          # angular velocity, s^2/rad^2
+    q_f: float = 0.02               # force magnitude, per (force / (m g))^2 per component
+    terminal_factor: float = 5.0    # weight multiplier on the last knot's state
+    max_iter: int = 200             # proxsuite iteration cap
+    eps_abs: float = 1e-6           # proxsuite absolute tolerance (forces in units of m g)
+    cold_start_passes: int = 3      # linearise-solve passes without a previous plan
+    max_angular_rate: float = 30.0  # rad/s; a faster or upside-down body is refused (ValueError)
+    qp_equilibration: bool = False  # proxsuite's Ruiz preconditioner: off, the variables are
+                                    # already in units of m g (same iterations, half the QP time)
+
+
+class ConvexMpc:
+    """Convex SRB MPC with a dense proxsuite QP sized once.
+
+    No robot-specific code: the robot enters through mass, inertia, friction and
+    force limits (from robots/<name>/config.toml via bgloco.robots).
+    """
+
+    def __init__(self, mass: float, inertia_B: np.ndarray, mu: float, f_min, f_max,
+                 settings: MpcSettings = MpcSettings()):
+        """mass: kg. inertia_B: (3,3) about the CoM, body frame, kg m^2. mu: friction
+        coefficient. f_min, f_max: normal-force bounds when in contact, N, scalar or
+        (4,) per contact point (gait.CONTACT_POINTS order)."""
+        self.mass = float(mass)
+        self.I_B = np.array(inertia_B, dtype=float).reshape(3, 3)
+        if self.mass <= 0 or np.any(np.linalg.eigvalsh(self.I_B) <= 0):
+            raise ValueError("mass and inertia must be positive (definite)")
+        self.I_B_inv = np.linalg.inv(self.I_B)
+        self._I_list = self.I_B.ravel().tolist()
+        self._Iinv_list = self.I_B_inv.ravel().tolist()
+        self.mu = float(mu)
+        self.f_min = np.broadcast_to(np.asarray(f_min, dtype=float), (NUM_POINTS,)).copy()
+        self.f_max = np.broadcast_to(np.asarray(f_max, dtype=float), (NUM_POINTS,)).copy()
+        if np.any(self.f_min < 0) or np.any(self.f_max <= self.f_min):
+            raise ValueError(f"need 0 <= f_min < f_max, got {self.f_min}, {self.f_max}")
+        self.settings = s = settings
+        self.n_max = int(math.ceil(s.horizon / s.knot_dt - 1e-9)) + 1
+        self.f_scale = self.mass * GRAVITY  # decision variable u = f / (m g)
+        self._q_diag = np.concatenate([s.q_p, s.q_rot, s.q_v, s.q_w]).astype(float)
+
+        # Friction pyramid rows per contact point, constant (only which points are in
+        # contact changes): fx - mu fz <= 0, fx + mu fz >= 0, fy - mu fz <= 0, fy + mu fz >= 0.
+        self._pyramid = np.array([[1, 0, -self.mu], [1, 0, self.mu], [0, 1, -self.mu], [0, 1, self.mu]], dtype=float)
+        # QP pool, allocated once: the QP holds only the forces of the (knot, point) pairs in
+        # contact (out-of-contact forces are identically zero and dropped), so its size is
+        # 3 j variables and 4 j pyramid rows for j active pairs; one proxsuite QP per j,
+        # j = 1 .. 4 N_max. A QP over the active forces only is ~5x faster than the full
+        # 12 N_max one with zero bounds on half of its variables (proxsuite's dense KKT
+        # work grows with the variable count whether a variable is pinned or not).
+        self._pool: dict[int, tuple] = {}
+        for j in range(1, NUM_POINTS * self.n_max + 1):
+            qp = proxqp.dense.QP(3 * j, 0, 4 * j, True)
+            qs = qp.settings
+            qs.initial_guess = proxqp.InitialGuess.WARM_START  # before init(): proxsuite 0.8 segfaults otherwise
+            qs.eps_abs = s.eps_abs
+            qs.eps_rel = 0.0
+            qs.eps_primal_inf = 1e-9
+            qs.eps_dual_inf = 1e-9
+            qs.max_iter = s.max_iter
+            qs.verbose = False
+            C = np.kron(np.eye(j), self._pyramid)
+            lo = np.tile([-_INF, 0.0, -_INF, 0.0], j)
+            hi = np.tile([0.0, _INF, 0.0, _INF], j)
+            self._pool[j] = (qp, C, lo, hi)
+        self._prev: MpcPlan | None = None
+
+    # -- time grid ----------------------------------------------------------
+    def knot_times(self, t0: float) -> np.ndarray:
+        """(N+1,) knot boundaries from t0 to t0 + horizon, s, inner ones on the gait grid.
+
+        N is 10 or 11 for the default settings (QP sized for the maximum).
+        """
+        s = self.settings
+        dt = s.knot_dt
+        eps = s.merge_fraction * dt
+        t_end = t0 + s.horizon
+        k = math.ceil((t0 + eps) / dt - 1e-9)
+        inner = []
+        while k * dt < t_end - eps - 1e-12:
+            inner.append(k * dt)
+            k += 1
+        return np.array([t0, *inner, t_end])
+
+    def reset(self) -> None:
+        """Forget the previous plan (next solve is a cold start)."""
+        self._prev = None
+
+    # -- nominal forces -----------------------------------------------------
+    def _equilibrium_forces(self, p_WC: np.ndarray, contact: np.ndarray, p_W: np.ndarray) -> np.ndarray:
+        """(4,3) least-norm forces, world N, that hold the weight with zero moment about p_WC.
+
+        Solves [I ... I; [r_1]x ... [r_n]x] f = [m g e_z; 0] (r_i = p_i - p_WC) in the
+        least-squares sense for the points in contact; zero elsewhere and in flight.
+        """
+        f = np.zeros((NUM_POINTS, 3))
+        idx = np.flatnonzero(contact)
+        if idx.size == 0:
+            return f
+        r = p_W[idx] - p_WC
+        A = np.zeros((6, 3 * idx.size))
+        A[0:3] = np.tile(_I3, (1, idx.size))
+        A[3:6] = _hat_batch(r).transpose(1, 0, 2).reshape(3, -1)
+        b = np.array([0.0, 0.0, self.f_scale, 0.0, 0.0, 0.0])
+        f[idx] = np.linalg.lstsq(A, b, rcond=1e-9)[0].reshape(-1, 3)
+        return f
+
+    def _nominal_forces(self, t_knots: np.ndarray, contact: np.ndarray, p_W: np.ndarray,
+                        state: SrbState, reference: MpcReference) -> np.ndarray:
+        """(N,4,3) nominal forces for the linearisation and the QP's warm start, world N.
+
+        The previous solved plan sampled at the knot midpoints where it reaches and the
+        contact pattern agrees; elsewhere (cold start, new knots, changed contacts) the
+        static-equilibrium forces. Clipped into the bounds.
+        """
+        n = len(t_knots) - 1
+        f = np.zeros((n, NUM_POINTS, 3))
+        prev = self._prev
+        t_mid = 0.5 * (t_knots[:-1] + t_knots[1:])
+        reuse = np.zeros(n, dtype=bool)
+        if prev is not None and prev.status == "solved":
+            j = np.clip(np.searchsorted(prev.t_knots, t_mid, side="right") - 1, 0, len(prev.dt) - 1)
+            reuse = (t_mid < prev.t_knots[-1]) & np.all(prev.contact[j] == contact, axis=1)
+            f[reuse] = prev.f_W[j[reuse]]
+        for k in np.flatnonzero(~reuse):
+            if k > 0 and np.array_equal(contact[k], contact[k - 1]) and np.array_equal(p_W[k], p_W[k - 1]):
+                f[k] = f[k - 1]       # same support as the knot before (typically the new last knot)
+            else:
+                f[k] = self._equilibrium_forces(0.5 * (reference.p_WC[k] + reference.p_WC[k + 1]),
+                                                contact[k], p_W[k])
+        fz = np.minimum(np.maximum(f[..., 2], self.f_min), self.f_max) * contact
+        lim = self.mu * fz
+        f[..., 0] = np.minimum(np.maximum(f[..., 0], -lim), lim)
+        f[..., 1] = np.minimum(np.maximum(f[..., 1], -lim), lim)
+        f[..., 2] = fz
+        return f
+
+    # -- linearisation --------------------------------------------------------
+    def _rollout(self, state: SrbState, f: np.ndarray, p_W: np.ndarray, dt: np.ndarray):
+        """Nonlinear model from `state` with forces f (N,4,3), contact points p_W (N,4,3).
+
+        Returns P (N+1,3), R (N+1,3,3), V (N+1,3), W (N+1,3) and aux (N,7,3) =
+        per knot (p_mean, tau_W, tau_B, wdot, phi, p_w, tau_W') (see srb_step).
+        """
+        n = len(dt)
+        p, R, v, w = state.p_WC.tolist(), state.R_WB.ravel().tolist(), state.v_WC.tolist(), state.w_B.tolist()
+        I, Iinv = self._I_list, self._Iinv_list
+        fl = f.reshape(n, NU).tolist()
+        cl = p_W.reshape(n, NU).tolist()
+        dtl = dt.tolist()
+        xs = [p + R + v + w]
+        aux = []
+        for k in range(n):
+            p, R, v, w, pm, tw, tb, wd, ph, pw, tw2 = _step_floats(p, R, v, w, fl[k], cl[k], dtl[k], self.mass,
+                                                                   I, Iinv)
+            xs.append(p + R + v + w)
+            aux.append(pm + tw + tb + wd + ph + pw + tw2)
+        X = np.array(xs)
+        return (X[:, 0:3], X[:, 3:12].reshape(n + 1, 3, 3), X[:, 12:15], X[:, 15:18],
+                np.array(aux).reshape(n, 7, 3))
+
+    def linearize(self, P, Rs, V, W, aux, f, p_W, dt):
+        """Jacobians of `srb_step` at the nominal trajectory, batched over knots.
+
+        Returns A (N,12,12), B (N,12,12) for dx_{k+1} = A_k dx_k + B_k df_k with
+        dx = [dp, xi, dv, dw], R = R̄ Exp(xi) (body-frame rotation error), df (4x3 stacked).
+
+        Derivation (per knot, with D = (1/m)[I I I I] so da = D df):
+          dp+ = dp + dt dv + dt^2/2 D df,   dv+ = dv + dt D df
+          dp_mean = dp + dt/2 dv + dt^2/6 D df
+          dtau_W = sum [p_i - p_mean]x df_i + [F̄]x dp_mean         (−dp x F = F x dp)
+          tau_B  = Exp(-a) R^T tau_W, a = w dt/2, tau_B0 = R̄^T tau_W:
+          dtau_B = Exp(-a) (R̄^T dtau_W + [tau_B0]x xi + [tau_B0]x J_r(-a) dt/2 dw)
+                   (R^T ≈ (I − [xi]) R̄^T; Exp(-a-da) ≈ Exp(-a) Exp(-J_r(-a) da))
+          dwdot  = I^-1 (dtau_B − ([w]x I − [I w]x) dw)
+          dw+ = dw + dt dwdot,   dphi = dt dw + dt^2/2 dwdot'  (wdot' likewise, about p_w)
+          xi+ = Exp(phi)^T xi + J_r(phi) dphi                         (Exp(xi)Exp(phi+dphi))
+        """
+        n = len(dt)
+        phi = aux[:, 4]                                 # (N,3)
+        Fsum = f.sum(axis=1)                            # (N,3)
+        dtc = dt[:, None, None]
+        Tp = _hat_batch(Fsum)                           # (N,3,3)
+        D = np.tile(_I3, (1, NUM_POINTS)) / self.mass   # (3,12)
+        RT = Rs[:-1].transpose(0, 2, 1)                 # R̄^T (N,3,3)
+        Iinv = self.I_B_inv
+        half_w = -0.5 * dt[:, None] * W[:-1]
+        Eh = _exp_batch(half_w)                         # Exp(-w dt/2)
+        Jh = _right_jacobian_batch(half_w)
+        IR = Iinv @ (Eh @ RT)                           # I^-1 Exp(-a) R̄^T
+        Iw = W[:-1] @ self.I_B.T
+        Jg = _hat_batch(W[:-1]) @ self.I_B - _hat_batch(Iw)
+        Wp = IR @ Tp
+
+        def wdot_rows(p_lever, tau_W, c_v, c_a):
+            """Rows of d(wdot) for the torque about p_lever = p + c_v v + c_a a."""
+            lever = p_W - p_lever[:, None, :]                              # (N,4,3)
+            Tf = _hat_batch(lever).transpose(0, 2, 1, 3).reshape(n, 3, NU)  # [[r_i]x ...]
+            # dtau_W = Tp dp + c_v Tp dv + (Tf + c_a Tp D) df
+            tau_B0 = np.einsum("nji,nj->ni", Rs[:-1], tau_W)                # R̄^T tau_W
+            Ht = Eh @ _hat_batch(tau_B0)                                    # Exp(-a) [tau_B0]x
+            Wxi = Iinv @ Ht
+            Wv = c_v * Wp
+            Ww = -(Iinv @ Jg) + 0.5 * dtc * (Iinv @ (Ht @ Jh))
+            Wf = IR @ (Tf + c_a * (Tp @ D))
+            return Wxi, Wv, Ww, Wf
+
+        # mean torque (for w+) and (dt - s)-weighted torque (for phi)
+        Wxi, Wv, Ww, Wf = wdot_rows(aux[:, 0], aux[:, 1], 0.5 * dtc, dtc ** 2 / 6.0)
+        Wxi2, Wv2, Ww2, Wf2 = wdot_rows(aux[:, 5], aux[:, 6], dtc / 3.0, dtc ** 2 / 12.0)
+
+        Jr = _right_jacobian_batch(phi)
+        ExpT = _exp_batch(-phi)
+        h2 = 0.5 * dtc ** 2
+        # dphi = dt dw + dt^2/2 dwdot'
+        A = np.zeros((n, NX, NX))
+        B = np.zeros((n, NX, NU))
+        A[:, 0:3, 0:3] = _I3
+        A[:, 0:3, 6:9] = dtc * _I3
+        B[:, 0:3, :] = (0.5 * dtc ** 2) * D
+        A[:, 3:6, 0:3] = Jr @ (h2 * Wp)
+        A[:, 3:6, 3:6] = ExpT + Jr @ (h2 * Wxi2)
+        A[:, 3:6, 6:9] = Jr @ (h2 * Wv2)
+        A[:, 3:6, 9:12] = Jr @ (dtc * _I3 + h2 * Ww2)
+        B[:, 3:6, :] = Jr @ (h2 * Wf2)
+        A[:, 6:9, 6:9] = _I3
+        B[:, 6:9, :] = dtc * D
+        A[:, 9:12, 0:3] = dtc * Wp
+        A[:, 9:12, 3:6] = dtc * Wxi
+        A[:, 9:12, 6:9] = dtc * Wv
+        A[:, 9:12, 9:12] = _I3 + dtc * Ww
+        B[:, 9:12, :] = dtc * Wf
+        return A, B
+
+    def _steps(self, P, Rs, V, W, f, p_W, dt):
+        """The model applied from each nominal state x̄_k (not a rollout): x̂_{k+1}, aux."""
+        n = len(dt)
+        I, Iinv = self._I_list, self._Iinv_list
+        Pl, Rl, Vl, Wl = P.tolist(), Rs.reshape(-1, 9).tolist(), V.tolist(), W.tolist()
+        fl, cl, dtl = f.reshape(n, NU).tolist(), p_W.reshape(n, NU).tolist(), dt.tolist()
+        xs, aux = [], []
+        for k in range(n):
+            p, R, v, w, pm, tw, tb, wd, ph, pw, tw2 = _step_floats(Pl[k], Rl[k], Vl[k], Wl[k], fl[k], cl[k],
+                                                                   dtl[k], self.mass, I, Iinv)
+            xs.append(p + R + v + w)
+            aux.append(pm + tw + tb + wd + ph + pw + tw2)
+        X = np.array(xs)
+        return X[:, 0:3], X[:, 3:12].reshape(n, 3, 3), X[:, 12:15], X[:, 15:18], np.array(aux).reshape(n, 7, 3)
+
+    def _solve_once(self, state, ref, t_knots, dt, contact, p_W, nominal, f_nom):
+        """Linearise about a nominal trajectory, condense, solve the QP over the active forces.
+
+        nominal: (P (N+1,3), R (N+1,3,3), V (N+1,3), W (N+1,3)) states x̄_k, or those plus
+        aux when they are a rollout of f_nom (then d = 0); f_nom (N,4,3) forces f̄_k.
+        x̄ need not obey the model: with x̂_{k+1} = F(x̄_k, f̄_k) and the defect
+        d_k = x̂_{k+1} ⊖ x̄_{k+1},  dx_{k+1} ≈ A_k dx_k + B_k df_k + d_k,  dx_0 = x_0 ⊖ x̄_0
+        (first order in dx, d).
+        Returns (f (N,4,3) world N, status, iterations, qp time s, linearisation error,
+        nonlinear rollout from the state with f).
+        """
+        s = self.settings
+        n = len(dt)
+        P, Rs, V, W = nominal[:4]
+        d = np.zeros((n, NX))
+        if len(nominal) == 5:      # a rollout of f_nom: consistent, its aux is known, d = 0
+            aux = nominal[4]
+        else:
+            Ph, Rh, Vh, Wh, aux = self._steps(P[:-1], Rs[:-1], V[:-1], W[:-1], f_nom, p_W, dt)
+            d[:, 0:3] = Ph - P[1:]
+            d[:, 3:6] = _log_batch(Rs[1:].transpose(0, 2, 1) @ Rh)
+            d[:, 6:9] = Vh - V[1:]
+            d[:, 9:12] = Wh - W[1:]
+        A, B = self.linearize(P, Rs, V, W, aux, f_nom, p_W, dt)
+        # free response s_k: s_0 = x_0 ⊖ x̄_0, s_{k+1} = A_k s_k + d_k
+        s_free = np.empty((n + 1, NX))
+        s_free[0, 0:3] = state.p_WC - P[0]
+        s_free[0, 3:6] = so3_log(Rs[0].T @ state.R_WB)
+        s_free[0, 6:9] = state.v_WC - V[0]
+        s_free[0, 9:12] = state.w_B - W[0]
+        for k in range(n):
+            s_free[k + 1] = A[k] @ s_free[k] + d[k]
+
+        # Active (knot, point) pairs and their force columns.
+        c = contact.reshape(-1)                              # (4N,)
+        pts = np.flatnonzero(c)
+        j = pts.size
+        cols = (3 * pts[:, None] + np.arange(3)).reshape(-1)  # into the (12N,) force vector
+        if j == 0:
+            f0 = np.zeros((n, NUM_POINTS, 3))
+            return f0, "solved", 0, 0.0, 0.0, self._rollout(state, f0, p_W, dt)
+
+        # Condensed prediction dX = S dF (active columns): S_{k+1} = A_k S_k + B_k on knot k's columns
+        na = 3 * j
+        knot_of_col = cols // NU
+        bounds = np.searchsorted(knot_of_col, np.arange(n + 1))  # knot k's columns: [b_k, b_k+1)
+        S = np.zeros((n, NX, na))
+        Bc = B.transpose(1, 0, 2).reshape(NX, n * NU)[:, cols]   # B_k columns, per active column
+        for k in range(n):
+            b0, b1 = bounds[k], bounds[k + 1]
+            if k:
+                S[k, :, :b0] = A[k] @ S[k - 1, :, :b0]               # columns of earlier knots
+            S[k, :, b0:b1] = Bc[:, b0:b1]
+
+        # Residuals at boundaries 1..N: r_k = ē_k + E_k dx_k (paper's orientation error)
+        e_bar = np.empty((n, NX))
+        e_bar[:, 0:3] = P[1:] - ref.p_WC[1:]
+        M = ref.R_WB[1:].transpose(0, 2, 1) @ Rs[1:]              # R_des^T R̄
+        e_bar[:, 3:6] = 0.5 * np.stack([M[:, 2, 1] - M[:, 1, 2], M[:, 0, 2] - M[:, 2, 0],
+                                        M[:, 1, 0] - M[:, 0, 1]], axis=1)
+        e_bar[:, 6:9] = V[1:] - ref.v_WC[1:]
+        e_bar[:, 9:12] = W[1:] - ref.w_B[1:]
+        # d/dxi vee((M Exp(xi) - (M Exp(xi))^T)/2) at xi = 0 = (tr(M) I - M^T)/2
+        Erot = 0.5 * (np.trace(M, axis1=1, axis2=2)[:, None, None] * _I3 - M.transpose(0, 2, 1))
+        G = S.copy()
+        G[:, 3:6, :] = Erot @ S[:, 3:6, :]
+        e_free = s_free[1:].copy()
+        e_free[:, 3:6] = np.einsum("nij,nj->ni", Erot, s_free[1:, 3:6])
+        e_bar += e_free
+        wk = dt / s.knot_dt
+        Q = wk[:, None] * self._q_diag[None, :]
+        Q[-1] *= s.terminal_factor
+        G2 = G.reshape(n * NX, na)
+        q = Q.reshape(-1)
+        # r = ē + G (F - F̄); in u = F / (m g): cost = ½ uᵀ H u + gᵀ u + const
+        F_nom = f_nom.reshape(-1)[cols]
+        r0 = e_bar.reshape(-1) - G2 @ F_nom
+        sc = self.f_scale
+        GQ = G2.T * q
+        H = (sc * sc) * (GQ @ G2)
+        H[np.diag_indices(na)] += s.q_f * wk[knot_of_col]
+        g = sc * (GQ @ r0)
+
+        # Bounds: f_min <= fz <= f_max, |fx|, |fy| <= mu f_max (the pyramid does the rest).
+        pt = pts % NUM_POINTS
+        lb = np.empty((j, 3)); ub = np.empty((j, 3))
+        lb[:, 2] = self.f_min[pt] / sc
+        ub[:, 2] = self.f_max[pt] / sc
+        lb[:, 0] = lb[:, 1] = -self.mu * ub[:, 2]
+        ub[:, 0] = ub[:, 1] = self.mu * ub[:, 2]
+        lb = lb.reshape(-1); ub = ub.reshape(-1)
+
+        qp, C, lo, hi = self._pool[j]
+        u_ws = np.clip(F_nom / sc, lb, ub)
+        tic = time.perf_counter()
+        qp.init(H, g, None, None, C, lo, hi, lb, ub, s.qp_equilibration)
+        qp.solve(u_ws, None, None)
+        qp_time = time.perf_counter() - tic
+        info = qp.results.info
+        status = _STATUS.get(info.status, str(info.status))
+        u = np.array(qp.results.x)
+        if not np.all(np.isfinite(u)) or status not in ("solved", "max_iter"):
+            u = u_ws
+        # Project onto the bounds (solver tolerance) so consumers get feasible forces.
+        u = np.clip(u, lb, ub).reshape(j, 3)
+        lim = self.mu * u[:, 2]
+        u[:, 0] = np.clip(u[:, 0], -lim, lim)
+        u[:, 1] = np.clip(u[:, 1], -lim, lim)
+        f = np.zeros(n * NU)
+        f[cols] = (u * sc).reshape(-1)
+        f = f.reshape(n, NUM_POINTS, 3)
+
+        # Check of the convexification: linear prediction vs the nonlinear rollout.
+        dX = s_free[1:] + (S.reshape(n * NX, na) @ (f.reshape(-1)[cols] - F_nom)).reshape(n, NX)
+        roll = self._rollout(state, f, p_W, dt)
+        Pn, Rn = roll[0], roll[1]
+        lin_err = max(np.abs(P[1:] + dX[:, 0:3] - Pn[1:]).max(),
+                      np.abs(Rs[1:] @ _exp_batch(dX[:, 3:6]) - Rn[1:]).max())  # m / ~rad
+        return f, status, int(info.iter), qp_time, float(lin_err), roll
+
+    # -- solve ------------------------------------------------------------------
+    def solve(self, t0: float, state: SrbState, window: ContactWindow, reference: MpcReference) -> MpcPlan:
+        """Solve the MPC for the measured `state` at absolute time t0.
+
+        window: contact schedule over self.knot_times(t0) (ContactSchedule.window).
+        reference: desired states at the same knots (make_reference).
+        Raises ValueError for a window that does not start at t0 or has too many knots,
+        and for a state the model cannot represent (tumbling or upside down).
+        """
+        tic = time.perf_counter()
+        s = self.settings
+        t_knots = np.asarray(window.t_knots, dtype=float)
+        n = len(t_knots) - 1
+        if n > self.n_max or n < 1:
+            raise ValueError(f"{n} knots; this MPC is sized for at most {self.n_max}")
+        if abs(t_knots[0] - t0) > 1e-9:
+            raise ValueError(f"window starts at {t_knots[0]}, solve asked for t0={t0}")
+        if np.abs(state.w_B).max() > s.max_angular_rate or state.R_WB[2, 2] < 0.0:
+            raise ValueError(f"state outside the MPC's range (|w| = {np.abs(state.w_B).max():.1f} rad/s, "
+                             f"R_zz = {state.R_WB[2, 2]:.2f}): the robot has fallen; hand over to safety")
+        dt = np.diff(t_knots)
+        contact = np.asarray(window.contact, dtype=bool)
+        p_W = np.asarray(window.p_W, dtype=float)
+
+        # Linearisation trajectory (the convexification's "reference"):
+        #  warm: the previous plan shifted to the new knots: from its prediction at t0,
+        #        the model rolled out with its forces sampled at the new knot midpoints;
+        #  cold: the reference states with the static-equilibrium forces, then
+        #        `cold_start_passes - 1` more passes about the rollout of the last solution
+        #        (sequential convex programming).
+        f_nom = self._nominal_forces(t_knots, contact, p_W, state, reference)
+        prev = self._prev
+        if prev is not None and prev.status == "solved" and prev.t_knots[0] <= t0 < prev.t_knots[-1]:
+            # the previous plan's prediction at t0, rolled on with its shifted forces
+            x0 = prev.sample(t0)
+            nominal = self._rollout(SrbState(x0.p_WC, x0.R_WB, x0.v_WC, x0.w_B), f_nom, p_W, dt)
+            passes = 1
+        else:
+            nominal = (reference.p_WC, reference.R_WB, reference.v_WC, reference.w_B)
+            passes = max(1, s.cold_start_passes)
+        for _ in range(passes):
+            f_opt, status, iters, qp_time, lin_err, roll = self._solve_once(
+                state, reference, t_knots, dt, contact, p_W, nominal, f_nom)
+            f_nom, nominal = f_opt, roll
+        Pn, Rn, Vn, Wn, _ = roll
+        toc = time.perf_counter()
+        plan = MpcPlan(
+            t0=float(t0), t_knots=_frozen(t_knots), dt=_frozen(dt), p_WC=_frozen(Pn), R_WB=_frozen(Rn),
+            rpy=_frozen(_rpy_batch(Rn)), v_WC=_frozen(Vn), w_B=_frozen(Wn), f_W=_frozen(f_opt),
+            contact=_frozen(contact, bool), p_W_contacts=_frozen(p_W), reference=reference,
+            solve_time_s=toc - tic, qp_time_s=qp_time, status=status,
+            iterations=iters, linearization_error=lin_err,
+            covered=bool(window.covered))
+        self._prev = plan
+        return plan

@@ -1,0 +1,310 @@
+"""Sliding window of gait sequences: the contact schedule the MPC sees.
+
+The planner (BG-policy or scripted) issues `BgAction`s; each one becomes a
+`SequenceEntry`: the action, its absolute start time and the world footholds
+of both feet before and after it. Entries follow each other back to back, so
+the queue is a piecewise-constant contact table on the 0.05 s gait grid
+(daemon/gait.py) in absolute time.
+
+Seed paper, "maintain constant prediction horizon" figure: each action covers
+0.6 s, the MPC predicts 0.5 s; whenever the queued sequences no longer cover
+[t, t + horizon], the planner must be asked for a new action (from the MPC's
+predicted state). `ContactSchedule.covers` answers that question.
+
+Contact points are the toe and heel of each foot (gait.CONTACT_POINTS order:
+left_toe, left_heel, right_toe, right_heel). A foothold is the foot's
+reference point on the ground plus the foot's heading; toe and heel lie
+`toe_x` ahead / `heel_x` behind it along that heading (world z unchanged:
+flat contact patches).
+
+Outside the queue the feet stand on their last known footholds (before the
+first entry: the initial footholds; after the last entry: the last targets,
+double support). That fallback keeps the MPC well posed when the planner is
+late; `covers()` / `ContactWindow.covered` report it.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from bgloco.daemon.gait import CONTACT_POINTS, GAIT_DURATION, GAITS, KNOT_DT, NUM_KNOTS, BgAction, GaitSequence
+
+_EPS_T = 1e-9
+"""Time tolerance, s: a time within this of a knot boundary belongs to the later knot."""
+
+
+def _frozen(a, dtype=float) -> np.ndarray:
+    out = np.array(a, dtype=dtype)
+    out.setflags(write=False)
+    return out
+
+
+@dataclass(frozen=True)
+class Foothold:
+    """Where a foot stands.
+
+    p_W: (3,) foot reference point on the ground (between toe and heel), world, m.
+    yaw: heading of the foot (direction heel -> toe) about world z, rad.
+    """
+
+    p_W: np.ndarray
+    yaw: float
+
+    def __post_init__(self):
+        p = np.asarray(self.p_W, dtype=float).reshape(3)
+        if not np.all(np.isfinite(p)) or not math.isfinite(self.yaw):
+            raise ValueError(f"Foothold not finite: p_W={p}, yaw={self.yaw}")
+        object.__setattr__(self, "p_W", _frozen(p))
+        object.__setattr__(self, "yaw", float(self.yaw))
+
+
+@dataclass(frozen=True)
+class FootGeometry:
+    """Toe/heel contact points of a line foot (robot fact, from robots/<name>/config.toml).
+
+    toe_x: toe point ahead of the foot reference point along the foot heading, m (> 0).
+    heel_x: heel point behind the foot reference point along the foot heading, m (> 0).
+    """
+
+    toe_x: float = 0.08
+    heel_x: float = 0.04
+
+    def points_W(self, foothold: Foothold) -> np.ndarray:
+        """(2, 3) world positions of (toe, heel) of a foot standing on `foothold`, m."""
+        d = np.array([math.cos(foothold.yaw), math.sin(foothold.yaw), 0.0])
+        return np.stack([foothold.p_W + self.toe_x * d, foothold.p_W - self.heel_x * d])
+
+
+@dataclass(frozen=True)
+class SequenceEntry:
+    """One queued action: its 0.6 s gait sequence placed in absolute time.
+
+    action: the planner's decision.
+    t_start: absolute start time, s.
+    start: (left, right) footholds when the action starts (world).
+    target: (left, right) new footholds each foot swings to (world).
+    sequence: the gait's contact table (gait.GAITS[action.gait]).
+    """
+
+    action: BgAction
+    t_start: float
+    start: tuple[Foothold, Foothold]
+    target: tuple[Foothold, Foothold]
+    sequence: GaitSequence
+
+    @property
+    def t_end(self) -> float:
+        """Absolute end time, s."""
+        return self.t_start + GAIT_DURATION
+
+    def knot(self, t: float) -> int:
+        """Knot index (0..NUM_KNOTS-1) of absolute time t, clipped to the sequence."""
+        k = math.floor((t - self.t_start) / KNOT_DT + _EPS_T)
+        return min(max(k, 0), NUM_KNOTS - 1)
+
+    def liftoff_time(self, foot: int) -> float:
+        """Absolute liftoff time of `foot` (0 left, 1 right), s."""
+        return self.t_start + self.sequence.liftoff_knot[foot] * KNOT_DT
+
+    def touchdown_time(self, foot: int) -> float:
+        """Absolute touchdown time of `foot` on its target foothold, s."""
+        return self.t_start + self.sequence.touchdown_knot[foot] * KNOT_DT
+
+
+@dataclass(frozen=True)
+class SwingPhase:
+    """One swing of one foot.
+
+    foot: 0 left, 1 right.
+    t_liftoff, t_touchdown: absolute times, s.
+    start, target: footholds the foot leaves and lands on (world).
+    """
+
+    foot: int
+    t_liftoff: float
+    t_touchdown: float
+    start: Foothold
+    target: Foothold
+
+
+@dataclass(frozen=True)
+class ContactWindow:
+    """The contact schedule over the MPC horizon, per knot and contact point.
+
+    t_knots: (N+1,) absolute knot boundaries, s; knot k is [t_knots[k], t_knots[k+1]).
+    contact: (N, 4) bool, columns gait.CONTACT_POINTS, sampled at each knot's midpoint.
+    p_W: (N, 4, 3) world positions of the contact points, m (where the foot stands
+        or, in swing, will land; only meaningful where `contact`).
+    v_des: (N,) desired forward speed along the heading of the action active at
+        each knot, m/s (0 outside the queue).
+    support_z: (N+1,) ground height under the robot at each knot boundary, m:
+        the mean height of the points in contact, interpolated in time across
+        flight phases (used as the terrain under the CoM reference).
+    covered: True when the queued sequences cover the whole window.
+    """
+
+    t_knots: np.ndarray
+    contact: np.ndarray
+    p_W: np.ndarray
+    v_des: np.ndarray
+    support_z: np.ndarray
+    covered: bool
+
+    @property
+    def num_knots(self) -> int:
+        return len(self.t_knots) - 1
+
+
+class ContactSchedule:
+    """Queue of (action, absolute start time, footholds) made of 0.6 s gait sequences.
+
+    Mutable (the daemon owns one); queries never change it.
+    """
+
+    def __init__(self, left: Foothold, right: Foothold, t_start: float,
+                 geometry: FootGeometry = FootGeometry()):
+        """left, right: initial footholds (world); t_start: when the first action may start, s."""
+        self.geometry = geometry
+        self._initial = (left, right)
+        self._t_first = float(t_start)
+        self._entries: list[SequenceEntry] = []
+        self._starts: list[float] = []
+
+    # -- queue ------------------------------------------------------------
+    @property
+    def entries(self) -> tuple[SequenceEntry, ...]:
+        return tuple(self._entries)
+
+    @property
+    def t_end(self) -> float:
+        """Absolute time the queued sequences run out, s (t_start when empty)."""
+        return self._entries[-1].t_end if self._entries else self._t_first
+
+    def last_footholds(self) -> tuple[Foothold, Foothold]:
+        """(left, right) footholds after the last queued action (world)."""
+        return self._entries[-1].target if self._entries else self._initial
+
+    def append(self, action: BgAction, target_left: Foothold, target_right: Foothold,
+               t_start: float | None = None) -> SequenceEntry:
+        """Queue `action` with its new footholds (world); starts at the queue's end by default.
+
+        A later start than the queue's end leaves a double-support gap; an earlier one
+        is refused (sequences do not overlap).
+        """
+        t = self.t_end if t_start is None else float(t_start)
+        if t < self.t_end - 1e-9:
+            raise ValueError(f"action at t={t:.4f} s overlaps the queue ending at {self.t_end:.4f} s")
+        entry = SequenceEntry(action, t, self.last_footholds(), (target_left, target_right),
+                              GAITS[action.gait])
+        self._entries.append(entry)
+        self._starts.append(t)
+        return entry
+
+    def drop_before(self, t: float) -> None:
+        """Forget entries that ended before t (keeps their last footholds as the initial ones)."""
+        while self._entries and self._entries[0].t_end <= t - 1e-9:
+            entry = self._entries.pop(0)
+            self._starts.pop(0)
+            self._initial = entry.target
+            self._t_first = entry.t_end
+
+    def covers(self, t: float, horizon: float) -> bool:
+        """True when the queued sequences cover [t, t + horizon] (the paper's re-plan rule)."""
+        return t + horizon <= self.t_end + 1e-9
+
+    def _entry_at(self, t: float) -> SequenceEntry | None:
+        i = bisect.bisect_right(self._starts, t + _EPS_T) - 1
+        if i < 0:
+            return None
+        entry = self._entries[i]
+        return entry if t < entry.t_end - _EPS_T else None
+
+    # -- per-time queries -------------------------------------------------
+    def feet_at(self, t: float) -> tuple[np.ndarray, tuple[Foothold, Foothold]]:
+        """Contact state of each foot at absolute time t.
+
+        Returns (contact (4,) bool per CONTACT_POINTS, (left, right) footholds the
+        feet stand on or, in swing, travel to).
+        """
+        entry = self._entry_at(t)
+        if entry is None:
+            # Outside the queue: stand on the last known footholds.
+            i = bisect.bisect_right(self._starts, t + _EPS_T) - 1
+            feet = self._initial if i < 0 else self._entries[i].target
+            return np.ones(len(CONTACT_POINTS), dtype=bool), feet
+        k = entry.knot(t)
+        feet = tuple(entry.target[f] if entry.sequence.foothold[k, f] else entry.start[f] for f in range(2))
+        return entry.sequence.contact[k].copy(), feet
+
+    def contact_at(self, t: float) -> np.ndarray:
+        """(4,) bool: which contact points are down at absolute time t."""
+        return self.feet_at(t)[0]
+
+    def contact_points_W(self, t: float) -> np.ndarray:
+        """(4, 3) world positions of the contact points at time t, m (targets for feet in swing)."""
+        return self._points(self.feet_at(t)[1])
+
+    def _points(self, feet: tuple[Foothold, Foothold]) -> np.ndarray:
+        return np.concatenate([self.geometry.points_W(feet[0]), self.geometry.points_W(feet[1])])
+
+    def action_at(self, t: float) -> BgAction | None:
+        entry = self._entry_at(t)
+        return None if entry is None else entry.action
+
+    def window(self, t_knots: np.ndarray) -> ContactWindow:
+        """Contact schedule over knots with absolute boundaries t_knots (N+1,), s.
+
+        Each knot's contact flags and points are those at its midpoint (the MPC puts
+        knot boundaries on the gait grid, so a midpoint is inside one gait knot).
+        """
+        t_knots = np.asarray(t_knots, dtype=float)
+        n = len(t_knots) - 1
+        contact = np.zeros((n, 4), dtype=bool)
+        p_W = np.zeros((n, 4, 3))
+        v_des = np.zeros(n)
+        for k in range(n):
+            t_mid = 0.5 * (t_knots[k] + t_knots[k + 1])
+            c, feet = self.feet_at(t_mid)
+            contact[k] = c
+            p_W[k] = self._points(feet)
+            action = self.action_at(t_mid)
+            v_des[k] = 0.0 if action is None else action.v_des
+        support_z = _support_height(t_knots, contact, p_W)
+        covered = self.covers(float(t_knots[0]), float(t_knots[-1] - t_knots[0]))
+        return ContactWindow(_frozen(t_knots), _frozen(contact, bool), _frozen(p_W), _frozen(v_des),
+                             _frozen(support_z), covered)
+
+    def swing_phases(self, foot: int) -> list[SwingPhase]:
+        """All queued swings of `foot` (0 left, 1 right), in time order."""
+        return [SwingPhase(foot, e.liftoff_time(foot), e.touchdown_time(foot), e.start[foot], e.target[foot])
+                for e in self._entries]
+
+    def swing_phase(self, foot: int, t: float) -> SwingPhase | None:
+        """The swing of `foot` in progress at t, else the next one to come, else None."""
+        for phase in self.swing_phases(foot):
+            if t < phase.t_touchdown - _EPS_T:
+                return phase
+        return None
+
+
+def _support_height(t_knots: np.ndarray, contact: np.ndarray, p_W: np.ndarray) -> np.ndarray:
+    """(N+1,) ground height under the robot at knot boundaries, m.
+
+    Per knot: mean z of the points in contact; knots in flight take the value
+    interpolated in time between the neighbouring supported knots (held at the ends).
+    Boundary k takes knot k's value (the last boundary the last knot's).
+    """
+    n = contact.shape[0]
+    t_mid = 0.5 * (t_knots[:-1] + t_knots[1:])
+    supported = contact.any(axis=1)
+    z = np.zeros(n)
+    if supported.any():
+        z_sup = np.array([p_W[k, contact[k], 2].mean() for k in range(n) if supported[k]])
+        z = np.interp(t_mid, t_mid[supported], z_sup)
+    else:
+        z[:] = p_W[:, :, 2].mean()
+    return np.append(z, z[-1])

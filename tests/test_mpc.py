@@ -1,0 +1,321 @@
+"""Convex SRB MPC (daemon/mpc.py): model, convexification, constraints, plan."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from bgloco.daemon import mpc as M
+from bgloco.daemon.gait import BgAction, Gait
+from bgloco.daemon.schedule import ContactSchedule, FootGeometry, Foothold
+
+MASS = 18.0
+INERTIA = np.diag([0.6, 0.55, 0.15])
+MU = 0.6
+F_MIN, F_MAX = 2.0, 400.0
+H_COM = 0.6
+
+
+def rot(axis, angle):
+    return M.so3_exp(np.asarray(axis, float) / np.linalg.norm(axis) * angle)
+
+
+# ----- an independent integrator of the true continuous SRB (not the MPC's code) -----
+def srb_rhs(p, R, v, w, f_W, p_W):
+    """m a = sum f - m g ; I dw + w x I w = R^T sum (p_i - p) x f_i ; dR = R [w]."""
+    a = f_W.sum(0) / MASS - np.array([0.0, 0.0, 9.81])
+    tau_W = sum(np.cross(p_W[i] - p, f_W[i]) for i in range(4))
+    wdot = np.linalg.solve(INERTIA, R.T @ tau_W - np.cross(w, INERTIA @ w))
+    skew = np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
+    return v, R @ skew, a, wdot
+
+
+def integrate(p, R, v, w, f_W, p_W, duration, h=2.5e-4):
+    """RK4 with constant forces over `duration`; R projected back onto SO(3) each step."""
+    steps = max(1, int(round(duration / h)))
+    h = duration / steps
+    for _ in range(steps):
+        k1 = srb_rhs(p, R, v, w, f_W, p_W)
+        k2 = srb_rhs(p + h / 2 * k1[0], R + h / 2 * k1[1], v + h / 2 * k1[2], w + h / 2 * k1[3], f_W, p_W)
+        k3 = srb_rhs(p + h / 2 * k2[0], R + h / 2 * k2[1], v + h / 2 * k2[2], w + h / 2 * k2[3], f_W, p_W)
+        k4 = srb_rhs(p + h * k3[0], R + h * k3[1], v + h * k3[2], w + h * k3[3], f_W, p_W)
+        p, R, v, w = (x + h / 6 * (a + 2 * b + 2 * c + d) for x, a, b, c, d in zip((p, R, v, w), k1, k2, k3, k4))
+        U, _, Vt = np.linalg.svd(R)
+        R = U @ Vt
+    return p, R, v, w
+
+
+# ----- fixtures -----
+def make_mpc(**settings):
+    return M.ConvexMpc(MASS, INERTIA, MU, F_MIN, F_MAX, M.MpcSettings(**settings))
+
+
+def walking_schedule(gait=Gait.WALK, v=0.5, t_start=0.0, yaw=0.0, n=2):
+    c, s = math.cos(yaw), math.sin(yaw)
+    left = Foothold([-0.1 * s, 0.1 * c, 0.0], yaw)
+    right = Foothold([0.1 * s, -0.1 * c, 0.0], yaw)
+    sch = ContactSchedule(left, right, t_start, FootGeometry(0.08, 0.04))
+    for _ in range(n):
+        r = sch.last_footholds()[1]
+        a = BgAction(v, 0.3 * v + 0.05, 0.6 * v + 0.05, gait)
+        d = np.array([c, s, 0.0])
+        lat = np.array([-s, c, 0.0])
+        sch.append(a, Foothold(r.p_W + a.step_x_left * d + 0.2 * lat, yaw), Foothold(r.p_W + a.step_x_right * d, yaw))
+    return sch
+
+
+def solve(mpc, sch, t0, state, v_des=None, yaw_rate=0.0):
+    tk = mpc.knot_times(t0)
+    w = sch.window(tk)
+    ref = M.make_reference(tk, state, w.v_des if v_des is None else v_des, yaw_rate, H_COM, w.support_z)
+    return mpc.solve(t0, state, w, ref)
+
+
+def perturbed_state(v=(0.4, 0.05, 0.0)):
+    R = rot([1.0, 0.5, 0.2], 0.05)
+    return M.SrbState([0.02, 0.0, H_COM], R, v, [0.1, -0.15, 0.05])
+
+
+# ----- tests -----
+def test_knot_times_on_gait_grid_and_constant_horizon():
+    mpc = make_mpc()
+    for t0 in (0.0, 0.003, 0.0125, 0.025, 0.049, 1.2345):
+        tk = mpc.knot_times(t0)
+        dt = np.diff(tk)
+        assert tk[0] == t0 and tk[-1] == pytest.approx(t0 + 0.5, abs=1e-12)
+        assert 10 <= len(dt) <= mpc.n_max == 11
+        inner = tk[1:-1] / 0.05
+        assert np.allclose(inner, np.round(inner), atol=1e-9)       # contact switches on boundaries
+        assert dt.min() >= 0.2 * 0.05 - 1e-12 and dt.max() <= 1.2 * 0.05 + 1e-12
+
+
+def test_orientation_error_is_papers_small_angle_form():
+    R_des = rot([0, 0, 1], 0.3)
+    axis = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
+    for theta in (1e-3, 0.1, 0.5):
+        R = R_des @ rot(axis, theta)
+        e = M.orientation_error(R_des, R)
+        R_err = R_des.T @ R
+        S = 0.5 * (R_err - R_err.T)
+        assert np.allclose(e, [S[2, 1], S[0, 2], S[1, 0]])
+        assert np.allclose(e, math.sin(theta) * axis, atol=1e-12)     # = theta axis for small theta
+
+
+def test_reference_follows_speed_heading_yaw_rate_and_height():
+    mpc = make_mpc()
+    yaw0 = 0.4
+    state = M.SrbState([1.0, 2.0, 0.55], rot([0, 0, 1], yaw0), [0, 0, 0], [0, 0, 0])
+    tk = mpc.knot_times(0.0)
+    ground = np.full(len(tk), 0.1)
+    ref = M.make_reference(tk, state, 0.8, 0.5, H_COM, ground)
+    yaw_end = M.yaw_of(ref.R_WB[-1])
+    assert yaw_end == pytest.approx(yaw0 + 0.5 * 0.5, abs=1e-6)      # third-order exp, per knot
+    # position: integral of v along the turning heading
+    s = np.linspace(0, 0.5, 2001)
+    ex = np.trapezoid(0.8 * np.cos(yaw0 + 0.5 * s), s)
+    ey = np.trapezoid(0.8 * np.sin(yaw0 + 0.5 * s), s)
+    assert ref.p_WC[-1, 0] - 1.0 == pytest.approx(ex, abs=2e-4)
+    assert ref.p_WC[-1, 1] - 2.0 == pytest.approx(ey, abs=2e-4)
+    assert np.allclose(ref.p_WC[:, 2], 0.1 + H_COM)
+    assert np.allclose(ref.w_B[:, 2], 0.5)
+    for R in ref.R_WB:
+        assert abs(R[2, 2] - 1.0) < 1e-9                             # zero roll and pitch
+
+
+def test_jacobians_match_finite_differences_on_the_manifold():
+    mpc = make_mpc()
+    rng = np.random.default_rng(3)
+    state = perturbed_state()
+    dt = np.array([0.05, 0.03])
+    p_W = np.tile(np.array([[0.08, 0.1, 0.0], [-0.04, 0.1, 0.0], [0.08, -0.1, 0.0], [-0.04, -0.1, 0.0]]), (2, 1, 1))
+    f = np.abs(rng.normal(40.0, 10.0, (2, 4, 3))) * np.array([0.2, 0.2, 1.0])
+    P, Rs, V, W, aux = mpc._rollout(state, f, p_W, dt)
+    A, B = mpc.linearize(P, Rs, V, W, aux, f, p_W, dt)
+    k = 1
+
+    def step(dx, df):
+        p = P[k] + dx[0:3]
+        R = Rs[k] @ M.so3_exp(dx[3:6])
+        out = M.srb_step(p, R, V[k] + dx[6:9], W[k] + dx[9:12], f[k] + df.reshape(4, 3), p_W[k], dt[k],
+                         MASS, INERTIA, np.linalg.inv(INERTIA))
+        return np.concatenate([out[0] - P[k + 1], M.so3_log(Rs[k + 1].T @ out[1]), out[2] - V[k + 1],
+                               out[3] - W[k + 1]])
+
+    eps = 1e-6
+    A_fd = np.column_stack([(step(eps * e, np.zeros(12)) - step(-eps * e, np.zeros(12))) / (2 * eps)
+                            for e in np.eye(12)])
+    B_fd = np.column_stack([(step(np.zeros(12), eps * e) - step(np.zeros(12), -eps * e)) / (2 * eps)
+                            for e in np.eye(12)])
+    assert np.abs(A[k] - A_fd).max() < 1e-6
+    assert np.abs(B[k] - B_fd).max() < 1e-8
+
+
+def test_prediction_matches_true_rigid_body_dynamics():
+    """The plan's states = the true nonlinear SRB integrated with the plan's own forces.
+
+    Tolerance over the 0.5 s horizon, from a 0.05 rad attitude deviation at walking speed
+    (0.4 m/s, single support then the left foot lands): CoM position and velocity 1e-9
+    (exact), attitude 4 mrad, angular velocity 0.01 rad/s (measured 2.0e-3, 4.9e-3: the
+    0.05 s knots' discretisation of the rotation).
+    """
+    mpc = make_mpc()
+    sch = walking_schedule()
+    state = perturbed_state()
+    t0 = 0.013
+    plan = solve(mpc, sch, t0, state)
+    assert plan.status == "solved"
+    p, R, v, w = state.p_WC, state.R_WB, state.v_WC, state.w_B
+    worst = np.zeros(4)
+    for k in range(len(plan.dt)):
+        p, R, v, w = integrate(p, R, v, w, plan.f_W[k], plan.p_W_contacts[k], plan.dt[k])
+        worst = np.maximum(worst, [np.abs(p - plan.p_WC[k + 1]).max(), np.abs(v - plan.v_WC[k + 1]).max(),
+                                   np.abs(M.so3_log(plan.R_WB[k + 1].T @ R)).max(),
+                                   np.abs(w - plan.w_B[k + 1]).max()])
+    # translation is exact for zero-order-hold forces; rotation to the knots' second order
+    assert worst[0] < 1e-9 and worst[1] < 1e-9 and worst[2] < 4e-3 and worst[3] < 1e-2, worst
+    # the plan moves: a comparison against a standing still body would not pass trivially
+    assert np.abs(plan.p_WC[-1] - state.p_WC).max() > 0.1
+
+
+def test_linear_prediction_matches_rollout_after_warm_start():
+    """Convexification: the QP's linear model predicts the nonlinear model with its forces."""
+    mpc = make_mpc()
+    sch = walking_schedule()
+    state = perturbed_state()
+    first = solve(mpc, sch, 0.0, state)
+    plan = solve(mpc, sch, 0.0, state)   # warm: linearised about the first solution
+    assert first.status == plan.status == "solved"
+    assert plan.linearization_error < 2e-3
+
+
+def test_standing_plan_supports_weight_and_holds_pose():
+    mpc = make_mpc()
+    sch = ContactSchedule(Foothold([0.0, 0.1, 0.0], 0.0), Foothold([0.0, -0.1, 0.0], 0.0), 10.0)
+    state = M.SrbState([0.0, 0.0, H_COM], np.eye(3), [0, 0, 0], [0, 0, 0])
+    plan = solve(mpc, sch, 0.0, state, v_des=0.0)
+    assert plan.status == "solved"
+    fz = plan.f_W[:, :, 2].sum(axis=1)
+    assert np.allclose(fz[:-1], MASS * 9.81, rtol=0.01)              # every knot but the last
+    assert np.abs(plan.p_WC - state.p_WC).max() < 2e-3
+    assert np.abs(plan.rpy).max() < 2e-3
+    # toe and heel share the load so that there is no pitch moment: heel is nearer the CoM
+    f = plan.f_W[0]
+    assert f[1, 2] > f[0, 2] and f[1, 2] * 0.04 == pytest.approx(f[0, 2] * 0.08, rel=0.05)
+
+
+@pytest.mark.parametrize("gait", [Gait.WALK, Gait.LEAP, Gait.JUMP])
+def test_forces_satisfy_friction_bounds_and_schedule(gait):
+    mpc = make_mpc()
+    sch = walking_schedule(gait, v=0.8)
+    state = perturbed_state(v=(0.8, 0.0, 0.0))
+    for t0 in (0.0, 0.07, 0.16, 0.31):
+        plan = solve(mpc, sch, t0, state)
+        assert plan.status == "solved"
+        f = plan.f_W
+        c = plan.contact
+        tol = 1e-9
+        assert np.all(f[~c] == 0.0)                                   # no force without contact
+        fz = f[..., 2][c]
+        assert np.all(fz >= F_MIN - tol) and np.all(fz <= F_MAX + tol)
+        assert np.all(np.abs(f[..., 0][c]) <= MU * fz + tol)
+        assert np.all(np.abs(f[..., 1][c]) <= MU * fz + tol)
+
+
+def test_flight_is_ballistic_with_zero_force():
+    mpc = make_mpc()
+    sch = walking_schedule(Gait.LEAP, v=1.0)
+    state = M.SrbState([0.0, 0.0, H_COM], np.eye(3), [1.0, 0.0, 0.3], [0, 0, 0])
+    plan = solve(mpc, sch, 0.0, state)
+    flight = ~plan.contact.any(axis=1)
+    assert flight.sum() == 4                                          # leap: 0.2-0.4 s
+    for k in np.flatnonzero(flight):
+        assert np.all(plan.f_W[k] == 0.0)
+        dt = plan.dt[k]
+        assert np.allclose(plan.v_WC[k + 1], plan.v_WC[k] + np.array([0, 0, -9.81]) * dt, atol=1e-12)
+        assert np.allclose(plan.p_WC[k + 1], plan.p_WC[k] + plan.v_WC[k] * dt - [0, 0, 0.5 * 9.81 * dt * dt],
+                           atol=1e-12)
+        Iw = INERTIA @ plan.w_B[k]      # torque-free: angular momentum conserved in world
+        Iw1 = INERTIA @ plan.w_B[k + 1]
+        assert np.allclose(plan.R_WB[k] @ Iw, plan.R_WB[k + 1] @ Iw1, atol=1e-3)
+
+
+def test_plan_sample_zero_order_hold_and_interpolation():
+    mpc = make_mpc()
+    sch = walking_schedule()
+    plan = solve(mpc, sch, 0.02, perturbed_state())
+    k = 3
+    t_a, t_b = plan.t_knots[k], plan.t_knots[k + 1]
+    for t in (t_a, 0.5 * (t_a + t_b), t_b - 1e-9):
+        smp = plan.sample(t)
+        assert np.array_equal(smp.f_W, plan.f_W[k]) and np.array_equal(smp.contact, plan.contact[k])
+    mid = plan.sample(0.5 * (t_a + t_b))
+    assert np.allclose(mid.p_WC, 0.5 * (plan.p_WC[k] + plan.p_WC[k + 1]))
+    assert np.allclose(mid.v_WC, 0.5 * (plan.v_WC[k] + plan.v_WC[k + 1]))
+    half = M.so3_log(plan.R_WB[k].T @ mid.R_WB)
+    full = M.so3_log(plan.R_WB[k].T @ plan.R_WB[k + 1])
+    assert np.allclose(half, 0.5 * full, atol=1e-12)
+    assert np.allclose(plan.sample(plan.t0).p_WC, plan.p_WC[0])
+    assert np.allclose(plan.sample(plan.t0 + 0.5).p_WC, plan.p_WC[-1])
+
+
+def test_warm_start_uses_previous_plan_and_reset_forgets_it():
+    mpc = make_mpc()
+    sch = walking_schedule()
+    state = perturbed_state()
+    cold = solve(mpc, sch, 0.0, state)
+    warm = solve(mpc, sch, 0.0, state)
+    assert np.abs(warm.f_W - cold.f_W).max() < 2.0                      # N: same problem, same answer
+    assert warm.iterations <= cold.iterations + 2
+    mpc.reset()
+    again = solve(mpc, sch, 0.0, state)
+    assert np.allclose(again.f_W, cold.f_W, atol=1e-9)
+
+
+def test_constructor_rejects_bad_robot_numbers():
+    with pytest.raises(ValueError):
+        M.ConvexMpc(-1.0, INERTIA, MU, 0.0, 100.0)
+    with pytest.raises(ValueError):
+        M.ConvexMpc(MASS, -INERTIA, MU, 0.0, 100.0)
+    with pytest.raises(ValueError):
+        M.ConvexMpc(MASS, INERTIA, MU, 50.0, 10.0)
+
+
+def test_closed_loop_walking_stays_upright_and_tracks_speed():
+    from bgloco.tools.bench_mpc import WalkScenario, walk
+
+    out = walk(MASS, INERTIA, WalkScenario(v_des=0.5, duration=2.0, yaw_rate=0.3))
+    fin = out["final_state"]
+    assert all(s == "solved" for s in out["statuses"])
+    assert abs(fin.p_WC[2] - H_COM) < 0.03
+    assert math.acos(min(1.0, fin.R_WB[2, 2])) < 0.05                  # tilt
+    assert M.yaw_of(fin.R_WB) == pytest.approx(0.3 * 2.0, abs=0.1)    # the operator's yaw rate
+    dist = np.linalg.norm(fin.p_WC[:2])
+    assert dist == pytest.approx(0.5 * 1.8, abs=0.15)                 # 0.2 s standing first
+
+
+def test_warm_start_from_a_pushed_state_keeps_the_linear_model_accurate():
+    """Warm start linearises about the shifted previous plan; the measured state is off it
+    (a small push: 3 mm, 0.01 rad, 0.05 m/s, 0.1 rad/s)."""
+    mpc = make_mpc()
+    sch = walking_schedule()
+    first = solve(mpc, sch, 0.0, perturbed_state())
+    pred = first.sample(0.03)
+    pushed = M.SrbState(pred.p_WC + [0.0, 0.003, 0.0], pred.R_WB @ rot([1.0, 0.3, 0.0], 0.01),
+                        pred.v_WC + [0.0, 0.05, 0.0], pred.w_B + [0.1, 0.0, 0.0])
+    plan = solve(mpc, sch, 0.03, pushed)
+    assert plan.status == "solved"
+    assert np.allclose(plan.p_WC[0], pushed.p_WC) and np.allclose(plan.R_WB[0], pushed.R_WB)
+    # measured 4.0e-3 (the bilinear lever-arm x force term); a wrong-signed initial
+    # error in the free response gives 2.4e-2
+    assert plan.linearization_error < 8e-3
+
+
+def test_a_fallen_state_is_refused_explicitly():
+    mpc = make_mpc()
+    sch = walking_schedule()
+    with pytest.raises(ValueError, match="fallen"):
+        solve(mpc, sch, 0.0, M.SrbState([0, 0, 0.3], rot([1, 0, 0], 2.0), [0, 0, 0], [0, 0, 0]))
+    with pytest.raises(ValueError, match="fallen"):
+        solve(mpc, sch, 0.0, M.SrbState([0, 0, 0.6], np.eye(3), [0, 0, 0], [40.0, 0, 0]))
