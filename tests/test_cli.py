@@ -30,6 +30,8 @@ SMOKE = {
     "sim": lambda tmp: ["sim", "--robot", "tello", "--course", "flat", "--duration", "0.5",
                         "--log", str(tmp / "s.lcmlog"), "--summary-json", str(tmp / "s.json"), "--quiet"],
     "log": lambda tmp: ["log", "summary", _tiny_log(tmp)],
+    "can-bridge": lambda tmp: ["can-bridge", "--interface", "virtual", "--channel-prefix", "smoke-",
+                               "--lcm-url", "memq://", "--duration", "0.2"],
     "bench": lambda tmp: ["bench", "mpc", "--solves", "20", "--json", str(tmp / "b.json")],
 }
 

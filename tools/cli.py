@@ -19,6 +19,7 @@ COMMAND_MODULES = [
     "bgloco.tools.sim_cmd",
     "bgloco.tools.log_cmd",
     "bgloco.tools.bench_cmd",
+    "bgloco.tools.can_bridge_cmd",
 ]
 
 

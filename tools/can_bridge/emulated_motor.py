@@ -185,9 +185,16 @@ class EmulatedMotorNode:
         self.bus = bus
         self.motors = {m.params.can_id: m for m in motors}
 
-    def poll(self, now_s: float, *, timeout_s: float = 0.0) -> int:
-        """Handle every frame waiting (the first may be waited for up to timeout_s); returns frames handled."""
+    def poll(self, now_s: float, *, timeout_s: float = 0.0, max_frames: int | None = None) -> int:
+        """Handle every frame waiting (the first may be waited for up to timeout_s); returns frames handled.
+
+        max_frames bounds the frames read in this call (None: drain the queue). A caller
+        serving several buses, or stepping physics between polls, passes a bound: a queue
+        that refills as fast as it is read (a host starved of CPU) would otherwise keep
+        one call here for ever and starve the other buses and the physics.
+        """
         n = 0
+        read = 1
         msg = self.bus.recv(timeout=timeout_s)
         while msg is not None:
             if not (msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id):
@@ -199,5 +206,8 @@ class EmulatedMotorNode:
                         self.bus.send(
                             can.Message(arbitration_id=motor.params.host_id, data=data, is_extended_id=False)
                         )
+            if max_frames is not None and read >= max_frames:
+                break
             msg = self.bus.recv(timeout=0.0)
+            read += 1
         return n
