@@ -11,6 +11,7 @@ import importlib
 BENCH_MODULES = [
     "bgloco.tools.bench_sim",
     "bgloco.tools.bench_mpc",
+    "bgloco.tools.bench_tick",
 ]
 
 

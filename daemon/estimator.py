@@ -1,0 +1,389 @@
+"""State estimator: IMU orientation and rate, and a linear Kalman filter for base position and
+velocity fusing the accelerometer with the leg kinematics of the points in contact.
+
+Orientation and angular rate come from the IMU (BG_IMU), moved from the IMU site I to the base
+B with the site's placement in the model (the site may be offset and rotated):
+
+    R_WB = R_WI R_BI^T,     w_B = R_BI w_I            (R_BI: site rotation in the base frame)
+
+The filter (after MIT Cheetah's linear position/velocity estimator, with an accelerometer
+bias added) has the (9 + 3 nc)-dimensional state (21 for the 4 sole points)
+
+    x = [p_WB (3), v_WB (3), p_W_k (3 per contact point k, 4 points), b_I (3)]
+
+in m, m/s, m, m/s^2: base position and velocity (world), contact-point positions (world),
+accelerometer bias (IMU frame). Process, with the accelerometer as input (specific force
+f_I = R_WI^T (a_WI - g_W), rotated to world, gravity removed, lever arm r_W = R_WB p_BI):
+
+    a_WB = R_WI (f_I - b_I) + g_W - w_W x (w_W x r_W)       (angular acceleration term dropped)
+    p+ = p + v dt + a_WB dt^2 / 2,   v+ = v + a_WB dt,   p_k+ = p_k,   b+ = b
+
+with white noise on the acceleration, on each contact point (small in contact, large out of
+contact so that a swing point just follows the kinematics) and a random walk on the bias.
+Measurements from the leg kinematics, per point k (r_W_k = R_WB p_B_k(q), m, world axes,
+base-relative; u_W_k = w_W x r_W_k + R_WB J_k(q) qd, the point's velocity relative to the
+base origin):
+
+    r_W_k = p_W_k - p_WB            every point (ties a contact point to the base)
+    -u_W_k = v_WB                   points in contact only (their world velocity is zero)
+
+The velocity measurements of the n points in contact share H and their noise, so they are
+fused exactly as one measurement of their mean with variance sigma_v^2 / n (3 rows, not 3 n).
+Contact is the plan's per-point flag (CONTACT_POINTS order); with no point in contact the
+velocity rows are zeroed (not merely down-weighted), so dimensions never change.
+State, covariance and the filter's model matrices are allocated at construction (only the
+products' small numpy temporaries are made per tick); the gain comes from a Cholesky
+factorisation of the innovation covariance (Eigen's LLT via eigenpy); one pinocchio Data
+(this consumer's own).
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass
+
+import eigenpy
+import numpy as np
+import pinocchio as pin
+
+from .tasks import LWA, WbcModel
+
+G_W = np.array([0.0, 0.0, -9.81])
+"""Gravity, m/s^2, world frame."""
+
+
+class EstimatorHealth(enum.IntEnum):
+    """Estimator status, worst condition first in `EstimatorOutput.health`."""
+
+    OK = 0
+    NO_CONTACT = 1      # no point in contact for longer than `max_no_contact_s`: dead reckoning
+    BAD_INPUT = 2       # non-finite input or non-unit quaternion: the tick was not fused
+    DIVERGED = 3        # non-finite state or covariance, or speed above `max_speed`
+    NOT_INITIALIZED = 4
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """Noise model and limits of the estimator (typed: load with bgloco.tools.typed_config)."""
+
+    accel_noise: float = 0.5           # accelerometer / process acceleration noise, m/s^2/sqrt(Hz)
+    accel_bias_walk: float = 0.01      # bias random walk, m/s^2/sqrt(s)
+    accel_bias_init: float = 0.1       # initial bias std, m/s^2
+    position_walk: float = 0.005       # base position process noise, m/sqrt(s)
+    contact_walk: float = 0.002        # contact point drift while in contact, m/sqrt(s)
+    swing_walk: float = 10.0           # contact point drift out of contact, m/sqrt(s)
+    kin_position_noise: float = 0.003  # leg-kinematics position noise, m
+    kin_velocity_noise: float = 0.05   # leg-kinematics velocity noise, m/s
+    init_position_std: float = 0.01    # initial base position std, m
+    init_velocity_std: float = 0.3     # initial base velocity std, m/s
+    dt_nominal: float = 0.002          # tick period used when no previous time is known, s
+    dt_max: float = 0.05               # longest prediction step, s (longer gaps are clipped)
+    max_no_contact_s: float = 1.0      # flight longer than this is reported as NO_CONTACT, s
+    max_speed: float = 20.0            # a faster estimate is DIVERGED, m/s
+    quat_norm_tol: float = 0.01        # |norm(quat) - 1| allowed on the IMU quaternion
+
+
+@dataclass(frozen=True)
+class EstimatorOutput:
+    """One tick's state estimate. W world, B base (torso), units m, rad, s.
+
+    t: time of the estimate, s. p_WB (3,), m. R_WB (3, 3); quat_WB (4,) (w, x, y, z).
+    v_WB (3,) base linear velocity, m/s, WORLD frame. w_B (3,) angular velocity, rad/s, BASE frame.
+    p_WCoM, v_WCoM (3,): whole-body CoM position / velocity, world.
+    q (nq,), v (nv,): pinocchio convention (quaternion x,y,z,w; base linear velocity in the
+        BASE frame).
+    contact (4,) bool: points used as in contact (CONTACT_POINTS order).
+    p_W_contacts (4, 3): filtered contact-point positions, m, world.
+    accel_bias_I (3,): estimated accelerometer bias, m/s^2, IMU frame.
+    cov_diag (6,): position (m^2) and velocity ((m/s)^2) covariance diagonal.
+    health: EstimatorHealth.
+    """
+
+    t: float
+    p_WB: np.ndarray
+    R_WB: np.ndarray
+    quat_WB: np.ndarray
+    v_WB: np.ndarray
+    w_B: np.ndarray
+    p_WCoM: np.ndarray
+    v_WCoM: np.ndarray
+    q: np.ndarray
+    v: np.ndarray
+    contact: np.ndarray
+    p_W_contacts: np.ndarray
+    accel_bias_I: np.ndarray
+    cov_diag: np.ndarray
+    health: EstimatorHealth
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """a x b for (3,) arrays (np.cross costs ~15 us of Python overhead)."""
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
+def _ro(a: np.ndarray) -> np.ndarray:
+    a = np.array(a, dtype=float)
+    a.flags.writeable = False
+    return a
+
+
+def _ro_bool(a) -> np.ndarray:
+    a = np.array(a, dtype=bool)
+    a.flags.writeable = False
+    return a
+
+
+class StateEstimator:
+    """IMU attitude + linear Kalman filter on base position / velocity (module docstring).
+
+    `reset(...)` before the first `step`; `step(...)` once per tick.
+    """
+
+    def __init__(self, wbc: WbcModel, config: EstimatorConfig = EstimatorConfig()):
+        self.wbc = wbc
+        self.config = config
+        model = wbc.model
+        self.model = model
+        self.data = model.createData()               # this consumer's own Data (STYLE 5)
+        base = model.frames[wbc.base_frame_id]
+        imu = model.frames[wbc.imu_frame_id]
+        if base.parentJoint != 1 or imu.parentJoint != 1:
+            raise ValueError("StateEstimator: the base frame and the IMU site must be on the free-flyer body")
+        if not base.placement.isIdentity(1e-9):
+            raise ValueError("StateEstimator: the base frame must coincide with the free-flyer joint frame")
+        self.R_BI = np.array(imu.placement.rotation)      # IMU site rotation in the base frame
+        self.p_BI = np.array(imu.placement.translation)   # IMU site position in the base frame, m
+        q_BI = pin.Quaternion(self.R_BI)
+        q_BI.normalize()
+        self._q_IB = (q_BI.w, -q_BI.x, -q_BI.y, -q_BI.z)   # conjugate, (w, x, y, z)
+        nc = wbc.num_contacts
+        self.nc = nc
+        nx = 9 + 3 * nc                                   # p, v, contact points, bias
+        self.nx = nx
+        self.ny = 3 * nc + 3                              # r_k per point, one merged velocity row block
+        self._i_b = 6 + 3 * nc                            # index of the bias block
+        self.x = np.zeros(nx)
+        self.P = np.eye(nx)
+        self._F = np.eye(nx)
+        self._F[0:3, 3:6] = 0.0
+        self._H = np.zeros((self.ny, nx))
+        self._H_full = np.zeros((self.ny, nx))
+        for k in range(nc):
+            r = slice(3 * k, 3 * k + 3)
+            self._H_full[r, 0:3] = -np.eye(3)                        # r_k = p_k - p
+            self._H_full[r, 6 + 3 * k:9 + 3 * k] = np.eye(3)
+        self._H_full[3 * nc:, 3:6] = np.eye(3)                       # -mean_k u_k = v
+        self._y = np.zeros(self.ny)
+        self._q = np.zeros(model.nq)
+        self._v = np.zeros(model.nv)
+        self._qk = np.zeros(model.nq)                     # kinematics at the base origin
+        self._vk = np.zeros(model.nv)
+        self._r_W = np.zeros((nc, 3))
+        self._u_W = np.zeros((nc, 3))
+        self._pattern: tuple | None = None
+        self._any_contact = False
+        self._q_rate = np.zeros(nx)            # process-noise rate per state, (unit)^2 / s
+        self._r_diag = np.zeros(self.ny)       # measurement variance per row
+        self._vel_weights = np.zeros(nc)       # -1/n_contact for contact points, else 0
+        self._diag = np.diag_indices(nx)
+        self._diag_y = np.diag_indices(self.ny)
+        self._i3 = np.arange(3)
+        self._t_prev: float | None = None
+        self._t_last_contact = 0.0
+        self._initialized = False
+        self._last: EstimatorOutput | None = None
+
+    # ------------------------------------------------------------------ kinematics
+    def _attitude(self, imu_quat_wxyz, imu_gyro_I):
+        """R_WB, quat (pin, x y z w), w_B from the IMU reading."""
+        # q_WB = q_WI (x) q_IB (Hamilton product, w x y z), q_IB the conjugate of q_BI
+        aw, ax, ay, az = (float(v) for v in imu_quat_wxyz)
+        bw, bx, by, bz = self._q_IB
+        w = aw * bw - ax * bx - ay * by - az * bz
+        x = aw * bx + ax * bw + ay * bz - az * by
+        y = aw * by - ax * bz + ay * bw + az * bx
+        z = aw * bz + ax * by - ay * bx + az * bw
+        n = 1.0 / math.sqrt(w * w + x * x + y * y + z * z)
+        if w < 0:
+            n = -n
+        w, x, y, z = w * n, x * n, y * n, z * n
+        R_WB = np.array([
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+        R_WI = R_WB @ self.R_BI
+        w_B = self.R_BI @ imu_gyro_I
+        return R_WI, R_WB, np.array([x, y, z, w]), w_B
+
+    def _leg_kinematics(self, quat_xyzw, w_B, q_joints, qd_joints):
+        """Kinematics with the base at the world origin (zero linear velocity): contact points'
+        r_W (base-relative positions, world axes) and u_W (velocities relative to the base
+        origin); CoM position / velocity relative to the base origin; IMU lever arm r_W_I."""
+        wbc, model, data = self.wbc, self.model, self.data
+        qk, vk = self._qk, self._vk
+        qk[0:3] = 0.0
+        qk[3:7] = quat_xyzw
+        qk[wbc.q_index] = q_joints
+        vk[0:6] = 0.0
+        vk[3:6] = w_B
+        vk[wbc.v_index] = qd_joints
+        pin.forwardKinematics(model, data, qk, vk)
+        pin.updateFramePlacements(model, data)
+        for k, f in enumerate(wbc.contact_frame_ids):
+            self._r_W[k] = data.oMf[f].translation
+            self._u_W[k] = pin.getFrameVelocity(model, data, f, LWA).linear
+        pin.centerOfMass(model, data, pin.KinematicLevel.VELOCITY, False)
+        return data.com[0], data.vcom[0], data.oMf[wbc.imu_frame_id].translation
+
+    # ------------------------------------------------------------------ API
+    def reset(self, t: float, q_joints, qd_joints, imu_quat, imu_gyro, contact, *,
+              p_WB_xy=(0.0, 0.0), ground_z: float = 0.0, v_WB=(0.0, 0.0, 0.0)) -> EstimatorOutput:
+        """Initialise from one reading: orientation from the IMU, base height from the leg
+        kinematics with the points in `contact` on the ground at height `ground_z` (m, world;
+        all points if none is in contact: the lowest on the ground), base (x, y) = p_WB_xy (m),
+        velocity v_WB (m/s, world)."""
+        c = self.config
+        contact = np.asarray(contact, bool)
+        _, R_WB, quat, w_B = self._attitude(np.asarray(imu_quat, float), np.asarray(imu_gyro, float))
+        self._leg_kinematics(quat, w_B, q_joints, qd_joints)
+        z_pts = self._r_W[contact, 2] if contact.any() else np.array([self._r_W[:, 2].min()])
+        self.x[:] = 0.0
+        self.x[0:2] = p_WB_xy
+        self.x[2] = ground_z - float(np.mean(z_pts))
+        self.x[3:6] = v_WB
+        for k in range(self.nc):
+            self.x[6 + 3 * k:9 + 3 * k] = self.x[0:3] + self._r_W[k]
+        self.P[:] = 0.0
+        d = np.full(self.nx, c.kin_position_noise ** 2)
+        d[0:3] = c.init_position_std ** 2
+        d[3:6] = c.init_velocity_std ** 2
+        d[self._i_b:] = c.accel_bias_init ** 2
+        self.P[np.diag_indices(self.nx)] = d
+        self._t_prev = float(t)
+        self._t_last_contact = float(t)
+        self._initialized = True
+        return self._output(t, R_WB, quat, w_B, q_joints, qd_joints, contact, EstimatorHealth.OK)
+
+    def step(self, t: float, q_joints, qd_joints, imu_quat, imu_gyro, imu_accel, contact) -> EstimatorOutput:
+        """One tick.
+
+        t: time, s. q_joints, qd_joints: (nj,) rad, rad/s, config order.
+        imu_quat: (4,) IMU orientation in world (w, x, y, z). imu_gyro: (3,) rad/s, IMU frame.
+        imu_accel: (3,) specific force, m/s^2, IMU frame. contact: (4,) bool per point (plan).
+        """
+        if not self._initialized:
+            raise RuntimeError("StateEstimator.step before reset")
+        c = self.config
+        imu_quat = np.asarray(imu_quat, float)
+        imu_accel = np.asarray(imu_accel, float)
+        imu_gyro = np.asarray(imu_gyro, float)
+        # one finite test for all inputs: a sum is finite iff every term is
+        total = (float(imu_quat.sum()) + float(imu_gyro.sum()) + float(imu_accel.sum())
+                 + float(np.sum(q_joints)) + float(np.sum(qd_joints)))
+        qn = float(imu_quat @ imu_quat)
+        if not math.isfinite(total) or abs(math.sqrt(qn) - 1.0) > c.quat_norm_tol:
+            last = self._last
+            return EstimatorOutput(**{**last.__dict__, "t": float(t), "health": EstimatorHealth.BAD_INPUT})
+        dt = c.dt_nominal if self._t_prev is None else min(max(t - self._t_prev, 0.0), c.dt_max)
+        self._t_prev = float(t)
+        contact = np.asarray(contact, bool)
+        R_WI, R_WB, quat, w_B = self._attitude(imu_quat, imu_gyro)
+        _, _, r_WI = self._leg_kinematics(quat, w_B, q_joints, qd_joints)
+        self._set_contact_pattern(contact)
+
+        # --- predict -------------------------------------------------------------------
+        x, P, F, ib = self.x, self.P, self._F, self._i_b
+        w_W = R_WB @ w_B
+        f_W = R_WI @ (imu_accel - x[ib:ib + 3])
+        wr = _cross(w_W, r_WI)
+        a_WB = f_W + G_W - _cross(w_W, wr)
+        x[0:3] += dt * x[3:6] + (0.5 * dt * dt) * a_WB
+        x[3:6] += dt * a_WB
+        F[self._i3, self._i3 + 3] = dt
+        F[0:3, ib:ib + 3] = (-0.5 * dt * dt) * R_WI
+        F[3:6, ib:ib + 3] = -dt * R_WI
+        P[:] = F @ P @ F.T
+        P[self._diag] += self._q_rate * dt
+
+        # --- update from the leg kinematics ---------------------------------------------
+        H, y, nc = self._H, self._y, self.nc
+        y[0:3 * nc] = self._r_W.reshape(-1)
+        y[3 * nc:] = self._vel_weights @ self._u_W   # -mean of u_k over the contact points
+        PHt = P @ H.T
+        S = H @ PHt
+        S[self._diag_y] += self._r_diag
+        innov = y - H @ x
+        llt = eigenpy.LLT(S)                  # S = H P H^T + R is symmetric positive definite
+        if llt.info() != eigenpy.ComputationInfo.Success:
+            return self._output(t, R_WB, quat, w_B, q_joints, qd_joints, contact, EstimatorHealth.DIVERGED)
+        K = llt.solve(PHt.T).T                # K = P H^T S^-1
+        x += K @ innov
+        P -= K @ PHt.T
+        P += P.T
+        P *= 0.5
+
+        # --- health ---------------------------------------------------------------------
+        if self._any_contact:
+            self._t_last_contact = float(t)
+        health = EstimatorHealth.OK
+        if t - self._t_last_contact > c.max_no_contact_s:
+            health = EstimatorHealth.NO_CONTACT
+        xs = float(x.sum()) + float(P[0, 0] + P[3, 3])
+        if not math.isfinite(xs) or float(x[3:6] @ x[3:6]) > c.max_speed ** 2:
+            health = EstimatorHealth.DIVERGED
+        return self._output(t, R_WB, quat, w_B, q_joints, qd_joints, contact, health)
+
+    def _set_contact_pattern(self, contact: np.ndarray) -> None:
+        """Process-noise rates, measurement rows and noise for this contact pattern (cached)."""
+        key = tuple(bool(b) for b in contact)
+        if key == self._pattern:
+            return
+        self._pattern = key
+        self._any_contact = any(key)
+        c, nc = self.config, self.nc
+        rate = self._q_rate
+        rate[0:3] = c.position_walk ** 2
+        rate[3:6] = c.accel_noise ** 2
+        for k in range(nc):
+            walk = c.contact_walk if key[k] else c.swing_walk
+            rate[6 + 3 * k:9 + 3 * k] = walk ** 2
+        rate[self._i_b:] = c.accel_bias_walk ** 2
+        self._H[:] = self._H_full
+        self._r_diag[0:3 * nc] = c.kin_position_noise ** 2
+        n_in = sum(key)
+        # n independent measurements v = -u_k (same H rows, same noise) are exactly one
+        # measurement of their mean with variance sigma^2 / n: 3 rows instead of 3 n.
+        for k in range(nc):
+            self._vel_weights[k] = -1.0 / n_in if key[k] else 0.0
+        if n_in:
+            self._r_diag[3 * nc:] = c.kin_velocity_noise ** 2 / n_in
+        else:
+            self._H[3 * nc:] = 0.0   # no point in contact: nothing about v_WB
+            self._r_diag[3 * nc:] = 1.0
+
+    def _output(self, t, R_WB, quat_xyzw, w_B, q_joints, qd_joints, contact, health) -> EstimatorOutput:
+        x, wbc = self.x, self.wbc
+        p_WB, v_WB = x[0:3], x[3:6]
+        q, v = self._q, self._v
+        q[0:3] = p_WB
+        q[3:7] = quat_xyzw
+        q[wbc.q_index] = q_joints
+        v[0:3] = R_WB.T @ v_WB
+        v[3:6] = w_B
+        v[wbc.v_index] = qd_joints
+        data = self.data
+        # CoM from the kinematics at the base origin (linear in the base translation/velocity)
+        p_WCoM = p_WB + data.com[0]
+        v_WCoM = v_WB + data.vcom[0]
+        quat_wxyz = np.array([quat_xyzw[3], quat_xyzw[0], quat_xyzw[1], quat_xyzw[2]])
+        cov = np.diag(self.P)[0:6]
+        out = EstimatorOutput(
+            t=float(t), p_WB=_ro(p_WB), R_WB=_ro(R_WB), quat_WB=_ro(quat_wxyz), v_WB=_ro(v_WB),
+            w_B=_ro(w_B), p_WCoM=_ro(p_WCoM), v_WCoM=_ro(v_WCoM), q=_ro(q), v=_ro(v),
+            contact=_ro_bool(contact),
+            p_W_contacts=_ro(x[6:6 + 3 * self.nc].reshape(self.nc, 3)),
+            accel_bias_I=_ro(x[self._i_b:self._i_b + 3]), cov_diag=_ro(cov),
+            health=EstimatorHealth(health))
+        self._last = out
+        return out

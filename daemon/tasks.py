@@ -1,0 +1,457 @@
+"""Whole-body model facts and the operational-space tasks of the WBIC.
+
+`WbcModel` is what the estimator and the WBIC need to know about a robot, looked up
+by name once at start (STYLE 2): the pinocchio model (free flyer first), the joint
+order of the robot config and its map to pinocchio's q / v indices, the contact
+points (toe and heel sites per foot, in `bgloco.daemon.gait.CONTACT_POINTS` order),
+the base body frame, the IMU site, the hand sites, the nominal pose and torque limits.
+
+Pinocchio conventions used everywhere in the daemon (and different from MuJoCo):
+
+    q = [p_WB (3), quat_WB (x, y, z, w), q_joints]          nq = 7 + nj
+    v = [v_B (3, base linear velocity in the BASE frame), w_B (3), qd_joints]  nv = 6 + nj
+
+MuJoCo's free joint uses the world-frame linear velocity and a (w, x, y, z) quaternion.
+
+A task is a map x(q) with Jacobian J (dim x nv, so that xd = J v) and drift
+Jd v (dim,), the task acceleration at zero joint acceleration:  xdd = J vd + Jd v.
+Each task owns its buffers (allocated once) and fills them from a pinocchio Data on
+which `update_kinematics` has run. The PD law of the seed paper (eq. attractor_rmp)
+
+    xdd_cmd = xdd_des + Kp (x_des - x) + Kd (xd_des - xd)
+
+gives the commanded task acceleration; for the orientation task the position error
+is the SO(3) log  e_W = log(R_des R^T)  (world frame, rad).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from .gait import CONTACT_POINTS, FEET
+
+LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+
+
+def _frozen(a, dtype=float) -> np.ndarray:
+    arr = np.array(a, dtype=dtype)
+    arr.flags.writeable = False
+    return arr
+
+
+@dataclass(frozen=True, eq=False)
+class WbcModel:
+    """Per-robot facts of the whole-body controller (built once, shared read-only).
+
+    model: pinocchio Model with a free-flyer root joint (nq = 7 + nj, nv = 6 + nj).
+    joint_names: (nj,) joint order of every joint array in the daemon (robot config order).
+    q_index, v_index: (nj,) int, index of config joint j in pinocchio's q and v.
+    contact_names: contact-point names, `CONTACT_POINTS` order (left toe, left heel, ...).
+    contact_frame_ids: (nc,) pinocchio frame id of each contact point (sole sites).
+    foot_points: foot name -> (toe index, heel index) into the contact arrays.
+    base_frame_id: pinocchio frame of the base body B (the free-flyer body).
+    imu_frame_id: pinocchio frame of the IMU site I.
+    hand_names / hand_frame_ids: hand sites (may be empty).
+    q_nominal: (nj,) nominal standing pose, rad, config order.
+    tau_max: (nj,) torque limits, N*m, config order.
+    mass: total mass, kg.
+    """
+
+    model: pin.Model
+    joint_names: tuple[str, ...]
+    q_index: np.ndarray
+    v_index: np.ndarray
+    contact_names: tuple[str, ...]
+    contact_frame_ids: tuple[int, ...]
+    foot_points: dict
+    base_frame_id: int
+    imu_frame_id: int
+    hand_names: tuple[str, ...]
+    hand_frame_ids: tuple[int, ...]
+    q_nominal: np.ndarray
+    tau_max: np.ndarray
+    mass: float
+
+    @property
+    def nj(self) -> int:
+        return len(self.joint_names)
+
+    @property
+    def nv(self) -> int:
+        return self.model.nv
+
+    @property
+    def nq(self) -> int:
+        return self.model.nq
+
+    @property
+    def num_contacts(self) -> int:
+        return len(self.contact_frame_ids)
+
+    @staticmethod
+    def build(model: pin.Model, *, joint_names, contact_frames: dict, base_frame: str,
+              imu_frame: str, hand_frames: dict | None = None, q_nominal=None,
+              tau_max=None) -> "WbcModel":
+        """Look every name up in `model` and check it.
+
+        contact_frames: {contact point name: pinocchio frame name}; the point names must
+            be `CONTACT_POINTS` (left_toe, left_heel, right_toe, right_heel).
+        hand_frames: {hand name: frame name}, e.g. {"left_hand": "left_hand_site"}.
+        q_nominal, tau_max: (nj,) in `joint_names` order (defaults: zeros, 1e3).
+        """
+        if model.joints[1].shortname() != "JointModelFreeFlyer":
+            raise ValueError(f"WbcModel: joint 1 of the model is {model.joints[1].shortname()}, "
+                             "expected a free flyer (free joint in the MJCF)")
+        joint_names = tuple(joint_names)
+        q_index, v_index = [], []
+        for name in joint_names:
+            if not model.existJointName(name):
+                raise ValueError(f"WbcModel: joint {name!r} of the config is not in the model "
+                                 f"(model joints: {list(model.names)[2:]})")
+            jid = model.getJointId(name)
+            if model.nqs[jid] != 1 or model.nvs[jid] != 1:
+                raise ValueError(f"WbcModel: joint {name!r} is not a 1-DoF joint")
+            q_index.append(model.idx_qs[jid])
+            v_index.append(model.idx_vs[jid])
+        if sorted(v_index) != list(range(6, model.nv)):
+            raise ValueError("WbcModel: the config joints do not cover the model's actuated "
+                             f"DoF one to one ({model.nv - 6} in the model, {len(joint_names)} named)")
+        if set(contact_frames) != set(CONTACT_POINTS):
+            raise ValueError(f"WbcModel: contact points {sorted(contact_frames)}, expected "
+                             f"{list(CONTACT_POINTS)}")
+
+        def fid(name: str) -> int:
+            if not model.existFrame(name):
+                raise ValueError(f"WbcModel: frame {name!r} is not in the model")
+            return model.getFrameId(name)
+
+        contact_ids = tuple(fid(contact_frames[c]) for c in CONTACT_POINTS)
+        foot_points = {foot: (CONTACT_POINTS.index(f"{foot}_toe"), CONTACT_POINTS.index(f"{foot}_heel"))
+                       for foot in FEET}
+        hand_frames = dict(hand_frames or {})
+        nj = len(joint_names)
+        q_nom = np.zeros(nj) if q_nominal is None else np.asarray(q_nominal, float)
+        t_max = np.full(nj, 1e3) if tau_max is None else np.asarray(tau_max, float)
+        if q_nom.shape != (nj,) or t_max.shape != (nj,):
+            raise ValueError("WbcModel: q_nominal / tau_max must have one value per joint")
+        base_id = fid(base_frame)
+        if model.frames[base_id].parentJoint != 1:
+            raise ValueError(f"WbcModel: base frame {base_frame!r} is not on the free-flyer body")
+        return WbcModel(
+            model=model, joint_names=joint_names, q_index=_frozen(q_index, int),
+            v_index=_frozen(v_index, int), contact_names=tuple(CONTACT_POINTS),
+            contact_frame_ids=contact_ids, foot_points=foot_points, base_frame_id=base_id,
+            imu_frame_id=fid(imu_frame), hand_names=tuple(hand_frames),
+            hand_frame_ids=tuple(fid(f) for f in hand_frames.values()),
+            q_nominal=_frozen(q_nom), tau_max=_frozen(t_max),
+            mass=float(sum(inertia.mass for inertia in model.inertias)),
+        )
+
+    # --- conversions between the config joint order and pinocchio vectors -------------
+    def q_pin(self, p_WB, quat_WB_wxyz, q_joints, out: np.ndarray | None = None) -> np.ndarray:
+        """(nq,) pinocchio configuration from base pose (m, world; quaternion w,x,y,z) and
+        (nj,) joint positions (rad, config order)."""
+        out = np.empty(self.nq) if out is None else out
+        out[0:3] = p_WB
+        out[3:6] = quat_WB_wxyz[1:4]
+        out[6] = quat_WB_wxyz[0]
+        out[self.q_index] = q_joints
+        return out
+
+    def v_pin(self, v_B, w_B, qd_joints, out: np.ndarray | None = None) -> np.ndarray:
+        """(nv,) pinocchio velocity from base linear velocity v_B (m/s, BASE frame), angular
+        velocity w_B (rad/s, base frame) and (nj,) joint velocities (rad/s, config order)."""
+        out = np.empty(self.nv) if out is None else out
+        out[0:3] = v_B
+        out[3:6] = w_B
+        out[self.v_index] = qd_joints
+        return out
+
+
+def update_kinematics(model: pin.Model, data: pin.Data, q: np.ndarray, v: np.ndarray,
+                      a_zero: np.ndarray) -> None:
+    """Everything the WBIC reads from `data` for one tick, computed once.
+
+    data.M (nv x nv, joint-space inertia A; pinocchio 4's Python bindings return it and
+    data.Minv symmetrised, checked by tests/test_wbic.py), data.Minv (A^-1), data.nle (b + g,
+    Coriolis/centrifugal + gravity, N or N*m), joint placements/velocities, the drift
+    accelerations data.a (forward kinematics with a = 0, so classical frame accelerations
+    are Jd v), frame placements, data.J, CoM position/velocity/drift acceleration
+    (data.com[0], data.vcom[0], data.acom[0], world) and data.Jcom (3 x nv).
+    `a_zero`: (nv,) zeros, preallocated by the caller.
+    """
+    pin.crba(model, data, q)
+    pin.computeMinverse(model, data, q)
+    pin.nonLinearEffects(model, data, q, v)
+    # The recomputation below is cheap and overwrites the kinematics left by nle with
+    # exactly the a = 0 drift we need (J-dot v terms).
+    pin.forwardKinematics(model, data, q, v, a_zero)
+    pin.computeJointJacobians(model, data)
+    pin.updateFramePlacements(model, data)
+    pin.centerOfMass(model, data, pin.KinematicLevel.ACCELERATION, False)
+    pin.jacobianCenterOfMass(model, data, False)
+
+
+class Task:
+    """Base of an operational-space task: buffers J (dim x nv), Jdv (dim,), the error
+    e = x_des - x (dim,), the velocity xd (dim,) and the command xdd_cmd (dim,).
+
+    Subclasses implement `_fill(data)`, writing J, Jdv, e and xd; the PD law is common.
+    Targets: x_des via subclass setters; xd_des, xdd_des (dim,) in the task's frame.
+    """
+
+    name: str = "task"
+
+    def __init__(self, name: str, dim: int, nv: int, kp, kd):
+        self.name = name
+        self.dim = dim
+        self.J = np.zeros((dim, nv))
+        self.Jdv = np.zeros(dim)
+        self.e = np.zeros(dim)
+        self.xd = np.zeros(dim)
+        self.xd_des = np.zeros(dim)
+        self.xdd_des = np.zeros(dim)
+        self.xdd_cmd = np.zeros(dim)
+        self.kp = np.broadcast_to(np.asarray(kp, float), (dim,)).copy()
+        self.kd = np.broadcast_to(np.asarray(kd, float), (dim,)).copy()
+        self.active = True
+
+    def update(self, data: pin.Data, q: np.ndarray, v: np.ndarray) -> None:
+        """Fill J, Jdv, e, xd from `data` (after `update_kinematics` at (q, v): (nq,), (nv,),
+        pinocchio convention) and compute xdd_cmd (seed paper eq. attractor_rmp)."""
+        self._fill(data, q, v)
+        np.subtract(self.xd_des, self.xd, out=self.xdd_cmd)
+        self.xdd_cmd *= self.kd
+        self.xdd_cmd += self.kp * self.e
+        self.xdd_cmd += self.xdd_des
+
+    def _fill(self, data: pin.Data, q: np.ndarray, v: np.ndarray) -> None:  # pragma: no cover
+        raise NotImplementedError
+
+    def set_velocity_targets(self, xd_des=None, xdd_des=None) -> None:
+        if xd_des is None:
+            self.xd_des[:] = 0.0
+        else:
+            self.xd_des[:] = xd_des
+        if xdd_des is None:
+            self.xdd_des[:] = 0.0
+        else:
+            self.xdd_des[:] = xdd_des
+
+    @property
+    def error_norm(self) -> float:
+        """|x_des - x| (m or rad)."""
+        return float(np.sqrt(self.e @ self.e))
+
+
+class OrientationTask(Task):
+    """Body orientation R_WF of frame F (the base). Rows: world-frame angular velocity,
+    J = angular rows of the frame Jacobian (LOCAL_WORLD_ALIGNED), Jdv = angular part of
+    the frame's drift acceleration (spatial = classical for the angular part).
+    Error e_W = log3(R_WF_des R_WF^T), rad, world frame; targets w_W_des, dw_W_des, rad/s(^2)."""
+
+    def __init__(self, model: pin.Model, frame_id: int, kp, kd, name: str = "body_orientation"):
+        super().__init__(name, 3, model.nv, kp, kd)
+        self.model = model
+        self.frame_id = frame_id
+        self.R_des = np.eye(3)
+
+    def set_target(self, R_WF_des, w_W_des=None, dw_W_des=None) -> None:
+        self.R_des[:] = R_WF_des
+        self.set_velocity_targets(w_W_des, dw_W_des)
+
+    def _fill(self, data, q, v):
+        J6 = pin.getFrameJacobian(self.model, data, self.frame_id, LWA)
+        self.J[:] = J6[3:6]
+        self.Jdv[:] = pin.getFrameClassicalAcceleration(self.model, data, self.frame_id, LWA).angular
+        self.xd[:] = pin.getFrameVelocity(self.model, data, self.frame_id, LWA).angular
+        R = data.oMf[self.frame_id].rotation
+        self.e[:] = pin.log3(self.R_des @ R.T)
+
+
+class ComTask(Task):
+    """Whole-body centre of mass p_WCoM, m, world. J = Jcom (3 x nv), Jdv = acom at a = 0."""
+
+    def __init__(self, model: pin.Model, kp, kd, name: str = "com_position"):
+        super().__init__(name, 3, model.nv, kp, kd)
+        self.p_des = np.zeros(3)
+
+    def set_target(self, p_WCoM_des, v_WCoM_des=None, a_WCoM_des=None) -> None:
+        self.p_des[:] = p_WCoM_des
+        self.set_velocity_targets(v_WCoM_des, a_WCoM_des)
+
+    def _fill(self, data, q, v):
+        self.J[:] = data.Jcom
+        self.Jdv[:] = data.acom[0]
+        self.xd[:] = data.vcom[0]
+        np.subtract(self.p_des, data.com[0], out=self.e)
+
+
+class PointTask(Task):
+    """Position of one frame's origin (a hand site), m, world; J = linear rows of the
+    LOCAL_WORLD_ALIGNED frame Jacobian, Jdv = classical linear drift acceleration."""
+
+    def __init__(self, model: pin.Model, frame_id: int, kp, kd, name: str):
+        super().__init__(name, 3, model.nv, kp, kd)
+        self.model = model
+        self.frame_id = frame_id
+        self.p_des = np.zeros(3)
+
+    def set_target(self, p_W_des, v_W_des=None, a_W_des=None) -> None:
+        self.p_des[:] = p_W_des
+        self.set_velocity_targets(v_W_des, a_W_des)
+
+    def _fill(self, data, q, v):
+        self.J[:] = pin.getFrameJacobian(self.model, data, self.frame_id, LWA)[0:3]
+        self.Jdv[:] = pin.getFrameClassicalAcceleration(self.model, data, self.frame_id, LWA).linear
+        self.xd[:] = pin.getFrameVelocity(self.model, data, self.frame_id, LWA).linear
+        np.subtract(self.p_des, data.oMf[self.frame_id].translation, out=self.e)
+
+
+class SwingFootTask(Task):
+    """Swing foot of a line foot with toe point T and heel point H (sole sites), 4 rows:
+
+        x[0:3] = (p_WT + p_WH) / 2     sole midpoint, m, world
+        x[3]   = z_T - z_H             sole pitch as a height difference, m (0: sole level)
+
+    J and Jdv are the same combinations of the two points' linear LOCAL_WORLD_ALIGNED
+    Jacobians and classical drift accelerations. The 4th row keeps the sole parallel to
+    the ground for landing; foot yaw is left to the joint posture task.
+    """
+
+    def __init__(self, model: pin.Model, toe_frame_id: int, heel_frame_id: int, kp, kd, name: str):
+        super().__init__(name, 4, model.nv, kp, kd)
+        self.model = model
+        self.toe = toe_frame_id
+        self.heel = heel_frame_id
+        self.x_des = np.zeros(4)
+
+    def set_target(self, p_W_mid_des, v_W_mid_des=None, a_W_mid_des=None, dz_des: float = 0.0) -> None:
+        """Targets of the sole midpoint (m, m/s, m/s^2, world) and the toe-heel height difference (m)."""
+        self.x_des[0:3] = p_W_mid_des
+        self.x_des[3] = dz_des
+        self.xd_des[:] = 0.0
+        self.xdd_des[:] = 0.0
+        if v_W_mid_des is not None:
+            self.xd_des[0:3] = v_W_mid_des
+        if a_W_mid_des is not None:
+            self.xdd_des[0:3] = a_W_mid_des
+
+    def _fill(self, data, q, v):
+        m, T, H = self.model, self.toe, self.heel
+        JT = pin.getFrameJacobian(m, data, T, LWA)
+        JH = pin.getFrameJacobian(m, data, H, LWA)
+        aT = pin.getFrameClassicalAcceleration(m, data, T, LWA).linear
+        aH = pin.getFrameClassicalAcceleration(m, data, H, LWA).linear
+        pT = data.oMf[T].translation
+        pH = data.oMf[H].translation
+        self.J[0:3] = 0.5 * (JT[0:3] + JH[0:3])
+        self.J[3] = JT[2] - JH[2]
+        self.Jdv[0:3] = 0.5 * (aT + aH)
+        self.Jdv[3] = aT[2] - aH[2]
+        self.xd[:] = self.J @ v
+        self.e[0:3] = self.x_des[0:3] - 0.5 * (pT + pH)
+        self.e[3] = self.x_des[3] - (pT[2] - pH[2])
+
+
+class JointPostureTask(Task):
+    """Joint positions (nj rows, rad, config order) to a posture; J = selection rows of v."""
+
+    def __init__(self, wbc: WbcModel, kp, kd, name: str = "joint_posture"):
+        super().__init__(name, wbc.nj, wbc.nv, kp, kd)
+        self.J[np.arange(wbc.nj), wbc.v_index] = 1.0
+        self.q_index = np.asarray(wbc.q_index)
+        self.v_index = np.asarray(wbc.v_index)
+        self.q_des = np.array(wbc.q_nominal, float)
+
+    def set_target(self, q_des, qd_des=None, qdd_des=None) -> None:
+        self.q_des[:] = q_des
+        self.set_velocity_targets(qd_des, qdd_des)
+
+    def _fill(self, data, q, v):
+        np.subtract(self.q_des, q[self.q_index], out=self.e)
+        self.xd[:] = v[self.v_index]
+        # Jdv = 0: the selection is constant.
+
+
+class ContactSet:
+    """Point contacts (3D each) at the contact frames: per point J_k (3 x nv, linear
+    LOCAL_WORLD_ALIGNED) and drift Jd_k v (3,), m/s^2, world axes; the stacked buffers
+    `J_all` (3 nc x nv) and `Jdv_all` (3 nc,) for all points, active or not.
+
+    `pairs`: (toe, heel) index pairs of points on the same rigid body (a line foot); for
+    those `reduced` drops the redundant row (module doc of wbic)."""
+
+    def __init__(self, model: pin.Model, frame_ids, pairs=()):
+        self.model = model
+        self.frame_ids = tuple(frame_ids)
+        nc = len(self.frame_ids)
+        self.nc = nc
+        self.J_all = np.zeros((3 * nc, model.nv))
+        self.Jdv_all = np.zeros(3 * nc)
+        self.p_W = np.zeros((nc, 3))
+        parent = [model.frames[f].parentJoint for f in self.frame_ids]
+        self.pairs = tuple((a, b) for a, b in pairs if parent[a] == parent[b])
+        self._paired = {i for ab in self.pairs for i in ab}
+        self._J_red = np.zeros((3 * nc, model.nv))
+        self._Jdv_red = np.zeros(3 * nc)
+
+    def update(self, data: pin.Data) -> None:
+        for i, f in enumerate(self.frame_ids):
+            self.J_all[3 * i:3 * i + 3] = pin.getFrameJacobian(self.model, data, f, LWA)[0:3]
+            self.Jdv_all[3 * i:3 * i + 3] = pin.getFrameClassicalAcceleration(self.model, data, f, LWA).linear
+            self.p_W[i] = data.oMf[f].translation
+
+    def reduced(self, contact) -> tuple[np.ndarray, np.ndarray]:
+        """Independent contact rows of the active points: (r, nv) Jacobian and (r,) drift
+        (views of internal buffers, valid until the next call).
+
+        A rigid pair (toe T, heel H) both in contact gives T's 3 rows and 2 of H's: the
+        combination d^T (v_T - v_H) = 0, d = p_T - p_H, holds for any motion of a rigid body,
+        so one of H's rows (the world axis along which d is largest) is dependent and dropped."""
+        J, Jdv, Jr, dr = self.J_all, self.Jdv_all, self._J_red, self._Jdv_red
+        r = 0
+        for a, b in self.pairs:
+            if contact[a] and contact[b]:
+                Jr[r:r + 3] = J[3 * a:3 * a + 3]
+                dr[r:r + 3] = Jdv[3 * a:3 * a + 3]
+                # drop H's row along the world axis j where |d_j| is largest (|d_j| >= 1/sqrt(3)):
+                # with d_j != 0 that row follows from the others through d^T (v_T - v_H) = 0.
+                d = self.p_W[a] - self.p_W[b]
+                ad = np.abs(d)
+                j = 0 if ad[0] >= ad[1] and ad[0] >= ad[2] else (1 if ad[1] >= ad[2] else 2)
+                k1, k2 = (1, 2) if j == 0 else ((0, 2) if j == 1 else (0, 1))
+                Jr[r + 3] = J[3 * b + k1]
+                Jr[r + 4] = J[3 * b + k2]
+                dr[r + 3] = Jdv[3 * b + k1]
+                dr[r + 4] = Jdv[3 * b + k2]
+                r += 5
+            else:
+                for i in (a, b):
+                    if contact[i]:
+                        Jr[r:r + 3] = J[3 * i:3 * i + 3]
+                        dr[r:r + 3] = Jdv[3 * i:3 * i + 3]
+                        r += 3
+        for i in range(self.nc):
+            if contact[i] and i not in self._paired:
+                Jr[r:r + 3] = J[3 * i:3 * i + 3]
+                dr[r:r + 3] = Jdv[3 * i:3 * i + 3]
+                r += 3
+        return Jr[:r], dr[:r]
+
+
+def wbc_model_from_robot(robot) -> WbcModel:
+    """WbcModel of a `bgloco.robots.Robot` (from `bgloco.robots.load(name)`): frame names
+    from its config (torso body, IMU site, toe/heel sites, hand sites), nominal pose and
+    torque limits in config joint order."""
+    cfg = robot.config
+    return WbcModel.build(
+        robot.pin_model, joint_names=cfg.joint_names,
+        contact_frames={"left_toe": cfg.feet.left.toe, "left_heel": cfg.feet.left.heel,
+                        "right_toe": cfg.feet.right.toe, "right_heel": cfg.feet.right.heel},
+        base_frame=cfg.torso_body, imu_frame=cfg.imu_site,
+        hand_frames={"left": cfg.hands.left, "right": cfg.hands.right},
+        q_nominal=robot.q_nominal, tau_max=robot.limits.tau_max)

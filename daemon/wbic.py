@@ -1,0 +1,448 @@
+"""Whole-Body Impulse Control (seed paper, section "Whole Body Impulse Control"; Kim et al. 2019).
+
+One tick, given the estimated state (q, v) (pinocchio convention, see `bgloco.daemon.tasks`),
+the planned contact flags of the toe/heel points and the reference reaction forces
+f_r^MPC (world frame, N), in three stages:
+
+1. Null-space task recursion for the joint-acceleration command (paper eqs. qddot_cmd,
+   contact):
+
+       qdd_0 = Jc_bar (-Jcd v)                          Jc: active point contacts, 3 rows each
+       N_0   = I - Jc_bar Jc
+       for i = 1..n (orientation > CoM > swing feet > hands > joint posture):
+           J_{i|pre} = J_i N_{i-1}
+           qdd_i     = qdd_{i-1} + J_{i|pre}_bar (xdd_i^cmd - Jd_i v - J_i qdd_{i-1})
+           N_i       = N_{i-1} (I - J_{i|pre}_bar J_{i|pre})
+
+   with the dynamically consistent pseudo-inverse (paper eq. below attractor_rmp)
+
+       J_bar = A^-1 J^T (J A^-1 J^T)^+ .
+
+   (J A^-1 J^T)^+ is the pseudo-inverse of the symmetric PSD task-space inverse inertia: its
+   Cholesky inverse when the condition bound |L|_F |L^-1|_F < 1/`pinv_rtol`, else by
+   eigen-decomposition with eigenvalues below `pinv_rtol` x the largest (and below 1e-12)
+   truncated (the same result wherever both apply). Truncation, not damping, because only an exact generalized inverse keeps
+   the strict priority J_k N_i = 0 (k <= i): damping (J A^-1 J^T + l^2 I)^-1 would leak
+   lower tasks into higher ones. Rank deficiency is the normal case here: two point
+   contacts of a line foot give 6 rows of rank 5, and projected lower tasks lose rank in
+   the null space of the higher ones.
+
+   The lowest task (joint posture) is always rank deficient after projection; it alone is
+   solved damped, (L + l^2 I)^-1 (`last_task_damping`): its update stays in range(N_{n-1}),
+   so strict priority is untouched, and no projector is built after it. The two point
+   contacts of a line foot (same rigid body) are reduced to 5 independent rows: the toe's
+   3 and 2 of the heel's (d^T (v_T - v_H) = 0 for d = p_T - p_H holds for any rigid motion,
+   so the heel row along the axis of d's largest component is dependent), which spans the
+   same row space, so N_0 is unchanged.
+
+   Identities (tested in tests/test_wbic.py): J J_bar J = J (= J J_bar = I for full row
+   rank), J_bar J is A^-1-symmetric (A^-1 N^T = N A^-1), N^2 = N, J_k N_i = 0 for k <= i.
+
+2. The QP (paper eq. qp_cost) over z = [delta_fb (6), delta_f (3 nc)]:
+
+       min  delta_f^T Q1 delta_f + delta_fb^T Q2 delta_fb
+       s.t. S_f (A qdd + b + g) = S_f Jc^T f_r       floating-base rows of the dynamics
+            qdd = qdd_cmd + [delta_fb; 0]
+            f_r = f_r^MPC + delta_f
+            W f_r >= 0                               per point: fz_min <= n.f <= fz_max,
+                                                      |t_k . f| <= mu_pyr n.f (inner pyramid,
+                                                      mu_pyr = mu / sqrt(2))
+
+   sized ONCE for all contact points (proxsuite dense, box constraints): an inactive
+   point has its delta_f boxed to 0 and its f_r^MPC replaced by 0, so f_r = 0 there.
+   Warm-started from the previous solution.
+
+3. Inverse dynamics: tau_full = A qdd + b + g - Jc^T f_r; its joint rows are the torque
+   (its base rows vanish by the QP's equality). Forward dynamics with these torques and
+   contact forces gives back qdd (tested).
+
+The joint command for the firmware integrates qdd over one tick from the current state:
+qd_des = qd + qdd dt, q_des = q + qd dt + qdd dt^2 / 2, with small joint gains
+(`joint_kp`, `joint_kd`) as real WBIC deployments use, and tau_ff = tau (clipped to
+the torque limits).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import eigenpy
+import numpy as np
+from proxsuite import proxqp
+
+from .controller import CommandMode, JointCommand
+from .tasks import (ComTask, ContactSet, JointPostureTask, OrientationTask, PointTask,
+                    SwingFootTask, Task, WbcModel, update_kinematics)
+
+QP_STATUS_SOLVED = 0
+"""The QP was solved (values of wbc_t.QP_STATUS_*)."""
+QP_STATUS_FAILED = 1
+"""The QP failed; forces = reference, base acceleration from the dynamics rows."""
+QP_STATUS_SKIPPED = 2
+
+
+@dataclass(frozen=True)
+class WbicConfig:
+    """WBIC gains and weights (typed: load with bgloco.tools.typed_config)."""
+
+    kp_orientation: tuple[float, float, float] = (150.0, 150.0, 150.0)  # body orientation Kp, 1/s^2
+    kd_orientation: tuple[float, float, float] = (20.0, 20.0, 20.0)     # body orientation Kd, 1/s
+    kp_com: tuple[float, float, float] = (100.0, 100.0, 150.0)          # CoM position Kp, 1/s^2
+    kd_com: tuple[float, float, float] = (20.0, 20.0, 20.0)             # CoM position Kd, 1/s
+    kp_swing: float = 400.0           # swing-foot position Kp, 1/s^2
+    kd_swing: float = 40.0            # swing-foot position Kd, 1/s
+    kp_hand: float = 100.0            # hand position Kp, 1/s^2
+    kd_hand: float = 20.0             # hand position Kd, 1/s
+    kp_joint: float = 60.0            # joint posture Kp, 1/s^2
+    kd_joint: float = 12.0            # joint posture Kd, 1/s
+    q1_force: float = 1.0             # Q1: weight on the reaction-force slack, 1/N^2 (Cheetah-Software value)
+    q2_base: float = 0.1              # Q2: weight on the floating-base acceleration slack, s^4/m^2 (Cheetah-Software value)
+    friction_mu: float = 0.6          # Coulomb friction coefficient (pyramid uses mu / sqrt(2))
+    fz_min: float = 0.0               # minimum normal force per active point, N
+    fz_max: float = 400.0             # maximum normal force per point, N
+    pinv_rtol: float = 1e-6           # eigenvalue truncation of (J A^-1 J^T)^+, relative to the largest
+    last_task_damping: float = 1e-4   # damping l^2 of the lowest task (joint posture), relative to mean(diag L); 0: exact pinv
+    joint_kp: float = 5.0             # firmware joint stiffness with the torque command, N*m/rad
+    joint_kd: float = 0.5             # firmware joint damping with the torque command, N*m*s/rad
+    dt: float = 0.002                 # tick period used to integrate q_des / qd_des, s
+    qp_eps_abs: float = 1e-6          # proxsuite absolute tolerance
+    qp_max_iter: int = 200            # proxsuite iteration cap
+
+
+@dataclass(frozen=True)
+class WbicTargets:
+    """Task targets of one tick. Frames: W world, B base; units m, rad, s.
+
+    R_WB_des (3, 3), w_W_des (3,) rad/s, dw_W_des (3,) rad/s^2: body orientation.
+    p_WCoM_des, v_WCoM_des, a_WCoM_des (3,): CoM position, velocity, acceleration.
+    swing: foot name -> (p_W_mid (3,), v_W_mid (3,), a_W_mid (3,)) of the sole midpoint, for
+        feet whose points are all out of contact (others are ignored).
+    hands: hand name -> (p_W (3,), v_W (3,), a_W (3,)); absent hands have no task.
+    q_joints_des: (nj,) joint posture target, rad, config order (None: nominal pose).
+    """
+
+    R_WB_des: np.ndarray
+    p_WCoM_des: np.ndarray
+    w_W_des: np.ndarray | None = None
+    dw_W_des: np.ndarray | None = None
+    v_WCoM_des: np.ndarray | None = None
+    a_WCoM_des: np.ndarray | None = None
+    swing: dict = field(default_factory=dict)
+    hands: dict = field(default_factory=dict)
+    q_joints_des: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class WbicOutput:
+    """Result of one WBIC tick.
+
+    tau: (nj,) joint torque from inverse dynamics, N*m, config joint order (unclipped).
+    qdd: (nv,) generalized acceleration after the QP, pinocchio convention (base linear
+        part in the base frame), m/s^2 and rad/s^2.
+    qdd_cmd: (nv,) the task recursion's command before the QP.
+    f_W: (nc, 3) reaction force per contact point after the QP, N, world frame (0 if inactive).
+    contact: (nc,) bool, contact points used.
+    task_names, task_active (bool), task_errors: per task, highest priority first; error
+        norm |x_des - x| in m or rad (0 for inactive tasks).
+    delta_fb (6,), delta_f (nc, 3): the QP's slacks.
+    qp_status: QP_STATUS_*; qp_iter: iterations; qp_time, solve_time: QP and whole tick, s.
+    """
+
+    tau: np.ndarray
+    qdd: np.ndarray
+    qdd_cmd: np.ndarray
+    f_W: np.ndarray
+    contact: np.ndarray
+    task_names: tuple[str, ...]
+    task_active: np.ndarray
+    task_errors: np.ndarray
+    delta_fb: np.ndarray
+    delta_f: np.ndarray
+    qp_status: int
+    qp_iter: int
+    qp_time: float
+    solve_time: float
+
+
+_EYES = {}
+
+
+def _eye(m: int) -> np.ndarray:
+    """Cached read-only identity (m, m)."""
+    e = _EYES.get(m)
+    if e is None:
+        e = np.eye(m)
+        e.flags.writeable = False
+        _EYES[m] = e
+    return e
+
+
+def _gram_pinv(L: np.ndarray, rtol: float) -> np.ndarray:
+    """(J A^-1 J^T)^+ of a symmetric PSD (m, m) matrix L.
+
+    Fast path: the inverse by Cholesky (Eigen's LLT through eigenpy, which pinocchio ships:
+    about half the cost of numpy's LAPACK wrappers at these sizes), accepted when the Frobenius-norm condition bound
+    |L|_F |L^-1|_F (>= cond_2(L)) is below 1/rtol, i.e. when no eigenvalue would be truncated
+    below. Otherwise the eigen-decomposition with eigenvalues below max(rtol * largest, 1e-12)
+    truncated (exact generalized inverse of the numerically rank-deficient matrix)."""
+    m = L.shape[0]
+    if m == 0:
+        return np.zeros((0, 0))
+    llt = eigenpy.LLT(L)
+    if llt.info() == eigenpy.ComputationInfo.Success:
+        Linv = llt.solve(_eye(m))
+        if np.sqrt(np.vdot(L, L) * np.vdot(Linv, Linv)) * rtol < 1.0:
+            return Linv
+    w, U = np.linalg.eigh(L)
+    keep = w > max(rtol * w[-1], 1e-12)
+    Uk = U[:, keep]
+    return (Uk / w[keep]) @ Uk.T
+
+
+def dyn_pinv(J: np.ndarray, Ainv: np.ndarray, rtol: float = 1e-6) -> np.ndarray:
+    """Dynamically consistent pseudo-inverse J_bar = A^-1 J^T (J A^-1 J^T)^+, (nv x m).
+
+    J: (m, nv); Ainv: (nv, nv) inverse joint-space inertia. (J A^-1 J^T)^+ by `_gram_pinv`
+    (exact inverse when well conditioned, truncated eigen-decomposition otherwise)."""
+    AinvJt = Ainv @ J.T
+    return AinvJt @ _gram_pinv(J @ AinvJt, rtol)
+
+
+class Wbic:
+    """The WBIC of one robot: own pinocchio Data, tasks, and a proxsuite QP sized at start.
+
+    Task order (priority, high to low): contact > body_orientation > com_position >
+    swing_<foot> (each foot) > hand tasks (one per hand site) > joint_posture.
+    """
+
+    def __init__(self, wbc: WbcModel, config: WbicConfig = WbicConfig()):
+        self.wbc = wbc
+        self.config = config
+        model = wbc.model
+        self.model = model
+        self.data = model.createData()          # this consumer's own Data (STYLE 5)
+        nv, nc = model.nv, wbc.num_contacts
+        self.nv, self.nc = nv, nc
+        c = config
+        self.orientation = OrientationTask(model, wbc.base_frame_id, c.kp_orientation, c.kd_orientation)
+        self.com = ComTask(model, c.kp_com, c.kd_com)
+        self.swing: dict[str, SwingFootTask] = {}
+        for foot, (i_toe, i_heel) in wbc.foot_points.items():
+            self.swing[foot] = SwingFootTask(model, wbc.contact_frame_ids[i_toe],
+                                             wbc.contact_frame_ids[i_heel], c.kp_swing, c.kd_swing,
+                                             name=f"swing_{foot}")
+        self.hands: dict[str, PointTask] = {
+            name: PointTask(model, fid, c.kp_hand, c.kd_hand, name=f"hand_{name}")
+            for name, fid in zip(wbc.hand_names, wbc.hand_frame_ids)}
+        self.posture = JointPostureTask(wbc, c.kp_joint, c.kd_joint)
+        self.tasks: list[Task] = ([self.orientation, self.com] + list(self.swing.values())
+                                  + list(self.hands.values()) + [self.posture])
+        self.task_names = tuple(t.name for t in self.tasks)
+        self.contacts = ContactSet(model, wbc.contact_frame_ids, tuple(wbc.foot_points.values()))
+
+        # --- buffers (allocated once) -----------------------------------------------
+        self._a_zero = np.zeros(nv)
+        self._eye = np.eye(nv)
+        self._f_ref = np.zeros(3 * nc)
+        self._qdd_cmd = np.zeros(nv)
+        self._qdd = np.zeros(nv)
+
+        # --- the QP, sized for all contact points (constant dimensions) ---------------
+        n = 6 + 3 * nc
+        self._qp_n = n
+        self._H = np.zeros((n, n))
+        self._H[:6, :6] = 2.0 * c.q2_base * np.eye(6)
+        self._H[6:, 6:] = 2.0 * c.q1_force * np.eye(3 * nc)
+        self._g = np.zeros(n)
+        self._A_eq = np.zeros((6, n))
+        self._b_eq = np.zeros(6)
+        # W per point (rows: normal, +-t1, +-t2 pyramid faces); flat ground, normal = +z world.
+        mu = c.friction_mu / np.sqrt(2.0)
+        W = np.array([[0.0, 0.0, 1.0],
+                      [1.0, 0.0, -mu], [-1.0, 0.0, -mu],
+                      [0.0, 1.0, -mu], [0.0, -1.0, -mu]])
+        self._W = W
+        self._C = np.zeros((5 * nc, n))
+        self._l_W = np.tile(np.array([c.fz_min, -np.inf, -np.inf, -np.inf, -np.inf]), nc)
+        self._u_W = np.tile(np.array([c.fz_max, 0.0, 0.0, 0.0, 0.0]), nc)
+        self._l_W_off = np.tile(np.array([-np.inf] * 5), nc)
+        self._u_W_off = np.tile(np.array([np.inf] * 5), nc)
+        for i in range(nc):
+            self._C[5 * i:5 * i + 5, 6 + 3 * i:9 + 3 * i] = W
+        self._l_in = np.zeros(5 * nc)
+        self._u_in = np.zeros(5 * nc)
+        self._l_box = np.full(n, -np.inf)
+        self._u_box = np.full(n, np.inf)
+        self._qp = proxqp.dense.QP(n, 6, 5 * nc, True)
+        self._qp.settings.eps_abs = c.qp_eps_abs
+        self._qp.settings.max_iter = c.qp_max_iter
+        self._qp.settings.verbose = False
+        # proxsuite 0.8: the initial guess must be chosen BEFORE init() (after: segfault).
+        self._qp.settings.initial_guess = proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+        self._qp_initialized = False
+        self._pattern: tuple | None = None
+        self._rows = np.zeros(3 * nc, bool)
+        self._l_pat = self._l_W_off.copy()
+        self._u_pat = self._u_W_off.copy()
+
+    # ---------------------------------------------------------------------------------
+    def _contact_pattern(self, contact: np.ndarray) -> np.ndarray:
+        """(3 nc,) bool force rows of the active points; sets the QP's per-pattern bounds
+        (friction rows of inactive points unbounded, their slack boxed to 0). Cached."""
+        key = tuple(bool(b) for b in contact)
+        if key != self._pattern:
+            self._pattern = key
+            self._rows = np.repeat(contact, 3)
+            rows5 = np.repeat(contact, 5)
+            self._l_pat = np.where(rows5, self._l_W, self._l_W_off)
+            self._u_pat = np.where(rows5, self._u_W, self._u_W_off)
+            self._l_box[6:] = np.where(self._rows, -np.inf, 0.0)
+            self._u_box[6:] = np.where(self._rows, np.inf, 0.0)
+        return self._rows
+
+    def set_targets(self, targets: WbicTargets, contact: np.ndarray) -> None:
+        """Write the targets into the tasks and switch swing / hand tasks on or off."""
+        self.orientation.set_target(targets.R_WB_des, targets.w_W_des, targets.dw_W_des)
+        self.com.set_target(targets.p_WCoM_des, targets.v_WCoM_des, targets.a_WCoM_des)
+        for foot, task in self.swing.items():
+            i_toe, i_heel = self.wbc.foot_points[foot]
+            in_swing = not (contact[i_toe] or contact[i_heel])
+            tgt = targets.swing.get(foot)
+            task.active = bool(in_swing and tgt is not None)
+            if task.active:
+                task.set_target(*tgt)
+        for name, task in self.hands.items():
+            tgt = targets.hands.get(name)
+            task.active = tgt is not None
+            if task.active:
+                task.set_target(*tgt)
+        self.posture.set_target(self.wbc.q_nominal if targets.q_joints_des is None
+                                else targets.q_joints_des)
+
+    def step(self, q: np.ndarray, v: np.ndarray, contact, f_W_ref, targets: WbicTargets) -> WbicOutput:
+        """One WBIC tick.
+
+        q: (nq,), v: (nv,) estimated state, pinocchio convention.
+        contact: (nc,) bool per contact point (CONTACT_POINTS order), from the plan.
+        f_W_ref: (nc, 3) reference reaction forces (MPC or stand distribution), N, world.
+        targets: the task targets (WbicTargets).
+        """
+        t0 = time.perf_counter()
+        model, data, c = self.model, self.data, self.config
+        contact = np.asarray(contact, dtype=bool)
+        update_kinematics(model, data, q, v, self._a_zero)
+        self.contacts.update(data)
+        self.set_targets(targets, contact)
+        for task in self.tasks:
+            if task.active:
+                task.update(data, q, v)
+        Ainv = data.Minv
+        qdd = self._qdd_cmd
+        rows = self._contact_pattern(contact)
+        # --- 1. task recursion (paper eqs. qddot_cmd, contact) ----------------------------
+        # Carried in the form Phi_i = N_i A^-1 (symmetric): with the dynamically consistent
+        # projectors A^-1 N^T = N A^-1 and N^2 = N,
+        #   J_bar_{i|pre} = A^-1 N_{i-1}^T J_i^T L^+ = Phi_{i-1} J_i^T L^+,
+        #   L = J_{i|pre} A^-1 J_{i|pre}^T = J_i Phi_{i-1} J_i^T,
+        #   Phi_i = N_{i-1} (I - J_bar J_{i|pre}) A^-1 = Phi_{i-1} - (Phi_{i-1} J_i^T) L^+ (Phi_{i-1} J_i^T)^T
+        # which is the paper's recursion with one (nv, m) product per task instead of (nv, nv) ones.
+        Jc, Jcdv = self.contacts.reduced(contact)                         # line feet: 5 rows per foot
+        if Jc.shape[0]:
+            X = Ainv @ Jc.T
+            Lp = _gram_pinv(Jc @ X, c.pinv_rtol)
+            XL = X @ Lp                                                  # Jc_bar
+            np.dot(XL, -Jcdv, out=qdd)                                    # qdd_0 = Jc_bar (-Jcd v)
+            Phi = Ainv - XL @ X.T                                         # N_0 A^-1
+        else:
+            qdd[:] = 0.0
+            Phi = Ainv
+        active = [t for t in self.tasks if t.active]
+        last = len(active) - 1
+        for k, task in enumerate(active):
+            J = task.J
+            X = Phi @ J.T                                                 # A^-1 J_{i|pre}^T
+            L = J @ X
+            if k == last and c.last_task_damping > 0:
+                # Lowest task: damped least squares. Its update X (L + l^2 I)^-1 (...) still lies
+                # in range(N_{i-1}), so no higher task is disturbed; no N_i is needed after it.
+                lam2 = c.last_task_damping * max(float(np.trace(L)) / L.shape[0], 1e-12)
+                L[np.diag_indices(L.shape[0])] += lam2
+                XL = eigenpy.LLT(L).solve(X.T).T                          # L + l^2 I is PD
+            else:
+                XL = X @ _gram_pinv(L, c.pinv_rtol)                       # J_bar_{i|pre}
+            qdd += XL @ (task.xdd_cmd - task.Jdv - J @ qdd)
+            if k < last:
+                Phi = Phi - XL @ X.T
+
+        # --- 2. QP over the slacks (paper eq. qp_cost) -----------------------------------
+        f_ref = self._f_ref
+        f_ref[:] = np.asarray(f_W_ref, dtype=float).reshape(-1)
+        f_ref[~rows] = 0.0
+        M, nle = data.M, data.nle
+        Jc_all = self.contacts.J_all
+        JcT_base = Jc_all[:, :6].T                                      # S_f Jc^T, (6, 3nc)
+        # S_f(A (qdd_cmd + [dfb; 0]) + b + g) = S_f Jc^T (f_ref + df)
+        #   =>  A_ff dfb - S_f Jc^T df = S_f Jc^T f_ref - S_f (A qdd_cmd + b + g)
+        self._A_eq[:, :6] = M[:6, :6]
+        self._A_eq[:, 6:] = -JcT_base
+        self._b_eq[:] = JcT_base @ f_ref - (M[:6] @ qdd + nle[:6])
+        # W (f_ref + df) within [l, u]  =>  l - W f_ref <= W df <= u - W f_ref
+        Wf = (self._C[:, 6:] @ f_ref)
+        np.subtract(self._l_pat, Wf, out=self._l_in)
+        np.subtract(self._u_pat, Wf, out=self._u_in)
+        tq = time.perf_counter()
+        qp = self._qp
+        if not self._qp_initialized:
+            qp.init(self._H, self._g, self._A_eq, self._b_eq, self._C, self._l_in, self._u_in,
+                    self._l_box, self._u_box)
+            self._qp_initialized = True
+        else:
+            qp.update(A=self._A_eq, b=self._b_eq, l=self._l_in, u=self._u_in,
+                      l_box=self._l_box, u_box=self._u_box, update_preconditioner=False)
+        qp.solve()
+        qp_time = time.perf_counter() - tq
+        res = qp.results
+        z = res.x
+        ok = res.info.status == proxqp.QPSolverOutput.PROXQP_SOLVED and math.isfinite(float(z.sum()))
+        out_qdd = self._qdd
+        out_qdd[:] = qdd
+        if ok:
+            status = QP_STATUS_SOLVED
+            d_fb = z[:6].copy()
+            d_f = z[6:].copy()
+        else:
+            # Fallback: keep the reference forces and satisfy the base rows exactly.
+            status = QP_STATUS_FAILED
+            d_f = np.zeros(3 * self.nc)
+            d_fb = np.linalg.solve(M[:6, :6], self._b_eq)
+        out_qdd[:6] += d_fb
+        f_r = f_ref + d_f
+        f_r[~rows] = 0.0
+        # --- 3. inverse dynamics: tau_full = A qdd + b + g - Jc^T f_r ----------------------
+        tau_full = M @ out_qdd + nle - Jc_all.T @ f_r
+        tau = tau_full[self.wbc.v_index]
+        errs = np.array([t.error_norm if t.active else 0.0 for t in self.tasks])
+        return WbicOutput(
+            tau=tau, qdd=out_qdd.copy(), qdd_cmd=qdd.copy(), f_W=f_r.reshape(self.nc, 3),
+            contact=contact.copy(), task_names=self.task_names,
+            task_active=np.array([t.active for t in self.tasks]), task_errors=errs,
+            delta_fb=d_fb, delta_f=d_f.reshape(self.nc, 3), qp_status=status,
+            qp_iter=int(res.info.iter), qp_time=qp_time, solve_time=time.perf_counter() - t0)
+
+    def joint_command(self, out: WbicOutput, q_joints: np.ndarray, qd_joints: np.ndarray) -> JointCommand:
+        """The firmware command from a WBIC result and the current joint state.
+
+        q_joints, qd_joints: (nj,) rad, rad/s, config order. Integrates qdd over one tick
+        (dt): qd_des = qd + qdd dt, q_des = q + qd dt + qdd dt^2/2; gains joint_kp/joint_kd;
+        tau_ff = tau clipped to +-tau_max.
+        """
+        c, dt = self.config, self.config.dt
+        qdd_j = out.qdd[self.wbc.v_index]
+        qd_des = qd_joints + qdd_j * dt
+        q_des = q_joints + qd_joints * dt + 0.5 * dt * dt * qdd_j
+        tau_ff = np.clip(out.tau, -self.wbc.tau_max, self.wbc.tau_max)
+        nj = self.wbc.nj
+        return JointCommand(q_des=q_des, qd_des=qd_des, kp=np.full(nj, c.joint_kp),
+                            kd=np.full(nj, c.joint_kd), tau_ff=tau_ff, mode=CommandMode.ACTIVE)

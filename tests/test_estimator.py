@@ -1,0 +1,204 @@
+"""State estimator on synthetic data: exact kinematic truth, emulated sensors (the harness's
+seeded IMU and encoder models: noise, bias, quantisation), and the plan's contact flags.
+
+Scenarios: standing still on both feet (the brief's check: velocity RMS < 0.03 m/s after
+starting 0.36 m/s off), swaying on the left foot with the right foot in the air (the base
+moving in all 6 DoF), the same with an IMU site that is offset and rotated from the base,
+and the health flags."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from bgloco import robots
+from bgloco.daemon.estimator import EstimatorHealth, StateEstimator
+from bgloco.daemon.tasks import WbcModel, wbc_model_from_robot
+from bgloco.sim_harness.devices import EncoderConfig, Imu, ImuConfig, JointEncoders
+
+ROBOTS = robots.names()
+G_W = np.array([0.0, 0.0, -9.81])
+DT = 0.002
+
+
+class Truth:
+    """Exact trajectories of a robot whose left foot is fixed to the world (sway) or which
+    stands still (stand). Everything from pinocchio kinematics; derivatives by central
+    differences (h = 1e-4 s)."""
+
+    def __init__(self, wbc: WbcModel, q_pin_nominal, sway: bool, rng):
+        self.wbc, self.model = wbc, wbc.model
+        self.data = self.model.createData()
+        self.q0 = np.array(q_pin_nominal)
+        self.sway = sway
+        nj = wbc.nj
+        self.amp = rng.uniform(0.05, 0.12, nj) if sway else np.zeros(nj)
+        self.freq = rng.uniform(0.3, 0.8, nj)
+        self.phase = rng.uniform(0, 2 * np.pi, nj)
+        self.foot = wbc.contact_frame_ids[0]          # left toe site (on the left foot body)
+        self.T_WF0 = self._T_BF(0.0) if sway else None
+        if sway:
+            # place the robot so that the left foot starts where the nominal pose has it
+            T_WB0 = pin.XYZQUATToSE3(np.r_[self.q0[:3], self.q0[3:7]])
+            self.T_WF0 = T_WB0 * self._T_BF(0.0)
+
+    def qj(self, t):
+        return self.q0[self.wbc.q_index] + self.amp * np.sin(2 * np.pi * self.freq * t + self.phase) \
+            - self.amp * np.sin(self.phase)
+
+    def _T_BF(self, t):
+        q = self.q0.copy()
+        q[:7] = [0, 0, 0, 0, 0, 0, 1]
+        q[self.wbc.q_index] = self.qj(t)
+        pin.framesForwardKinematics(self.model, self.data, q)
+        return pin.SE3(self.data.oMf[self.foot])
+
+    def T_WB(self, t):
+        if not self.sway:
+            return pin.XYZQUATToSE3(np.r_[self.q0[:3], self.q0[3:7]])
+        return self.T_WF0 * self._T_BF(t).inverse()
+
+    def sample(self, t, h=1e-4):
+        """q_joints, qd_joints, p_WB, v_WB (world), R_WB, w_B, and the IMU truth (quat_WI
+        wxyz, w_I, f_I) at time t, for the IMU site placement T_BI of the model."""
+        Tm, T0, Tp = self.T_WB(t - h), self.T_WB(t), self.T_WB(t + h)
+        v_WB = (Tp.translation - Tm.translation) / (2 * h)
+        w_B = pin.log3(Tm.rotation.T @ Tp.rotation) / (2 * h)
+        T_BI = self.model.frames[self.wbc.imu_frame_id].placement
+        pI = [(T * T_BI).translation for T in (Tm, T0, Tp)]
+        a_WI = (pI[2] - 2 * pI[1] + pI[0]) / h ** 2
+        R_WI = T0.rotation @ T_BI.rotation
+        f_I = R_WI.T @ (a_WI - G_W)
+        w_I = T_BI.rotation.T @ w_B
+        qz = pin.Quaternion(R_WI)
+        quat_WI = np.array([qz.w, qz.x, qz.y, qz.z])
+        qdj = (self.qj(t + h) - self.qj(t - h)) / (2 * h)
+        return dict(qj=self.qj(t), qdj=qdj, p_WB=T0.translation.copy(), v_WB=v_WB,
+                    R_WB=T0.rotation.copy(), w_B=w_B, quat_WI=quat_WI, w_I=w_I, f_I=f_I)
+
+
+def run(wbc, truth, contact, seconds, seed, v0_error=(0.3, -0.2, 0.1)):
+    rng = np.random.default_rng(seed)
+    imu = Imu(ImuConfig(), rng)
+    enc = JointEncoders(EncoderConfig(), wbc.nj, rng)
+    est = StateEstimator(wbc)
+    s = truth.sample(0.0)
+    m_imu = imu.measure(0.0, s["quat_WI"], s["w_I"], s["f_I"])
+    m_enc = enc.measure(0.0, s["qj"], s["qdj"], np.zeros(wbc.nj))
+    ground_z = 0.0  # the nominal pose has the soles on z = 0 (test_standing_converges checks)
+    out = est.reset(0.0, m_enc.q, m_enc.qd, m_imu.quat, m_imu.gyro, contact,
+                    p_WB_xy=s["p_WB"][:2], ground_z=ground_z, v_WB=s["v_WB"] + np.asarray(v0_error))
+    log = []
+    for k in range(1, int(round(seconds / DT)) + 1):
+        t = k * DT
+        s = truth.sample(t)
+        m_imu = imu.measure(t, s["quat_WI"], s["w_I"], s["f_I"])
+        m_enc = enc.measure(t, s["qj"], s["qdj"], np.zeros(wbc.nj))
+        out = est.step(t, m_enc.q, m_enc.qd, m_imu.quat, m_imu.gyro, m_imu.accel, contact)
+        log.append((t, out, s))
+    return est, log
+
+
+def rms(log, t_from, key_est, key_true):
+    err = np.array([getattr(o, key_est) - s[key_true] for t, o, s in log if t >= t_from])
+    return float(np.sqrt(np.mean(np.sum(err ** 2, axis=1))))
+
+
+def ground_truth_contacts_on_floor(robot):
+    """The nominal pose has the soles at z = 0 (checked: the estimator's reset assumes it)."""
+    model = robot.pin_model
+    data = model.createData()
+    pin.framesForwardKinematics(model, data, np.array(robot.q_pin_nominal))
+    wbc = wbc_model_from_robot(robot)
+    return np.array([data.oMf[f].translation[2] for f in wbc.contact_frame_ids])
+
+
+@pytest.fixture(scope="module", params=ROBOTS)
+def robot(request):
+    return robots.load(request.param)
+
+
+def test_standing_converges(robot):
+    """Standing still with noisy sensors, starting 0.36 m/s off: velocity RMS < 0.03 m/s after
+    1 s, position error < 2 cm, orientation from the IMU, health OK."""
+    z_soles = ground_truth_contacts_on_floor(robot)
+    assert np.abs(z_soles).max() < 2e-3
+    wbc = wbc_model_from_robot(robot)
+    truth = Truth(wbc, robot.q_pin_nominal, sway=False, rng=np.random.default_rng(0))
+    est, log = run(wbc, truth, np.ones(4, bool), 4.0, seed=1)
+    v_rms = rms(log, 1.0, "v_WB", "v_WB")
+    assert v_rms < 0.03, f"{robot.name}: velocity RMS {v_rms:.4f} m/s"
+    p_err = max(np.linalg.norm(o.p_WB - s["p_WB"]) for t, o, s in log if t >= 1.0)
+    assert p_err < 0.02, f"{robot.name}: position error {p_err:.4f} m"
+    t, out, s = log[-1]
+    assert pin.log3(out.R_WB.T @ s["R_WB"]).__abs__().max() < 0.02
+    assert out.health == EstimatorHealth.OK
+    assert np.all(out.cov_diag > 0) and np.all(out.cov_diag[3:] < 0.01)
+    # the output's pinocchio state is consistent with its world-frame fields
+    np.testing.assert_allclose(out.R_WB @ out.v[:3], out.v_WB, atol=1e-12)
+    np.testing.assert_allclose(out.q[:3], out.p_WB)
+
+
+@pytest.mark.parametrize("imu_offset", [False, True])
+def test_single_stance_sway_tracks_velocity(robot, imu_offset):
+    """Left foot fixed, right foot in the air, every joint moving: the base moves in 6 DoF
+    (about 0.1 m/s). Velocity RMS < 0.03 m/s, CoM velocity RMS < 0.03 m/s. With
+    `imu_offset` the IMU site is moved 8 cm and rotated 90 deg about z and 20 deg about x
+    in the model that both the truth and the estimator use."""
+    model = pin.Model(robot.pin_model)
+    if imu_offset:
+        fid = model.getFrameId(robot.config.imu_site)
+        model.frames[fid].placement = pin.SE3(pin.rpy.rpyToMatrix(0.35, 0.0, np.pi / 2),
+                                              np.array([0.05, -0.04, 0.05]))
+    cfg = robot.config
+    wbc = WbcModel.build(model, joint_names=cfg.joint_names,
+                         contact_frames={"left_toe": cfg.feet.left.toe, "left_heel": cfg.feet.left.heel,
+                                         "right_toe": cfg.feet.right.toe, "right_heel": cfg.feet.right.heel},
+                         base_frame=cfg.torso_body, imu_frame=cfg.imu_site,
+                         hand_frames={"left": cfg.hands.left, "right": cfg.hands.right},
+                         q_nominal=robot.q_nominal, tau_max=robot.limits.tau_max)
+    truth = Truth(wbc, robot.q_pin_nominal, sway=True, rng=np.random.default_rng(2))
+    contact = np.array([True, True, False, False])
+    est, log = run(wbc, truth, contact, 4.0, seed=3)
+    speed = np.sqrt(np.mean([np.sum(s["v_WB"] ** 2) for _, _, s in log]))
+    assert speed > 0.03, "the synthetic sway barely moves: the test would be vacuous"
+    v_rms = rms(log, 1.0, "v_WB", "v_WB")
+    assert v_rms < 0.03, f"{robot.name}: velocity RMS {v_rms:.4f} m/s (true speed {speed:.3f})"
+    # CoM velocity from the estimate vs the truth's CoM velocity
+    data = model.createData()
+    errs = []
+    for t, o, s in log:
+        if t < 1.0:
+            continue
+        q = wbc.q_pin(s["p_WB"], np.r_[pin.Quaternion(s["R_WB"]).w, pin.Quaternion(s["R_WB"]).vec()], s["qj"])
+        v = wbc.v_pin(s["R_WB"].T @ s["v_WB"], s["w_B"], s["qdj"])
+        pin.centerOfMass(model, data, q, v)
+        errs.append(o.v_WCoM - data.vcom[0])
+        np.testing.assert_allclose(o.w_B, s["w_B"], atol=0.05)
+    v_com_rms = float(np.sqrt(np.mean(np.sum(np.array(errs) ** 2, axis=1))))
+    assert v_com_rms < 0.03, f"{robot.name}: CoM velocity RMS {v_com_rms:.4f}"
+
+
+def test_health_flags(robot):
+    """No contact for longer than max_no_contact_s -> NO_CONTACT; a bad quaternion is not fused
+    (BAD_INPUT, state unchanged); step before reset raises."""
+    wbc = wbc_model_from_robot(robot)
+    est = StateEstimator(wbc)
+    with pytest.raises(RuntimeError):
+        est.step(0.0, robot.q_nominal, np.zeros(wbc.nj), [1, 0, 0, 0], np.zeros(3), [0, 0, 9.81],
+                 np.ones(4, bool))
+    qj, z = robot.q_nominal, np.zeros(wbc.nj)
+    est.reset(0.0, qj, z, [1, 0, 0, 0], np.zeros(3), np.ones(4, bool))
+    out = est.step(0.002, qj, z, [1, 0, 0, 0], np.zeros(3), [0, 0, 9.81], np.ones(4, bool))
+    assert out.health == EstimatorHealth.OK
+    bad = est.step(0.004, qj, z, [2, 0, 0, 0], np.zeros(3), [0, 0, 9.81], np.ones(4, bool))
+    assert bad.health == EstimatorHealth.BAD_INPUT
+    np.testing.assert_array_equal(bad.p_WB, out.p_WB)
+    t = 0.004
+    for _ in range(600):
+        t += 0.002
+        out = est.step(t, qj, z, [1, 0, 0, 0], np.zeros(3), np.zeros(3), np.zeros(4, bool))
+    assert out.health == EstimatorHealth.NO_CONTACT
+    # in the air it is dead reckoning: zero specific force is free fall at g for 1.2 s
+    assert abs(out.v_WB[2] + 9.81 * 1.2) < 0.1

@@ -1,0 +1,172 @@
+"""Standing controller: the force distribution, the Controller protocol, and closed-loop
+standing in MuJoCo (the harness's in-process Emulator) from ESTIMATED state.
+
+The closed loop hands the controller only what the emulated devices deliver (encoders, IMU),
+exactly what the daemon gets on BG_JOINT_STATE / BG_IMU; ground truth (MuJoCo's qpos/qvel)
+is read by the test only to judge the result."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from bgloco import robots
+from bgloco.daemon.controller import Controller, ControllerInputs, OperatorRequest, robot_facts_from_robot
+from bgloco.daemon.stand import ForceDistribution, StandController
+from bgloco.daemon.wbic import QP_STATUS_SOLVED, WbicConfig
+from bgloco.messages import bglcm, joint_order_hash
+from bgloco.sim_harness import judge as judge_mod
+from bgloco.sim_harness.courses import resolve
+from bgloco.sim_harness.emulator import Emulator
+
+
+def _skew(p):
+    return np.array([[0, -p[2], p[1]], [p[2], 0, -p[0]], [-p[1], p[0], 0]])
+
+
+def test_force_distribution_realises_wrench_and_respects_friction():
+    """Feasible wrench: G f = w (and the fast path equals proxsuite's answer); a wrench asking
+    for more tangential force than friction allows: every force stays in the inner pyramid."""
+    cfg = WbicConfig(friction_mu=0.6, fz_max=400.0)
+    dist = ForceDistribution(4, cfg, 1.0, 10.0, 1e-8)
+    pts = np.array([[0.1, 0.126, 0.0], [-0.05, 0.126, 0.0], [0.1, -0.126, 0.0], [-0.05, -0.126, 0.0]])
+    com = np.array([0.02, 0.0, 0.6])
+    w = np.array([5.0, -3.0, 180.0, 0.5, -1.0, 0.3])
+    f = dist.solve(pts, com, w)
+    assert not dist.used_qp
+    G = np.hstack([np.vstack([np.eye(3), _skew(p - com)]) for p in pts])
+    np.testing.assert_allclose(G @ f.reshape(-1), w, atol=1e-4)
+    # the same problem through proxsuite (forced by a constraint that the fast path violates)
+    f_qp = dist.solve(pts, com, np.array([150.0, 0.0, 180.0, 0.0, 0.0, 0.0]))
+    assert dist.used_qp
+    mu = cfg.friction_mu / np.sqrt(2)
+    assert np.all(f_qp[:, 2] >= -1e-6) and np.all(f_qp[:, 2] <= cfg.fz_max + 1e-6)
+    assert np.all(np.abs(f_qp[:, :2]) <= mu * f_qp[:, 2:3] + 1e-5)
+    # without torque weight the optimum pushes as hard as friction allows
+    dist_f = ForceDistribution(4, cfg, 1.0, 1e-8, 1e-8)
+    f_lim = dist_f.solve(pts, com, np.array([150.0, 0.0, 180.0, 0.0, 0.0, 0.0]))
+    assert dist_f.used_qp
+    # least squares onto the cone edge fx = mu fz: the projection of (150, 180) onto that ray
+    fz_star = (180.0 + mu * 150.0) / (1.0 + mu * mu)
+    np.testing.assert_allclose(f_lim[:, 2].sum(), fz_star, rtol=1e-3)
+    np.testing.assert_allclose(f_lim[:, 0].sum(), mu * fz_star, rtol=1e-3)
+
+
+def _robot_and_controller(name):
+    robot = robots.load(name)
+    return robot, StandController(robot_facts_from_robot(robot), robot)
+
+
+def test_stand_controller_is_a_controller():
+    robot, ctrl = _robot_and_controller("tello")
+    assert isinstance(ctrl, Controller)
+    assert ctrl.name == "stand"
+
+
+def run_standing(name, seconds, *, push=None, carry=False, seed=0):
+    """Closed loop at 500 Hz on the Emulator (0.5 ms physics). Returns a dict of logs."""
+    robot, ctrl = _robot_and_controller(name)
+    emu = Emulator(robot, resolve("flat"), seed=seed, take_every=4)
+    msg = bglcm.joint_command_t()
+    msg.joint_order_hash = joint_order_hash(robot.joint_names)
+    msg.num_joints = robot.n_joints
+    enc = imu = None
+    op = OperatorRequest(carry=carry)
+
+    def inputs():
+        nonlocal enc, imu
+        d = emu.take()
+        enc, imu = d.encoders or enc, d.imu or imu
+        return ControllerInputs(t=enc.t, state_seq=0, q=enc.q, qd=enc.qd, tau=enc.tau, imu_quat=imu.quat,
+                                imu_gyro=imu.gyro, imu_accel=imu.accel, operator=op)
+
+    ctrl.reset(inputs())
+    log = {"z": [], "tilt": [], "xy": [], "v_err": [], "qp": [], "verdict": None, "hand_err": []}
+    p0 = emu.data.qpos[:2].copy()
+    z0 = float(emu.data.qpos[2])
+    n = int(round(seconds / 0.002))
+    for k in range(n):
+        if push is not None and k == int(round(push[0] / 0.002)):
+            emu.push(np.r_[push[1], 0.0, 0.0, 0.0, 0.0, 0.0], push[2])
+        cmd = ctrl.step(inputs())
+        msg.seq, msg.mode = k, int(cmd.mode)
+        msg.q_des, msg.qd_des = cmd.q_des.tolist(), cmd.qd_des.tolist()
+        msg.kp, msg.kd, msg.tau_ff = cmd.kp.tolist(), cmd.kd.tolist(), cmd.tau_ff.tolist()
+        assert emu.apply_command(bglcm.joint_command_t.decode(msg.encode()))
+        emu.advance(4)
+        # --- evaluation only (ground truth) ---
+        qpos, qvel = emu.data.qpos, emu.data.qvel
+        R = pin.Quaternion(qpos[3], qpos[4], qpos[5], qpos[6]).toRotationMatrix()
+        log["z"].append(qpos[2] - z0)
+        log["tilt"].append(np.arccos(np.clip(R[2, 2], -1, 1)))
+        log["xy"].append(np.linalg.norm(qpos[:2] - p0))
+        log["v_err"].append(np.linalg.norm(ctrl.last_estimate.v_WB - qvel[:3]))
+        log["qp"].append(ctrl.last_wbic.qp_status)
+        if carry:
+            names = list(ctrl.last_wbic.task_names)
+            log["hand_err"].append(max(ctrl.last_wbic.task_errors[names.index("hand_left")],
+                                       ctrl.last_wbic.task_errors[names.index("hand_right")]))
+        v = emu.judge_update()
+        if v.status == judge_mod.FAILURE:
+            log["verdict"] = v
+            break
+    log["ctrl"] = ctrl
+    return log
+
+
+def _check_standing(name, log, seconds, xy_max=0.05, tilt_max=0.05):
+    assert log["verdict"] is None, f"{name}: {log['verdict']}"
+    assert len(log["z"]) == int(round(seconds / 0.002))
+    assert max(abs(z) for z in log["z"]) < 0.03, f"{name}: height moved {max(abs(z) for z in log['z']):.3f} m"
+    assert max(log["tilt"]) < tilt_max, f"{name}: tilt {max(log['tilt']):.3f} rad"
+    assert max(log["xy"]) < xy_max, f"{name}: drifted {max(log['xy']):.3f} m"
+    v_rms = float(np.sqrt(np.mean(np.square(log["v_err"][250:]))))
+    assert v_rms < 0.03, f"{name}: estimator velocity RMS {v_rms:.3f} m/s in closed loop"
+    assert np.mean(np.array(log["qp"]) == QP_STATUS_SOLVED) > 0.99
+
+
+def test_tello_stands_10s_in_mujoco_from_estimated_state():
+    """Tello, 10 s, flat ground, emulated sensor noise and bias: no fall, torso within 3 cm in
+    height, tilt < 0.05 rad, drift < 5 cm; closed-loop estimator velocity RMS < 0.03 m/s."""
+    log = run_standing("tello", 10.0)
+    _check_standing("tello", log, 10.0)
+
+
+def test_tello_recovers_from_a_push():
+    """A 25 N forward push on the torso for 0.2 s (0.28 m/s at 18 kg): still standing."""
+    log = run_standing("tello", 3.0, push=(0.5, 25.0, 0.2))
+    _check_standing("tello", log, 3.0, xy_max=0.10, tilt_max=0.15)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["mit_humanoid", "digit"])
+def test_other_robots_stand_10s(name):
+    log = run_standing(name, 10.0)
+    _check_standing(name, log, 10.0)
+
+
+@pytest.mark.slow
+def test_carry_hands_hold_body_frame_targets():
+    """Operator carry flag on: the hand tasks hold both hands at their nominal body-frame
+    position (within 2 cm after 1 s) without disturbing the stand."""
+    log = run_standing("mit_humanoid", 3.0, carry=True)
+    _check_standing("mit_humanoid", log, 3.0)
+    assert max(log["hand_err"][500:]) < 0.02
+
+
+def test_bench_tick_writes_json(tmp_path):
+    """Smoke test of tools/bench_tick (structure only: timings are never asserted in tests)."""
+    import json
+
+    from bgloco.tools.bench_tick import STAGES, bench_tick
+
+    out = tmp_path / "bench.json"
+    res = bench_tick("tello", n_ticks=60, json_out=out, warmup=20)
+    data = json.loads(out.read_text())
+    assert data["tello"]["n_ticks"] == 60 == res["n_ticks"]
+    for clock in ("wall", "cpu"):
+        for s in STAGES:
+            st = data["tello"][clock][s]
+            assert st["n"] == 60 and 0 < st["median_ms"] <= st["p99_ms"] <= st["max_ms"]
+    assert data["tello"]["last_wbic_qp_status"] == QP_STATUS_SOLVED
