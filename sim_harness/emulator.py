@@ -88,6 +88,7 @@ class Emulator:
         self.joint_hash = joint_order_hash(robot.joint_names)
         self.n = len(robot.joint_names)
         self.tau_max = np.array(robot.limits.tau_max, dtype=float)
+        self._neg_tau_max = -self.tau_max
         self.kd_damp = np.array(robot.limits.kd_damp, dtype=float)
         dc = devices_config
         self.clocks = {
@@ -173,6 +174,7 @@ class Emulator:
             m.actuator_biasprm[a, 1] = -kp / g**2
             m.actuator_biasprm[a, 2] = -kd / g**2
         self._law = (c, kp, kd)
+        self._law_key = None  # what set the gains, if a caller said (apply_command's law_key)
 
     def _set_damping(self, kd=None) -> None:
         z = np.zeros(self.n)
@@ -183,20 +185,30 @@ class Emulator:
         d = self.data
         c, kp, kd = self._law
         tau = c - kp * d.qpos[self._qi] - kd * d.qvel[self._vi]
-        return np.clip(tau, -self.tau_max, self.tau_max)
+        # = np.clip(tau, -tau_max, tau_max), without np.clip's Python-level overhead
+        return np.minimum(np.maximum(tau, self._neg_tau_max), self.tau_max)
 
-    def apply_command(self, cmd) -> bool:
+    def apply_command(self, cmd, law_key: bytes | None = None) -> bool:
         """Hold `cmd` (a validated joint_command_t) from now on; False (and counted) if it does
-        not fit this robot (joint-order hash or joint count)."""
+        not fit this robot (joint-order hash or joint count).
+
+        `law_key`: optional bytes that determine the command's mode, gains and targets (the
+        harness passes the command's bytes without utime/seq/state_seq); when it equals the
+        key of the law in force (the last command applied with a key, not replaced since by
+        damping or a reset), the actuator parameters are already right and are not rewritten."""
         if cmd.joint_order_hash != self.joint_hash:
             return self._reject("joint_order_hash")
         if cmd.num_joints != self.n:
             return self._reject("num_joints")
-        if cmd.mode == bglcm.joint_command_t.MODE_DAMP:
+        if law_key is not None and law_key == self._law_key:
+            pass  # same mode, gains and targets as the law in force
+        elif cmd.mode == bglcm.joint_command_t.MODE_DAMP:
             self._set_damping(np.array(cmd.kd, dtype=float))
+            self._law_key = law_key
         else:
             q_des, qd_des, kp, kd, tau_ff = np.array((cmd.q_des, cmd.qd_des, cmd.kp, cmd.kd, cmd.tau_ff), dtype=float)
             self._set_gains(q_des, qd_des, kp, kd, tau_ff)
+            self._law_key = law_key
         self.command = cmd
         self.last_command_step = self.step
         self.timed_out = False
@@ -261,13 +273,14 @@ class Emulator:
         d, s, t = self.data, self.scene, k * self.dt
         ck, te = self.clocks, self.take_every
         if ck["encoders"].due(k) and ck["encoders"].needed(k, te):
-            ck["encoders"].push(k, self.encoders.measure(
-                t, d.qpos[self._qi].copy(), d.qvel[self._vi].copy(), self.joint_torque()))
+            # (views: measure copies them into its sample)
+            ck["encoders"].push(k, self.encoders.measure(t, d.qpos[self._qi], d.qvel[self._vi], self.joint_torque()))
         sd = d.sensordata
         if ck["imu"].due(k) and ck["imu"].needed(k, te):
+            # (views: measure computes new arrays from them)
             ck["imu"].push(k, self.imu.measure(
-                t, sd[s.imu_quat_adr:s.imu_quat_adr + 4].copy(), sd[s.imu_gyro_adr:s.imu_gyro_adr + 3].copy(),
-                sd[s.imu_accel_adr:s.imu_accel_adr + 3].copy()))
+                t, sd[s.imu_quat_adr:s.imu_quat_adr + 4], sd[s.imu_gyro_adr:s.imu_gyro_adr + 3],
+                sd[s.imu_accel_adr:s.imu_accel_adr + 3]))
         if ck["heightmap"].due(k) and ck["heightmap"].needed(k, te):
             ck["heightmap"].push(k, self.scanner.measure(
                 t, self.course, sd[s.com_adr:s.com_adr + 3], self.torso_yaw(), float(d.qpos[self._free_qadr + 2])))

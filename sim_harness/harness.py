@@ -7,7 +7,9 @@ Publishes on the control channels exactly what the robot's drivers publish
 listens to BG_JOINT_COMMAND and BG_SIM_CONTROL. Two time modes:
 
 - lockstep: per control period T, publish IMU, height map (when a new scan is
-  delivered), joint state seq n, truth; wait for the command with
+  delivered), joint state seq n, truth (every `truth_every`-th period: by default every
+  5th, 100 Hz, and always the final state; the judge runs every period in-process); wait
+  for the command with
   state_seq == n; advance physics by T. Before the first answer the first
   period's messages are re-sent unchanged every `startup_repeat` s (the daemon
   may still be starting); a daemon that then stays silent for
@@ -38,6 +40,7 @@ from typing import Literal
 import numpy as np
 
 from bgloco import messages
+from bgloco.daemon import sdnotify
 from bgloco.messages import bglcm, channels
 from bgloco.sim_harness import courses as courses_mod
 from bgloco.sim_harness.courses import Course, CourseGenConfig
@@ -46,6 +49,7 @@ from bgloco.sim_harness.emulator import Emulator
 from bgloco.sim_harness.judge import FAILURE, RUNNING, SUCCESS, JudgeConfig
 from bgloco.sim_harness.scene import SceneConfig
 from bgloco.sim_harness.video import VideoConfig, check_video_path
+from bgloco.sim_harness.wire import CommandCache, Encoders
 from bgloco.tools import typed_config
 
 
@@ -78,7 +82,7 @@ class HarnessConfig:
     startup_timeout: float = 60.0  # s (wall) to wait for the daemon's first command
     startup_repeat: float = 0.2  # s (wall) between re-sends of the first state before the first answer
     stop_on_verdict: bool = True  # end the run at the judge's success/failure
-    truth_every: int = 1  # publish BG_SIM_TRUTH every this many control periods
+    truth_every: int = 0  # publish BG_SIM_TRUTH every this many control periods; 0 = auto: lockstep 5 (100 Hz), realtime 1
     scene: SceneConfig = SceneConfig()  # terrain, timestep, start x, payload size
     devices: DevicesConfig = DevicesConfig()  # encoder / IMU / height-map emulation
     judge: JudgeConfig = JudgeConfig()  # failure thresholds
@@ -95,8 +99,8 @@ class HarnessConfig:
                              f"{self.scene.timestep} s physics steps")
         if self.carry_box_kg < 0:
             raise ValueError("carry_box_kg must be >= 0")
-        if self.truth_every < 1:
-            raise ValueError("truth_every must be >= 1")
+        if self.truth_every < 0:
+            raise ValueError("truth_every must be >= 1, or 0 (auto)")
         if self.video:
             check_video_path(self.video)
 
@@ -123,6 +127,8 @@ class HarnessSummary:
     obstacles: tuple = ()  # per obstacle: {"kind", "x_start", "x_end", "passed"}
     damping_time: float = 0.0  # s of sim time spent in timeout damping
     states_published: int = 0  # distinct BG_JOINT_STATE messages (seqs; lockstep: periods)
+    periods: int = 0  # control periods of physics run
+    cpu_time: float = 0.0  # s, this process's CPU time (all threads) from physics start to the end
     published: dict = field(default_factory=dict)  # channel -> messages sent, re-sent first states included
     commands_accepted: int = 0
     commands_rejected: int = 0  # invalid messages, wrong joint-order hash or joint count
@@ -150,24 +156,16 @@ def _log(msg: str) -> None:
     print(f"bgloco harness: {msg}", file=sys.stderr, flush=True)
 
 
-def _fill_imu(msg, s, utime, seq):
-    msg.utime, msg.seq = utime, seq
-    msg.quat, msg.gyro, msg.accel = s.quat.tolist(), s.gyro.tolist(), s.accel.tolist()
-    return msg.encode()
+TRUTH_EVERY_LOCKSTEP = 5
+"""Default (truth_every = 0) BG_SIM_TRUTH decimation in lockstep: every 5th period (100 Hz of
+sim time), plus the final state at the verdict / the end. The judge still runs every period
+in-process; truth is for logs and evaluation, and each datagram costs every listener a wake-up."""
 
 
-def _fill_heightmap(msg, s, utime, seq):
-    msg.utime, msg.seq = utime, seq
-    msg.origin, msg.yaw, msg.resolution = s.origin.tolist(), s.yaw, s.resolution
-    msg.num_samples = len(s.heights)
-    msg.heights = s.heights.tolist()
-    return msg.encode()
-
-
-def _fill_joint_state(msg, s, utime, seq):
-    msg.utime, msg.seq = utime, seq
-    msg.q, msg.qd, msg.tau = s.q.tolist(), s.qd.tolist(), s.tau.tolist()
-    return msg.encode()
+def _truth_every(config) -> int:
+    if config.truth_every:
+        return config.truth_every
+    return TRUTH_EVERY_LOCKSTEP if config.mode == "lockstep" else 1
 
 
 class Harness:
@@ -194,12 +192,10 @@ class Harness:
             self.lc.subscribe(channels.JOINT_COMMAND, self._on_command),
             self.lc.subscribe(channels.SIM_CONTROL, self._on_control),
         ]
-        n = len(self.robot.joint_names)
-        self._js = bglcm.joint_state_t()
-        self._js.joint_order_hash, self._js.num_joints = self.emu.joint_hash, n
-        self._imu = bglcm.imu_t()
-        self._hm = bglcm.heightmap_t()
-        self._truth = bglcm.sim_truth_t()
+        self.truth_every = _truth_every(config)
+        self._enc = Encoders()  # byte-exact fast encoders of the outgoing messages
+        self._commands = CommandCache()  # decode + validate, cached for a repeated command
+        self._cpu0: float | None = None  # process CPU time at physics start
         self.seq = {"js": 0, "imu": 0, "hm": 0, "truth": 0}
         self._last_enc = None
         self._pending_cmd = None  # lockstep: newest valid command not yet applied
@@ -215,6 +211,8 @@ class Harness:
         self._timeouts_logged = 0
         self.max_lag = 0.0  # realtime: largest lag of sim time behind the wall clock, s
         self.published: dict[str, int] = {}  # channel -> messages sent, re-sends included
+        # systemd (Type=notify): READY=1 with the first publish, WATCHDOG=1 while publishing; no-op otherwise
+        self._beat = sdnotify.heartbeat("bgloco harness publishing")
         self.video = None
         if config.video:
             from bgloco.sim_harness.video import VideoRecorder
@@ -225,16 +223,20 @@ class Harness:
 
     def _on_command(self, channel, data):
         try:
-            cmd = messages.decode(bglcm.joint_command_t, data)
+            cmd, key = self._commands.decode(data)
         except messages.ValidationError as exc:
             self.messages_rejected += 1
             _log(f"rejected {channel}: {exc}")
             return
         if self.config.mode == "lockstep":
-            self._pending_cmd = cmd
+            self._pending_cmd = (cmd, key)
         else:
-            if self.emu.apply_command(cmd) and self.physics_started is None:
-                self.physics_started = time.perf_counter()
+            if self.emu.apply_command(cmd, key) and self.physics_started is None:
+                self._physics_start()
+
+    def _physics_start(self):
+        self.physics_started = time.perf_counter()
+        self._cpu0 = time.process_time()
 
     def _on_control(self, channel, data):
         try:
@@ -284,6 +286,7 @@ class Harness:
     def _publish(self, channel: str, data: bytes) -> None:
         self.lc.publish(channel, data)
         self.published[channel] = self.published.get(channel, 0) + 1
+        self._beat()
 
     def _utime(self, t_sim: float) -> int:
         us = int(round(t_sim * 1e6))
@@ -293,39 +296,41 @@ class Harness:
         """Encode (and with `send` publish) IMU, height map, joint state in protocol order;
         returns the (channel, bytes) list."""
         out = []
+        enc_ = self._enc
         if d.imu is not None:
-            out.append((channels.IMU, _fill_imu(self._imu, d.imu, self._utime(d.imu.t), self.seq["imu"])))
+            s = d.imu
+            out.append((channels.IMU, enc_.imu(self._utime(s.t), self.seq["imu"], s.quat, s.gyro, s.accel)))
             self.seq["imu"] += 1
         if d.heightmap is not None:
-            out.append((channels.HEIGHTMAP, _fill_heightmap(
-                self._hm, d.heightmap, self._utime(d.heightmap.t), self.seq["hm"])))
+            s = d.heightmap
+            out.append((channels.HEIGHTMAP, enc_.heightmap(
+                self._utime(s.t), self.seq["hm"], s.origin, s.yaw, s.resolution, s.heights)))
             self.seq["hm"] += 1
         if d.encoders is not None:
             self._last_enc = d.encoders
         if (d.encoders is not None or joint_state) and self._last_enc is not None:
-            enc = self._last_enc
-            out.append((channels.JOINT_STATE, _fill_joint_state(self._js, enc, self._utime(enc.t), self.seq["js"])))
+            s = self._last_enc
+            out.append((channels.JOINT_STATE, enc_.joint_state(
+                self._utime(s.t), self.seq["js"], self.emu.joint_hash, s.q, s.qd, s.tau)))
             self.seq["js"] += 1
         if send:
             for ch, data in out:
                 self._publish(ch, data)
         return out
 
+    _JUDGE = {RUNNING: bglcm.sim_truth_t.JUDGE_RUNNING, SUCCESS: bglcm.sim_truth_t.JUDGE_SUCCESS,
+              FAILURE: bglcm.sim_truth_t.JUDGE_FAILURE}
+
     def _truth_bytes(self) -> bytes:
-        e, m = self.emu, self._truth
+        e = self.emu
         d = e.data
         v = e.judge.verdict
         p, vel = e.com()
         left, right, _ = e.judge.last_contacts
-        m.utime, m.seq = self._utime(e.t), self.seq["truth"]
-        m.nq, m.nv = e.model.nq, e.model.nv
-        m.qpos, m.qvel = d.qpos.tolist(), d.qvel.tolist()
-        m.p_WCoM, m.v_WCoM = p.tolist(), vel.tolist()
-        m.foot_contact = [left, right]
-        m.judge = {RUNNING: m.JUDGE_RUNNING, SUCCESS: m.JUDGE_SUCCESS, FAILURE: m.JUDGE_FAILURE}[v.status]
-        m.reason, m.distance = v.reason, float(v.distance)
+        data = self._enc.truth(self._utime(e.t), self.seq["truth"], d.qpos, d.qvel, p, vel, left, right,
+                               self._JUDGE[v.status], v.reason, float(v.distance))
         self.seq["truth"] += 1
-        return m.encode()
+        return data
 
     def _publish_truth(self) -> bytes:
         data = self._truth_bytes()
@@ -383,11 +388,12 @@ class Harness:
             self._check_stop()
             if self._controls and self._handle_controls():
                 raise _Reset()
-            c = self._pending_cmd
-            if c is not None:
+            pending = self._pending_cmd
+            if pending is not None:
                 self._pending_cmd = None
+                c, key = pending
                 if c.state_seq == seq:
-                    if self.emu.apply_command(c):
+                    if self.emu.apply_command(c, key):
                         if not self.paused:
                             return
                         self._paused_wait()
@@ -419,7 +425,7 @@ class Harness:
             # message, then finds the whole period's messages queued (fewer wake-ups)
             sent = self._publish_deliveries(self.emu.take(), joint_state=True, send=False)
             n = self.seq["js"] - 1
-            if self.periods % self.config.truth_every == 0:
+            if self.periods % self.truth_every == 0:
                 sent.append((channels.SIM_TRUTH, self._truth_bytes()))
             for ch, data in sent:
                 self._publish(ch, data)
@@ -430,7 +436,7 @@ class Harness:
                 continue
             if first:
                 first = False
-                self.physics_started = time.perf_counter()
+                self._physics_start()
                 _log("first command: physics running")
             self.emu.advance(self.period_steps)
             self.periods += 1
@@ -469,7 +475,7 @@ class Harness:
                 self._record()
                 self._start_pushes()
                 self._judge()
-                if self.periods % cfg.truth_every == 0:
+                if self.periods % self.truth_every == 0:
                     self._publish_truth()
 
         paused_at = None
@@ -505,7 +511,8 @@ class Harness:
         wall0 = time.perf_counter()
         where = "a given LCM object" if self._given_lc else messages.transport.lcm_url(cfg.lcm_url or None)
         _log(f"robot {self.robot.name}, course {self.course.name} ({self.course.length:.2f} m, "
-             f"{len(self.course.obstacles)} obstacles), seed {cfg.seed}, mode {cfg.mode}, LCM {where}")
+             f"{len(self.course.obstacles)} obstacles), seed {cfg.seed}, mode {cfg.mode}, LCM {where}, "
+             f"truth every {self.truth_every} period(s)")
         self.error = None
         try:
             if cfg.mode == "lockstep":
@@ -538,6 +545,7 @@ class Harness:
             reason = self.stop_reason if self.stop_reason not in ("", "verdict", "duration") else "stopped"
             v = e.judge.fail(e.t, reason)
         phys_wall = time.perf_counter() - self.physics_started if self.physics_started else 0.0
+        cpu = time.process_time() - self._cpu0 if self._cpu0 is not None else 0.0
         com_x = float(e.com()[0][0])
         obstacles = tuple(
             {"kind": o.kind, "x_start": o.x_start, "x_end": o.x_end, "passed": bool(com_x > o.x_end)}
@@ -551,7 +559,8 @@ class Harness:
             course_length=self.course.length,
             obstacles_passed=sum(o["passed"] for o in obstacles), obstacles_total=len(obstacles),
             obstacles=obstacles, damping_time=e.damping_steps * e.dt,
-            states_published=self.seq["js"], published=dict(self.published), commands_accepted=e.commands_accepted,
+            states_published=self.seq["js"], periods=self.periods, cpu_time=cpu,
+            published=dict(self.published), commands_accepted=e.commands_accepted,
             commands_rejected=e.commands_rejected + self.messages_rejected,
             commands_stale=self.commands_stale,
             pushes=self.pushes_applied, carry_box_kg=cfg.carry_box_kg,

@@ -400,13 +400,95 @@ def test_lockstep_runs_are_byte_identical_for_a_seed(tmp_path):
         assert a[ch] == b[ch], ch
     assert a[channels.JOINT_STATE] != c[channels.JOINT_STATE]
     assert a[channels.IMU] != c[channels.IMU]
-    # protocol order within a period: IMU, height map (when due), joint state, truth
+    # protocol order within a period: IMU, height map (when due), joint state, truth (lockstep
+    # default: every 5th period, 100 Hz, and the final state at the end)
     order = [ch for ch, _ in runs_raw[0][:4]]
     assert order == [channels.IMU, channels.HEIGHTMAP, channels.JOINT_STATE, channels.SIM_TRUTH]
-    assert [ch for ch, _ in runs_raw[0][4:7]] == [channels.IMU, channels.JOINT_STATE, channels.SIM_TRUTH]
+    periods = [ch for ch, _ in runs_raw[0][4:] if ch != channels.HEIGHTMAP]
+    assert periods[:10] == [channels.IMU, channels.JOINT_STATE] * 4 + [channels.IMU, channels.JOINT_STATE]
+    assert periods[10] == channels.SIM_TRUTH
+    truth = [bglcm.sim_truth_t.decode(a[channels.SIM_TRUTH][k]) for k in sorted(a[channels.SIM_TRUTH])]
+    assert [m.utime for m in truth] == [10000 * k for k in range(30)] + [300000]
+    assert truth[-1].judge == truth[-1].JUDGE_FAILURE and truth[-1].reason == "timeout"
     # lockstep stamps: sim time
     js = [bglcm.joint_state_t.decode(a[channels.JOINT_STATE][k]) for k in sorted(a[channels.JOINT_STATE])]
     assert [m.utime for m in js] == [2000 * k for k in range(150)]
+
+
+def test_truth_every_publishes_each_period_when_asked():
+    cfg = harness.HarnessConfig(robot="tello", course="flat", seed=1, mode="lockstep", duration=0.05,
+                                lcm_url=_url(), truth_every=1)
+    summary, resp = _run_with_responder(cfg)
+    heard = [ch for ch, _ in resp.recorded if ch != channels.HEIGHTMAP]
+    assert heard[3:9] == [channels.IMU, channels.JOINT_STATE, channels.SIM_TRUTH] * 2
+    assert summary.published[channels.SIM_TRUTH] >= 26  # 25 periods + the final state (+ re-sends)
+    assert summary.periods == 25 and summary.cpu_time > 0
+    with pytest.raises(ValueError):
+        harness.HarnessConfig(truth_every=-1)
+
+
+def test_fast_encoders_match_the_generated_encode():
+    from bgloco.sim_harness.wire import Encoders
+
+    rng = np.random.default_rng(0)
+    enc = Encoders()
+    for trial in range(20):
+        n = int(rng.integers(1, 40))
+        utime, seq, h = (int(x) for x in rng.integers(-2**62, 2**62, 3))
+        q, qd, tau = rng.normal(size=(3, n)) * 10.0 ** rng.integers(-8, 8)
+        m = bglcm.joint_state_t()
+        m.utime, m.seq, m.joint_order_hash, m.num_joints = utime, seq, h, n
+        m.q, m.qd, m.tau = q.tolist(), qd.tolist(), tau.tolist()
+        assert enc.joint_state(utime, seq, h, q, qd, tau) == m.encode()
+        quat, gyro, accel = rng.normal(size=4), rng.normal(size=3), rng.normal(size=3)
+        m = bglcm.imu_t()
+        m.utime, m.seq, m.quat, m.gyro, m.accel = utime, seq, quat.tolist(), gyro.tolist(), accel.tolist()
+        assert enc.imu(utime, seq, quat, gyro, accel) == m.encode()
+        origin, heights = rng.normal(size=3), rng.normal(size=n)
+        yaw, res = float(rng.normal()), float(rng.uniform(0.01, 0.1))
+        m = bglcm.heightmap_t()
+        m.utime, m.seq, m.origin, m.yaw, m.resolution = utime, seq, origin.tolist(), yaw, res
+        m.num_samples, m.heights = n, heights.tolist()
+        assert enc.heightmap(utime, seq, origin, yaw, res, heights) == m.encode()
+        qpos, qvel = rng.normal(size=n + 1), rng.normal(size=n)
+        p, v = rng.normal(size=3), rng.normal(size=3)
+        left, right = bool(trial % 2), bool(trial % 3)
+        reason = ["", "timeout", "body touched terrain: left_shin", "f\u00fc\u00df"][trial % 4]
+        m = bglcm.sim_truth_t()
+        m.utime, m.seq, m.nq, m.nv = utime, seq, n + 1, n
+        m.qpos, m.qvel, m.p_WCoM, m.v_WCoM = qpos.tolist(), qvel.tolist(), p.tolist(), v.tolist()
+        m.foot_contact, m.judge, m.reason, m.distance = [left, right], trial % 3, reason, float(yaw)
+        assert enc.truth(utime, seq, qpos, qvel, p, v, left, right, trial % 3, reason, float(yaw)) == m.encode()
+
+
+def test_command_cache_validates_like_decode(tello):
+    from bgloco.sim_harness.wire import CommandCache
+
+    cache = CommandCache()
+    c = _hold(tello)
+    for k in range(3):
+        c.utime, c.seq, c.state_seq = 2000 * k, k, k - 1
+        cmd, key = cache.decode(c.encode())
+        assert (cmd.utime, cmd.seq, cmd.state_seq) == (2000 * k, k, k - 1)
+        assert list(cmd.kp) == c.kp and list(cmd.q_des) == c.q_des and cmd.mode == c.mode
+    assert cache.hits == 2
+    bad = _hold(tello)
+    bad.kp = [-1.0] + bad.kp[1:]
+    for _ in range(2):  # an invalid message is never remembered as valid
+        with pytest.raises(messages.ValidationError):
+            cache.decode(bad.encode())
+    c.kd = [float("nan")] + c.kd[1:]
+    with pytest.raises(messages.ValidationError):
+        cache.decode(c.encode())
+    # the emulator skips rewriting gains only for the law in force
+    e = Emulator(tello, C.resolve("flat"), seed=0, take_every=4)
+    good = _hold(tello)
+    cmd, key = CommandCache().decode(good.encode())
+    assert e.apply_command(cmd, key)
+    gain = e.model.actuator_gainprm[e._ai, 0].copy()
+    e._set_damping()  # a timeout replaces the law: the same command must set the gains again
+    assert e.apply_command(cmd, key)
+    np.testing.assert_array_equal(e.model.actuator_gainprm[e._ai, 0], gain)
 
 
 def test_realtime_command_timeout_damps_and_is_counted():

@@ -274,5 +274,55 @@ def test_sim_end_to_end_tello_flat_realtime(tmp_path):
     assert s["log_check"]["channels"]["BG_JOINT_COMMAND"]["logged"] == d["commands"]
 
 
+def _lockstep_order_ok(url: str, subscribe_order, periods: int = 1500) -> bool:
+    """Publish lockstep periods (IMU, every 20th a height map, joint state) on `url` and receive
+    them on another LCM object subscribed in `subscribe_order`, waiting for each period's joint
+    state like the daemon; True if every period's IMU and height map came before its joint state."""
+    import struct
+
+    from bgloco.messages import channels, connect
+
+    rx, tx = connect(url), connect(url)
+    got = []
+    subs = [rx.subscribe(ch, lambda c, d: got.append((c, struct.unpack(">q", d[:8])[0])))
+            for ch in subscribe_order]
+    tx.publish("BG_WARMUP", b"")  # sets up tx's receive side (mpudpm self test) before timing
+    ok = True
+    for k in range(periods):
+        msg = struct.pack(">q", k) + bytes(200)
+        expect = [channels.IMU] + ([channels.HEIGHTMAP] if k % 20 == 0 else []) + [channels.JOINT_STATE]
+        for ch in expect:
+            tx.publish(ch, msg)
+        start = len(got)
+        deadline = time.monotonic() + 5.0
+        while not got[start:] or got[-1] != (channels.JOINT_STATE, k):
+            assert time.monotonic() < deadline, "lost messages"
+            rx.handle_timeout(100)
+        while rx.handle_timeout(0) > 0:  # (nothing else is pending in lockstep)
+            pass
+        ok &= [c for c, _ in got[start:]] == expect if channels.HEIGHTMAP not in expect else (
+            got[-1][0] == channels.JOINT_STATE and len(got) - start == len(expect))
+    for sub in subs:
+        rx.unsubscribe(sub)
+    return ok
+
+
+def test_private_url_keeps_a_lockstep_period_in_order():
+    """`bgloco sim`'s private URL delivers a period's IMU and height map before its joint state
+    to a daemon subscribed like bgloco.daemon.app.
+
+    (This is why it stays udpm: one socket, one queue. LCM's multi-port provider, mpudpm, would
+    spare every process the traffic it does not subscribe to, about half the transport cost of
+    a period, but it puts channels on different ports, and no nports puts BG_IMU, BG_HEIGHTMAP
+    and BG_JOINT_STATE on one port; across sockets the order is lost: `_lockstep_order_ok` saw
+    tens of misordered periods in 3000 with mpudpm, whatever the subscription order.)"""
+    from bgloco.daemon.app import SUBSCRIBED
+    from bgloco.tools import sim_cmd
+
+    url = sim_cmd.private_url()
+    assert url.startswith("udpm://")
+    assert _lockstep_order_ok(url, SUBSCRIBED)
+
+
 if __name__ == "__main__":
     sys.exit(fake_harness_main())

@@ -141,7 +141,8 @@ class _Recorder:
         self._status = None
         self._truth_data: bytes | None = None
         self.runtimes: list[float] = []
-        self.lc = connect(with_recv_buffer(url))
+        url = with_recv_buffer(url)
+        self.lc = connect(url)
         self.log = None
         if log_path is not None:
             log_path.parent.mkdir(parents=True, exist_ok=True)
@@ -493,6 +494,7 @@ def run(config: SimConfig, *, stop: threading.Event | None = None, out=sys.stder
     failure = ""
     t_start = time.monotonic()
     cpu0 = 0.0
+    cpu_self0 = time.process_time()
 
     def spawn(name, cmd):
         procs[name] = subprocess.Popen(cmd, env=env, stdout=files[name], stderr=subprocess.STDOUT,
@@ -556,7 +558,8 @@ def run(config: SimConfig, *, stop: threading.Event | None = None, out=sys.stder
         log_check = check_log(config.log, daemon, harness, live)
     summary = merge_summaries(config, url, harness, daemon, live, wall, codes, interrupted, log_check)
     # CPU time of each process (children are reaped one at a time: harness, then daemon)
-    summary["cpu_s"] = {"harness": cpu1 - cpu0, "daemon": cpu2 - cpu1}
+    summary["cpu_s"] = {"harness": cpu1 - cpu0, "daemon": cpu2 - cpu1,
+                        "sim": time.process_time() - cpu_self0}  # this process: recorder, status line
     summary["error"] = failure
     if failure:
         summary["work_dir"] = str(work)  # process outputs kept for a post-mortem
