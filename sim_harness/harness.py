@@ -64,6 +64,24 @@ class PushConfig:
 
 
 @dataclass(frozen=True)
+class OperatorEvent:
+    """A scripted operator request (what a person sends on BG_OPERATOR with a joystick).
+
+    The harness publishes it on BG_OPERATOR at sim time `t` (lockstep: before that period's
+    sensor messages, so runs stay deterministic; real time: at `t`, then repeated every 0.5 s).
+    """
+
+    t: float = 0.0  # s, sim time
+    mode: Literal["none", "damp", "stand", "walk", "estop"] = "none"  # mode request
+    speed: float = 0.0  # m/s, nominal forward speed for the planner
+    yaw_rate: float = 0.0  # rad/s, about world +z
+    carry: bool = False  # hands hold a box
+
+
+_MODE_REQUEST = {"none": 0, "damp": 1, "stand": 2, "walk": 3, "estop": 4}
+
+
+@dataclass(frozen=True)
 class HarnessConfig:
     """Everything a harness run needs (CLI flags map onto the first fields)."""
 
@@ -71,11 +89,13 @@ class HarnessConfig:
     course: str = "flat"  # "random" (validation course from seed), a shipped name, or a .toml/.json file
     seed: int = 0  # seeds the emulated devices and, with course = "random", the course
     mode: Literal["lockstep", "realtime"] = "lockstep"  # time mode (docs/sim_protocol.md)
-    duration: float = 30.0  # s of sim time; reaching it without a verdict is the failure "timeout"
+    duration: float = 30.0  # s of sim time; reaching it without a verdict: goal cross -> failure "timeout", survive -> success
     lcm_url: str = ""  # LCM URL; "" = $LCM_DEFAULT_URL or bgloco.messages.DEFAULT_URL
     summary_json: str = ""  # write the HarnessSummary here as JSON ("" = don't)
     pushes: tuple[PushConfig, ...] = ()  # scheduled pushes
     carry_box_kg: float = 0.0  # > 0: a box of this mass welded between the hands
+    operator: tuple[OperatorEvent, ...] = ()  # scripted BG_OPERATOR requests; with carry_box_kg > 0 and none given: carry from t = 0
+    goal: Literal["cross", "survive"] = "cross"  # cross: success at the course end; survive: success if no failure until `duration`
     control_period: float = 0.002  # s, T of lockstep (the daemon's 500 Hz tick)
     command_timeout: float = 0.02  # s without a command -> firmware damping (kp = 0, kd = kd_damp)
     lockstep_timeout: float = 5.0  # s (wall) to wait for the command answering a state -> "daemon lost"
@@ -201,6 +221,10 @@ class Harness:
         self._pending_cmd = None  # lockstep: newest valid command not yet applied
         self._controls: list = []  # sim_control_t waiting to be handled
         self._pushes_due = sorted(config.pushes, key=lambda p: p.t)
+        self._operator_due = self._operator_script(config)
+        self._operator_last: bytes | None = None
+        self._operator_seq = 0
+        self._operator_sent_wall = 0.0
         self.pushes_applied = 0
         self.commands_stale = 0
         self.messages_rejected = 0
@@ -345,6 +369,33 @@ class Harness:
                 self.video.set_model(self.emu.model, self.emu.scene.torso_body)
             self.video.maybe_record(self.emu.t, self.emu.data)
 
+    @staticmethod
+    def _operator_script(config) -> list:
+        events = list(config.operator)
+        if not events and config.carry_box_kg > 0:
+            events = [OperatorEvent(t=0.0, carry=True)]
+        return sorted(events, key=lambda e: e.t)
+
+    def _operator_bytes(self, ev: OperatorEvent) -> bytes:
+        msg = bglcm.operator_t()
+        msg.utime, msg.seq = self._utime(self.emu.t), self._operator_seq
+        self._operator_seq += 1
+        msg.mode_request = _MODE_REQUEST[ev.mode]
+        msg.motor_request = msg.MOTOR_REQUEST_NONE
+        msg.nominal_speed, msg.yaw_rate, msg.carry = float(ev.speed), float(ev.yaw_rate), bool(ev.carry)
+        return msg.encode()
+
+    def _due_operator(self) -> list[tuple[str, bytes]]:
+        """BG_OPERATOR messages due now (scripted operator), in time order."""
+        out = []
+        while self._operator_due and self.emu.t + 1e-12 >= self._operator_due[0].t:
+            ev = self._operator_due.pop(0)
+            self._operator_last = self._operator_bytes(ev)
+            out.append((channels.OPERATOR, self._operator_last))
+            _log(f"operator: mode {ev.mode}, speed {ev.speed} m/s, yaw rate {ev.yaw_rate} rad/s, "
+                 f"carry {ev.carry} at t = {self.emu.t:.3f} s")
+        return out
+
     def _start_pushes(self):
         while self._pushes_due and self.emu.t + 1e-12 >= self._pushes_due[0].t:
             p = self._pushes_due.pop(0)
@@ -360,7 +411,7 @@ class Harness:
                  f"firmware damping (kp = 0, kd = kd_damp); {self._timeouts_logged} timeout(s) so far")
         v = self.emu.judge_update()
         if v.status == RUNNING and self.emu.t >= self.config.duration - 1e-9:
-            v = self.emu.judge.timeout(self.emu.t)
+            v = self.emu.judge.timeout(self.emu.t, survived_is_success=self.config.goal == "survive")
             self._publish_truth()
             self._stop("duration")
         if v.status != RUNNING and self.config.stop_on_verdict:
@@ -423,7 +474,8 @@ class Harness:
             self._start_pushes()
             # encode everything first and send it back to back: the daemon, woken by the first
             # message, then finds the whole period's messages queued (fewer wake-ups)
-            sent = self._publish_deliveries(self.emu.take(), joint_state=True, send=False)
+            sent = self._due_operator()
+            sent += self._publish_deliveries(self.emu.take(), joint_state=True, send=False)
             n = self.seq["js"] - 1
             if self.periods % self.truth_every == 0:
                 sent.append((channels.SIM_TRUTH, self._truth_bytes()))
@@ -474,6 +526,12 @@ class Harness:
                 self.periods += 1
                 self._record()
                 self._start_pushes()
+                for ch, data in self._due_operator():
+                    self._publish(ch, data)
+                    self._operator_sent_wall = time.perf_counter()
+                if self._operator_last is not None and time.perf_counter() - self._operator_sent_wall > 0.5:
+                    self._publish(channels.OPERATOR, self._operator_last)  # a joystick repeats itself
+                    self._operator_sent_wall = time.perf_counter()
                 self._judge()
                 if self.periods % self.truth_every == 0:
                     self._publish_truth()

@@ -46,7 +46,7 @@ class HoldResponder:
         self._record = record
         self._subs = [lc.subscribe(channels.JOINT_STATE, self._on_state)]
         if record:
-            for ch in (channels.IMU, channels.HEIGHTMAP, channels.SIM_TRUTH):
+            for ch in (channels.OPERATOR, channels.IMU, channels.HEIGHTMAP, channels.SIM_TRUTH):
                 self._subs.append(lc.subscribe(ch, self._on_other))
 
     def _on_other(self, channel, data):

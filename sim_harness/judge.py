@@ -122,10 +122,14 @@ class Judge:
             self.verdict = Verdict(RUNNING, "", distance, t)
         return self.verdict
 
-    def timeout(self, t: float) -> Verdict:
-        """The run's time is up: a failure "timeout" unless already decided."""
+    def timeout(self, t: float, *, survived_is_success: bool = False) -> Verdict:
+        """The run's time is up, undecided: a failure "timeout" (goal: cross the course), or
+        with `survived_is_success` (goal: survive, e.g. standing and pushes) a success."""
         if self.verdict.status == RUNNING:
-            self.verdict = Verdict(FAILURE, "timeout", self.verdict.distance, t)
+            if survived_is_success:
+                self.verdict = Verdict(SUCCESS, "", self.verdict.distance, t)
+            else:
+                self.verdict = Verdict(FAILURE, "timeout", self.verdict.distance, t)
         return self.verdict
 
     def fail(self, t: float, reason: str) -> Verdict:

@@ -6,6 +6,7 @@ machine): udpm://239.255.76.67:<random>?ttl=0.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import random
@@ -425,6 +426,38 @@ def test_truth_every_publishes_each_period_when_asked():
     assert summary.periods == 25 and summary.cpu_time > 0
     with pytest.raises(ValueError):
         harness.HarnessConfig(truth_every=-1)
+
+
+def test_scripted_operator_and_survive_goal():
+    """Operator requests go out on BG_OPERATOR in step with sim time, before that period's
+    sensors; with goal "survive" reaching the duration undisturbed is a success."""
+    cfg = harness.HarnessConfig(
+        robot="tello", course="flat", seed=1, mode="lockstep", duration=0.1, lcm_url=_url(), goal="survive",
+        operator=(harness.OperatorEvent(t=0.0, mode="walk", speed=0.5, yaw_rate=0.2),
+                  harness.OperatorEvent(t=0.05, mode="stand", carry=True)))
+    summary, resp = _run_with_responder(cfg)
+    assert summary.success and summary.reason == ""
+    ops = [(i, bglcm.operator_t.decode(d)) for i, (ch, d) in enumerate(resp.recorded) if ch == channels.OPERATOR]
+    first, last = ops[0][1], ops[-1][1]
+    assert (first.mode_request, first.nominal_speed, first.yaw_rate, first.carry) == (
+        first.MODE_REQUEST_WALK, 0.5, 0.2, False)
+    assert (last.mode_request, last.carry, last.utime) == (last.MODE_REQUEST_STAND, True, 50000)
+    # the second request precedes the IMU of the period at t = 50 ms
+    i = ops[-1][0]
+    assert resp.recorded[i + 1][0] == channels.IMU
+    assert bglcm.imu_t.decode(resp.recorded[i + 1][1]).utime == 50000
+    # without goal "survive" the same run is the failure "timeout"
+    cfg2 = dataclasses.replace(cfg, goal="cross", lcm_url=_url())
+    summary2, _ = _run_with_responder(cfg2)
+    assert not summary2.success and summary2.reason == "timeout"
+
+
+def test_carry_box_implies_the_carry_request():
+    cfg = harness.HarnessConfig(robot="tello", course="flat", seed=1, mode="lockstep", duration=0.02,
+                                lcm_url=_url(), carry_box_kg=2.0)
+    _, resp = _run_with_responder(cfg)
+    ops = [bglcm.operator_t.decode(d) for ch, d in resp.recorded if ch == channels.OPERATOR]
+    assert ops and all(o.carry for o in ops)
 
 
 def test_fast_encoders_match_the_generated_encode():

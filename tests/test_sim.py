@@ -252,8 +252,8 @@ def test_sim_end_to_end_tello_flat_lockstep(tmp_path):
     d = s["daemon"]
     assert d["rejects"] == 0 and d["ticks"] >= 999
     assert s["log_check"]["complete"], s["log_check"]
-    # hold keeps Tello standing: no fall, so the judge's only complaint is the unfinished course
-    assert s["success"] is False and s["reason"] == "timeout"
+    # hold keeps Tello standing: goal "survive" (auto for hold) is met, no failure reason
+    assert s["goal"] == "survive" and s["success"] is True and s["reason"] == ""
     h = s["harness"]
     assert h["command_timeouts"] == 0 and h["commands_rejected"] == 0
     assert h["commands_accepted"] == d["commands"]

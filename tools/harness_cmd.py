@@ -45,6 +45,32 @@ def parse_push(text: str):
     return PushConfig(**fields)
 
 
+def parse_operator(text: str):
+    """"t=0,mode=walk,speed=0.5,yaw_rate=0.3,carry=1" -> OperatorEvent (s, m/s, rad/s)."""
+    from bgloco.sim_harness.harness import OperatorEvent, _MODE_REQUEST
+
+    fields = {}
+    for part in text.split(","):
+        key, sep, value = part.partition("=")
+        key = key.strip()
+        if not sep or key not in ("t", "mode", "speed", "yaw_rate", "carry"):
+            raise ValueError(f"--operator {text!r}: {part!r} is not t=S, mode=M, speed=V, yaw_rate=W or carry=0|1")
+        if key == "mode":
+            if value not in _MODE_REQUEST:
+                raise ValueError(f"--operator {text!r}: mode {value!r} is not one of {sorted(_MODE_REQUEST)}")
+            fields[key] = value
+        elif key == "carry":
+            if value not in ("0", "1", "true", "false"):
+                raise ValueError(f"--operator {text!r}: carry={value!r}: use 0 or 1")
+            fields[key] = value in ("1", "true")
+        else:
+            try:
+                fields[key] = float(value)
+            except ValueError:
+                raise ValueError(f"--operator {text!r}: cannot read {key} = {value!r}") from None
+    return OperatorEvent(**fields)
+
+
 def config_from_args(args):
     """HarnessConfig from the parsed flags (a --config file first, flags override it)."""
     from bgloco.sim_harness.harness import HarnessConfig
@@ -59,6 +85,10 @@ def config_from_args(args):
         over["carry_box_kg"] = args.carry_box
     if args.push:
         over["pushes"] = tuple(parse_push(p) for p in args.push)
+    if args.operator:
+        over["operator"] = tuple(parse_operator(o) for o in args.operator)
+    if args.goal is not None:
+        over["goal"] = args.goal
     if args.no_stop_on_verdict:
         over["stop_on_verdict"] = False
     return dataclasses.replace(base, **over)
@@ -98,6 +128,12 @@ def register(subparsers) -> None:
     p.add_argument("--mode", choices=("lockstep", "realtime"), default=None, help="time mode (default lockstep)")
     p.add_argument("--duration", type=float, default=None, help="sim seconds before the judge's 'timeout' (default 30)")
     p.add_argument("--summary-json", dest="summary_json", default=None, help="write the run summary here")
+    p.add_argument("--operator", action="append", default=[], metavar="SPEC",
+                   help='scripted operator request on BG_OPERATOR: "t=0,mode=walk,speed=0.5,yaw_rate=0.3,carry=1" '
+                        "(repeatable; sent at sim time t)")
+    p.add_argument("--goal", choices=("cross", "survive"), default=None,
+                   help="cross: success at the course end (default); survive: success if nothing fails "
+                        "before --duration (standing, pushes)")
     p.add_argument("--push", action="append", default=[], metavar="SPEC",
                    help='push the torso: "t=2,force=fx:fy:fz,duration=0.1[,torque=tx:ty:tz]" (world frame; repeatable)')
     p.add_argument("--carry-box", dest="carry_box", type=float, default=None, metavar="KG",

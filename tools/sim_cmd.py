@@ -93,6 +93,10 @@ class SimConfig:
     video: str = ""                                      # ask the harness for a video file ("" = none)
     push: tuple[str, ...] = ()                           # --push values forwarded to the harness
     carry_box_kg: float | None = None                    # --carry-box forwarded to the harness
+    speed: float | None = None                           # operator nominal speed from t = 0, m/s
+    yaw_rate: float | None = None                        # operator yaw-rate command from t = 0, rad/s
+    operator: tuple[str, ...] = ()                       # further scripted operator requests (harness --operator)
+    goal: str = "auto"                                   # cross | survive | auto (survive for hold/stand)
     harness_args: tuple[str, ...] = ()                   # further harness arguments, verbatim
     harness_prefix: tuple[str, ...] = ()                 # command that starts the harness ("" = `bgloco harness`)
     daemon_args: tuple[str, ...] = ()                    # further daemon arguments, verbatim
@@ -250,6 +254,15 @@ def harness_command(config: SimConfig, summary_path: Path) -> list[str]:
         cmd += ["--push", p]
     if config.carry_box_kg is not None:
         cmd += ["--carry-box", repr(float(config.carry_box_kg))]
+    events = list(config.operator)
+    if config.speed is not None or config.yaw_rate is not None or (config.carry_box_kg or 0) > 0:
+        carry = 1 if (config.carry_box_kg or 0) > 0 else 0
+        events.insert(0, f"t=0,mode=walk,speed={config.speed or 0.0!r},yaw_rate={config.yaw_rate or 0.0!r},"
+                         f"carry={carry}")
+    for ev in events:
+        cmd += ["--operator", ev]
+    goal = config.goal if config.goal != "auto" else ("survive" if config.controller in ("hold", "stand") else "cross")
+    cmd += ["--goal", goal]
     if config.viewer:
         cmd += ["--viewer"]
     if config.video:
@@ -337,8 +350,11 @@ def merge_summaries(config: SimConfig, url: str, harness: dict, daemon: dict, li
         "seed": config.seed,
         "mode": config.mode,
         "controller": config.controller,
+        "goal": (harness.get("config") or {}).get("goal", "cross"),
         "success": bool(success),
         "reason": reason,
+        "pushes": harness.get("pushes", 0),
+        "carry_box_kg": harness.get("carry_box_kg", 0.0),
         "distance_m": float(distance),
         "sim_time_s": float(sim_time),
         "wall_time_s": wall_s,
@@ -438,6 +454,17 @@ def format_block(summary: dict) -> str:
 
     verdict = "SUCCESS" if summary["success"] else "FAILURE"
     reason = f" ({summary['reason']})" if summary.get("reason") else ""
+    if summary.get("goal") == "survive":
+        extra = []
+        if summary.get("pushes"):
+            extra.append(f"survived {summary['pushes']} push(es)")
+        if summary.get("carry_box_kg"):
+            extra.append(f"carrying {summary['carry_box_kg']:g} kg")
+        what = f", {', '.join(extra)}" if extra else ""
+        reason = (f" (stood {summary['sim_time_s']:.1f} s{what})" if summary["success"]
+                  else f" (fell or failed: {summary['reason']})")
+    elif summary.get("success"):
+        reason = " (course crossed)"
     lines = [
         "── bgloco sim " + "─" * 50,
         f"  robot      {summary['robot']}   course {summary['course']}   seed {summary['seed']}   "
@@ -578,6 +605,7 @@ def _config(args) -> SimConfig:
         duration_s=args.duration, controller=args.controller, log=args.log or "",
         summary_json=args.summary_json or "", lcm_url=args.lcm_url or "", viewer=args.viewer,
         video=args.video or "", push=tuple(args.push or ()), carry_box_kg=args.carry_box,
+        speed=args.speed, yaw_rate=args.yaw_rate, operator=tuple(args.operator or ()), goal=args.goal,
         harness_args=tuple(shlex.split(args.harness_args or "")),
         daemon_args=tuple(shlex.split(args.daemon_args or "")),
         harness_prefix=tuple(shlex.split(args.harness_cmd or "")), progress=not args.quiet)
@@ -632,6 +660,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--push", action="append", help="forwarded to the harness (repeatable)")
     p.add_argument("--carry-box", dest="carry_box", type=float, metavar="KG",
                    help="forwarded to the harness")
+    p.add_argument("--speed", type=float, help="operator's nominal forward speed from t = 0, m/s")
+    p.add_argument("--yaw-rate", dest="yaw_rate", type=float, help="operator's yaw-rate command from t = 0, rad/s")
+    p.add_argument("--operator", action="append", metavar="SPEC",
+                   help='scripted operator request "t=S,mode=walk,speed=V,yaw_rate=W,carry=0|1" (repeatable)')
+    p.add_argument("--goal", choices=("auto", "cross", "survive"), default="auto",
+                   help="cross: success at the course end; survive: success if nothing fails before "
+                        "--duration; auto (default): survive for the hold/stand controllers, else cross")
     p.add_argument("--harness-args", dest="harness_args", metavar="ARGS",
                    help="further harness arguments, one shell-quoted string")
     p.add_argument("--daemon-args", dest="daemon_args", metavar="ARGS",
