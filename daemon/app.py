@@ -12,11 +12,17 @@
 
 Time modes (docs/sim_protocol.md):
 - realtime: a 500 Hz `FixedRateLoop` on the monotonic clock; LCM is serviced while the
-  loop waits for its next deadline; each tick uses the newest messages (zero-order hold),
-  and a joint state or IMU older than `safety.state_timeout_s` (receive time) means damping.
+  loop waits for its next deadline; each tick uses the newest messages (zero-order hold).
+  No new joint state or IMU for `safety.stale_ticks` (3) ticks, or one older than
+  `safety.state_timeout_s` (receive time), means damping (bgloco.daemon.safety).
 - lockstep: no timer; one tick per received BG_JOINT_STATE, answered with
   state_seq = its seq and utime = its utime. A joint state that fails validation is still
-  answered (with damping) when its seq can be read, so the harness never waits on a reject.
+  answered (with damping) when its seq can be read and is the one the harness is waiting
+  for (the next seq, or 0 for a new harness), so the harness never waits on a reject; a
+  rejected state with any other seq is only counted (it cannot be the harness's, and
+  answering it would disturb the controller). No joint state for `lockstep_idle_s` (wall)
+  means the harness is gone: the controller stops (BG_STATUS: DAMP, STALE_STATE) and the
+  next state restarts it from its reset.
   A re-sent state (same seq and utime as the last one answered: the harness repeats its
   first state until it hears an answer) gets the same answer again, byte for byte, without
   a tick, so the messages of a lockstep run do not depend on process start-up timing.
@@ -25,6 +31,19 @@ Time modes (docs/sim_protocol.md):
 Validation: every message goes through `bgloco.messages.decode` (decode + validate).
 Joint states must also have the robot's joint count and joint-order hash.
 Every rejected message is counted per channel (BG_STATUS.rejects is the total).
+
+systemd (daemon/sdnotify.py): READY=1 after the first tick (lockstep: or once the loop
+waits for its first state), WATCHDOG=1 from inside the tick at half of $WATCHDOG_USEC, so
+a hung tick stops the pings and systemd's WatchdogSec= kills the daemon. In lockstep the
+idle branch of the loop (no state for `lockstep_idle_s`) pings too: waiting for a harness
+is not a hang. Real-time set-up (daemon/realtime.py: SCHED_FIFO, CPU affinity, mlockall)
+comes from `DaemonConfig.realtime`; each request's outcome is printed on stderr (and
+what to change when it was not permitted) and kept in the summary.
+
+Test hook: `debug_stall_at_s` >= 0 makes ONE tick at that time (lockstep: state time;
+real time: since the loop started) sleep `debug_stall_s` inside the tick, to check that
+an overrun is counted and the robot keeps standing (tests/test_faults.py). Off by default;
+never set it on a robot.
 
 The daemon never subscribes to BG_SIM_TRUTH.
 """
@@ -50,9 +69,13 @@ from bgloco.messages.validate import ValidationError, validate
 from bgloco.tools.typed_config import to_dict
 
 from .controller import (Controller, ControllerInputs, ControllerMode, HeightMap,
-                         ModeRequest, OperatorRequest, RobotFacts, make_controller, robot_facts)
+                         ModeRequest, OperatorRequest, RobotFacts, make_controller,
+                         robot_facts_from_robot)
 from .loop import Clock, FixedRateLoop, MonotonicClock
-from .safety import Fault, SafetyChecker, SafetyConfig, fault_names
+from .realtime import RealtimeConfig
+from .realtime import apply as apply_realtime
+from .safety import Fault, KinematicBox, SafetyChecker, SafetyConfig, fault_names
+from .sdnotify import Heartbeat, Notifier
 
 SUBSCRIBED = (channels.JOINT_STATE, channels.IMU, channels.HEIGHTMAP, channels.OPERATOR)
 """The channels the daemon listens to (exact names; never BG_SIM_TRUTH)."""
@@ -77,12 +100,18 @@ class DaemonConfig:
     duration_s: float = 0.0                                # stop after this long, s (lockstep: simulated time); 0 = until stopped
     rates: RatesConfig = field(default_factory=RatesConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
+    realtime: RealtimeConfig = field(default_factory=RealtimeConfig)  # SCHED_FIFO / affinity / mlockall requests
+    lockstep_idle_s: float = 0.5                           # lockstep: no joint state for this long (wall) -> harness gone, s
+    debug_stall_at_s: float = -1.0                         # TEST HOOK: one tick at this time sleeps debug_stall_s; < 0 = off
+    debug_stall_s: float = 0.010                           # TEST HOOK: length of that stall, s
 
     def __post_init__(self):
         if self.rates.tick_hz <= 0 or self.rates.status_hz <= 0:
             raise ValueError("rates must be > 0")
         if self.duration_s < 0:
             raise ValueError(f"duration_s = {self.duration_s}: must be >= 0")
+        if self.lockstep_idle_s <= 0 or self.debug_stall_s < 0:
+            raise ValueError("lockstep_idle_s must be > 0 and debug_stall_s >= 0")
 
 
 @dataclass(frozen=True)
@@ -110,6 +139,15 @@ class DaemonSummary:
     rejects_by_channel: dict[str, int]
     last_reject: str                   # the last reject's reason ("" if none)
     vetoes: int                        # controller commands replaced by damping after the post-check
+    last_veto: str                     # why the last veto happened ("" if none)
+    falls: int                         # times a fall was detected (tilt beyond the limit)
+    estops: int                        # E-stop requests received
+    stale_ticks: int                   # ticks damped because the joint state or IMU was stale
+    inputs_lost: int                   # lockstep: times no joint state came for lockstep_idle_s
+    stalls_injected: int               # TEST HOOK debug_stall_at_s: stalls injected (0 or 1)
+    realtime: list[str]                # outcome of each real-time request (daemon/realtime.py)
+    systemd_notify: bool               # $NOTIFY_SOCKET was set
+    watchdog_pings: int                # WATCHDOG=1 sent
     faults_seen: list[str]             # every fault that was active at some tick
     sim_time_s: float                  # time span of the joint states answered (their utime)
     wall_time_s: float
@@ -127,7 +165,8 @@ class Daemon:
     """
 
     def __init__(self, config: DaemonConfig, robot: RobotFacts, controller: Controller, lc,
-                 clock: Clock | None = None):
+                 clock: Clock | None = None, kinematic_box: KinematicBox | None = None,
+                 notifier: Notifier | None = None):
         self.config = config
         self.robot = robot
         self.controller = controller
@@ -135,7 +174,10 @@ class Daemon:
         self.clock: Clock = clock or MonotonicClock()
         self.lockstep = config.mode == "lockstep"
         self.loop = FixedRateLoop(1.0 / config.rates.tick_hz, self.clock)
-        self.safety = SafetyChecker(robot, config.safety)
+        self.safety = SafetyChecker(robot, config.safety, kinematic_box)
+        # systemd: READY=1 after the first tick, WATCHDOG=1 from the tick (no-ops outside systemd)
+        self.heartbeat = Heartbeat(notifier if notifier is not None else Notifier({}),
+                                   ready_status=f"bgloco daemon: {config.mode}, controller {controller.name}")
         self.hash = joint_order_hash(robot.joint_names)
         n = robot.num_joints
         self._n = n
@@ -146,6 +188,17 @@ class Daemon:
         self._imu_rx: float | None = None
         self._heightmap: HeightMap | None = None
         self._operator = OperatorRequest()
+        # ticks in a row without a new joint state / IMU (stale check in both time modes)
+        self._state_new = False
+        self._imu_new = False
+        self._state_idle = 0
+        self._imu_idle = 0
+        self.stale_ticks = 0
+        self.inputs_lost = 0
+        self._stall_pending = config.debug_stall_at_s >= 0
+        self.stalls_injected = 0
+        self.realtime_report: list[str] = []
+        self._t_loop0: float | None = None
         # the joint state the next lockstep tick answers
         self._pending = False
         self._answer_seq = -1
@@ -219,6 +272,7 @@ class Daemon:
             return
         self._state = msg
         self._state_rx = self.clock.now()
+        self._state_new = True
         self.states += 1
         if self.lockstep:
             self._pending = True
@@ -227,12 +281,15 @@ class Daemon:
             self._answer_rejected = False
 
     def _answer_rejected_state(self, data: bytes) -> None:
-        """Lockstep: answer a rejected joint state with damping if its seq can be read."""
+        """Lockstep: answer a rejected joint state with damping if its seq can be read and is
+        the one the harness waits for (the next seq, or 0: a new harness)."""
         try:
             raw = bglcm.joint_state_t.decode(data)
             seq, utime = int(raw.seq), int(raw.utime)
         except Exception:  # undecodable: nothing to answer
             return
+        if seq != self._last_answer[0] + 1 and seq != 0:
+            return  # not the harness's next state: counted as a reject, nothing else
         self._pending = True
         self._answer_seq = seq
         self._answer_utime = utime
@@ -246,6 +303,7 @@ class Daemon:
             return
         self._imu = msg
         self._imu_rx = self.clock.now()
+        self._imu_new = True
 
     def _on_heightmap(self, channel: str, data: bytes) -> None:
         try:
@@ -292,11 +350,21 @@ class Daemon:
                 seq, utime = self._state.seq, self._state.utime
             else:
                 seq, utime = -1, int(now * 1e6)
+        # ticks in a row without a new joint state / IMU (this tick included)
+        self._state_idle = 0 if self._state_new else self._state_idle + 1
+        self._imu_idle = 0 if self._imu_new else self._imu_idle + 1
+        self._state_new = self._imu_new = False
         imu_quat = self._imu.quat if self._imu is not None else (1.0, 0.0, 0.0, 0.0)
         faults = self.safety.pre_check(now, self._state_rx, self._imu_rx, imu_quat,
-                                       check_age=not self.lockstep)
+                                       check_age=not self.lockstep,
+                                       state_idle_ticks=self._state_idle,
+                                       imu_idle_ticks=self._imu_idle)
         if rejected:
             faults |= Fault.STALE_STATE
+        if faults & Fault.STALE_STATE and self._state_rx is not None:
+            self.stale_ticks += 1
+        if self._stall_pending:
+            self._maybe_stall(utime * 1e-6 if self.lockstep else now - (self._t_loop0 or now))
         cmd = None
         if faults == Fault.NONE and not self.safety.damp_requested:
             try:
@@ -306,7 +374,7 @@ class Daemon:
                     self._controller_running = True
                     self.message = f"controller {self.controller.name} started"
                 cmd = self.controller.step(inputs)
-                why = self.safety.post_check(cmd)
+                why = self.safety.post_check(cmd, getattr(self.controller, "foot_targets", None))
             except Exception as exc:  # a controller bug must end in damping, not a dead daemon
                 why = f"controller {self.controller.name} raised {type(exc).__name__}: {exc}"
             if why:
@@ -327,6 +395,7 @@ class Daemon:
         if cmd is self.safety.damping:
             self.damping_ticks += 1
         self._publish_command(cmd, seq, utime)
+        self.heartbeat.beat()   # READY=1 after the first tick; WATCHDOG=1 only while ticks happen
         if self.loop.last_overran:
             faults |= Fault.OVERRUN
         self.faults = faults
@@ -341,6 +410,16 @@ class Daemon:
             self._next_status = (t_status + self._status_period
                                  if self._next_status == -math.inf
                                  else max(self._next_status + self._status_period, t_status))
+
+    def _maybe_stall(self, t: float) -> None:
+        """TEST HOOK (DaemonConfig.debug_stall_at_s): sleep once inside a tick."""
+        if t < self.config.debug_stall_at_s:
+            return
+        self._stall_pending = False
+        self.stalls_injected += 1
+        print(f"bgloco daemon: TEST HOOK debug_stall_at_s: stalling one tick for "
+              f"{self.config.debug_stall_s * 1e3:.1f} ms at t = {t:.3f} s", file=sys.stderr, flush=True)
+        time.sleep(self.config.debug_stall_s)
 
     def _publish_command(self, cmd, seq: int, utime: int) -> None:
         m = self._cmd
@@ -402,10 +481,14 @@ class Daemon:
         stop = stop or threading.Event()
         self._t_start_wall = time.monotonic()
         self._cpu_start = time.process_time()
+        self.apply_realtime()
         duration = self.config.duration_s
+        self._t_loop0 = self.clock.now()
         self.publish_status(0 if self.lockstep else int(self.clock.now() * 1e6))  # "I am up"
         if self.lockstep:
-            idle_status_at = time.monotonic() + 0.5
+            idle_s = self.config.lockstep_idle_s
+            last_state = time.monotonic()
+            idle_status_at = last_state + idle_s
             while not stop.is_set():
                 try:
                     got = self.lc.handle_timeout(50)
@@ -414,12 +497,13 @@ class Daemon:
                 if self._pending:
                     self._pending = False
                     self.loop.tick_now(self.tick)
+                    last_state = time.monotonic()
+                    idle_status_at = last_state + idle_s
                     if duration and self._answer_utime * 1e-6 >= duration:
                         break
                 elif got <= 0 and time.monotonic() >= idle_status_at:
-                    # no states: still say we are alive (wall clock, 2 Hz)
-                    self.publish_status(self._last_utime or 0)
-                    idle_status_at = time.monotonic() + 0.5
+                    self._lockstep_idle(time.monotonic() - last_state)
+                    idle_status_at = time.monotonic() + idle_s
         else:
             t_end = self.clock.now() + duration if duration else math.inf
 
@@ -429,6 +513,32 @@ class Daemon:
             self.loop.run_realtime(self.tick, should_stop,
                                    lambda t: self._wait_until(min(t, t_end), stop))
         return self.summary()
+
+    def _lockstep_idle(self, idle_for: float) -> None:
+        """Lockstep, no joint state for lockstep_idle_s: the harness is gone (or not there yet).
+        Stop the controller (the next state restarts it from reset), say so on BG_STATUS
+        (2 Hz), and tell systemd we are alive: this is the loop itself running."""
+        if self._state is not None and (self._controller_running or not self.faults & Fault.STALE_STATE):
+            self.inputs_lost += 1
+            self._controller_running = False
+            self.message = f"no joint state for {idle_for:.1f} s: controller stopped (harness gone?)"
+            print(f"bgloco daemon: {self.message}", file=sys.stderr, flush=True)
+        if self._state is not None:
+            self.faults = Fault.STALE_STATE | (Fault.ESTOP if self.safety.estop_latched else Fault.NONE)
+            self.faults_seen |= self.faults
+        self.heartbeat.beat()
+        self.publish_status(self._last_utime or 0)
+
+    def apply_realtime(self) -> list[str]:
+        """Ask for SCHED_FIFO / affinity / mlockall (config.realtime); print each outcome."""
+        if not self.realtime_report:
+            self.realtime_report = apply_realtime(self.config.realtime)
+            for line in self.realtime_report:
+                print(f"bgloco daemon: realtime: {line}", file=sys.stderr, flush=True)
+            refused = [x for x in self.realtime_report if "NOT" in x or "failed" in x]
+            if refused:
+                self.message = "realtime request refused: " + "; ".join(refused)
+        return self.realtime_report
 
     def summary(self) -> DaemonSummary:
         st = self.loop.stats()
@@ -445,7 +555,10 @@ class Daemon:
             tick_jitter_max_s=st.max_jitter, overruns=st.overruns,
             missed_deadlines=st.missed_deadlines, rejects=self.rejects,
             rejects_by_channel=dict(self.rejects_by_channel), last_reject=self.last_reject,
-            vetoes=self.safety.vetoes,
+            vetoes=self.safety.vetoes, last_veto=self.safety.last_veto, falls=self.safety.falls,
+            estops=self.safety.estops, stale_ticks=self.stale_ticks, inputs_lost=self.inputs_lost,
+            stalls_injected=self.stalls_injected, realtime=list(self.realtime_report),
+            systemd_notify=self.heartbeat.enabled, watchdog_pings=self.heartbeat.watchdogs,
             faults_seen=fault_names(self.faults_seen).split(",") if self.faults_seen else [],
             sim_time_s=span, wall_time_s=time.monotonic() - self._t_start_wall,
             cpu_time_s=time.process_time() - self._cpu_start,
@@ -464,15 +577,27 @@ def run(config: DaemonConfig, *, stop: threading.Event | None = None,
         robot: RobotFacts | None = None, lc=None, clock: Clock | None = None) -> DaemonSummary:
     """Run the daemon described by `config` until `stop` is set (or its duration ends).
 
-    `robot` defaults to `robot_facts(config.robot)`; `lc` to a new LCM on config.lcm_url.
+    `robot` defaults to the facts of `bgloco.robots.load(config.robot)` (whose kinematic box
+    the foot-target check uses); `lc` to a new LCM on config.lcm_url. Under systemd
+    ($NOTIFY_SOCKET) it sends READY=1 / WATCHDOG=1 / STOPPING=1.
     """
-    robot = robot or robot_facts(config.robot)
+    box = None
+    if robot is None:
+        from bgloco import robots  # the loader builds the MuJoCo and pinocchio models
+
+        model = robots.load(config.robot)
+        robot = robot_facts_from_robot(model)
+        kb = model.config.kinematic_box
+        box = KinematicBox(x_nominal=kb.x_nominal, x_half=kb.x_half, z_min=kb.z_min, z_max=kb.z_max)
     controller = make_controller(config.controller, robot)
     lc = lc or connect(config.lcm_url or None)
-    daemon = Daemon(config, robot, controller, lc, clock=clock)
+    notifier = Notifier()
+    daemon = Daemon(config, robot, controller, lc, clock=clock, kinematic_box=box, notifier=notifier)
     try:
         return daemon.run(stop)
     finally:
+        notifier.stopping()
+        notifier.close()
         daemon.close()
 
 

@@ -3,6 +3,11 @@
 Each request is optional (from the daemon config) and reported: when the
 process is not permitted (no CAP_SYS_NICE / RLIMIT_RTPRIO, RLIMIT_MEMLOCK too
 small) the report says so and how to allow it, and the daemon goes on without.
+
+SCHED_FIFO is asked for with SCHED_RESET_ON_FORK: a worker process the daemon starts
+afterwards (the MPC solver) begins at the normal scheduler instead of inheriting a
+real-time priority equal to the loop's, which on a shared core would let a long solve
+block the tick.
 """
 
 from __future__ import annotations
@@ -17,9 +22,17 @@ MCL_CURRENT, MCL_FUTURE = 1, 2
 
 @dataclass(frozen=True)
 class RealtimeConfig:
+    """Real-time requests of the daemon process (each optional; see `apply`)."""
+
     fifo_priority: int = 0      # SCHED_FIFO priority 1..99; 0 = leave the scheduler alone
     cpus: tuple[int, ...] = ()  # CPU affinity; () = leave it alone
     lock_memory: bool = False   # mlockall(MCL_CURRENT | MCL_FUTURE): no page faults in the loop
+
+    def __post_init__(self):
+        if not 0 <= self.fifo_priority <= 99:
+            raise ValueError(f"realtime.fifo_priority = {self.fifo_priority}: must be 0 (off) or 1..99")
+        if any(c < 0 for c in self.cpus):
+            raise ValueError(f"realtime.cpus = {self.cpus}: CPU numbers are >= 0")
 
 
 def apply(config: RealtimeConfig) -> list[str]:
@@ -27,7 +40,8 @@ def apply(config: RealtimeConfig) -> list[str]:
     lines = []
     if config.fifo_priority:
         try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(config.fifo_priority))
+            policy = os.SCHED_FIFO | getattr(os, "SCHED_RESET_ON_FORK", 0)
+            os.sched_setscheduler(0, policy, os.sched_param(config.fifo_priority))
             lines.append(f"SCHED_FIFO priority {config.fifo_priority}: granted")
         except PermissionError:
             lines.append(

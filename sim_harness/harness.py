@@ -410,7 +410,7 @@ class Harness:
             _log(f"no command for {self.config.command_timeout * 1e3:.0f} ms at t = {self.emu.t:.3f} s: "
                  f"firmware damping (kp = 0, kd = kd_damp); {self._timeouts_logged} timeout(s) so far")
         v = self.emu.judge_update()
-        if v.status == RUNNING and self.emu.t >= self.config.duration - 1e-9:
+        if self.emu.t >= self.config.duration - 1e-9:  # the duration ends every run, verdict or not
             v = self.emu.judge.timeout(self.emu.t, survived_is_success=self.config.goal == "survive")
             self._publish_truth()
             self._stop("duration")

@@ -76,3 +76,106 @@ def test_empty_log(tmp_path):
     write_log(path, [])
     s = log_tools.summarize_log(path)
     assert s.events == 0 and s.channels == ()
+
+
+# ---------------------------------------------------------------------------- export / plot
+def _truth_msg(robot, seq, x=0.0, contact=(True, True)):
+    from bgloco.messages import bglcm
+
+    m = bglcm.sim_truth_t()
+    m.utime, m.seq = seq * 2000, seq
+    qpos = list(robot.qpos_nominal)
+    qpos[0] += x
+    m.nq, m.qpos = len(qpos), qpos
+    m.nv, m.qvel = robot.nv, [0.0] * robot.nv
+    m.p_WCoM, m.v_WCoM = [x, 0.0, 0.6], [0.0, 0.0, 0.0]
+    m.foot_contact = list(contact)
+    return m.encode()
+
+
+def test_export_csv_flattens_arrays_with_index_suffixes(tmp_path):
+    from bgloco.messages import bglcm
+
+    events = []
+    for i, n in enumerate((2, 3)):                      # variable-length: the union of columns
+        hm = bglcm.heightmap_t()
+        hm.utime, hm.seq, hm.origin, hm.yaw, hm.resolution = 10 * i, i, [1.0, 2.0, 3.0], 0.5, 0.05
+        hm.num_samples, hm.heights = n, [0.1 * k for k in range(n)]
+        events.append((1_000_000 + 1000 * i, "BG_HEIGHTMAP", hm.encode()))
+    plan = bglcm.mpc_plan_t()
+    plan.num_knots, plan.num_contacts = 2, 2
+    plan.p_WCoM = plan.rpy_WB = plan.v_WCoM = plan.w_B = [[0.0] * 3] * 2
+    plan.f_W = [[[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]], [[7.0, 8.0, 9.0], [10.0, 11.0, 12.0]]]
+    plan.contact = [[True, False], [False, True]]
+    events.append((1_003_000, "BG_MPC_PLAN", plan.encode()))
+    events.append((1_000_000, "BGLOCO_RUN_CONFIG", b'{"sim": {"robot": "tello"}}'))
+    events.append((1_004_000, "SOMETHING_ELSE", b"xyz"))
+    events.sort()
+    path = tmp_path / "x.lcmlog"
+    write_log(path, events)
+    written = log_tools.export_csv(path, tmp_path / "csv")
+    assert set(written) == {"BG_HEIGHTMAP", "BG_MPC_PLAN", "BGLOCO_RUN_CONFIG"}
+    import csv
+
+    rows = list(csv.DictReader(open(written["BG_HEIGHTMAP"])))
+    assert len(rows) == 2
+    assert [k for k in rows[0] if k.startswith("heights_")] == ["heights_0", "heights_1", "heights_2"]
+    assert rows[0]["heights_2"] == "" and float(rows[1]["heights_2"]) == pytest.approx(0.2)
+    assert float(rows[1]["log_time_s"]) == pytest.approx(0.001)
+    assert rows[0]["origin_1"] == "2.0" and rows[1]["num_samples"] == "3"
+    prow = next(csv.DictReader(open(written["BG_MPC_PLAN"])))
+    assert prow["f_W_1_0_2"] == "9.0" and prow["contact_0_1"] == "0" and prow["contact_1_1"] == "1"
+    assert json.loads(written["BGLOCO_RUN_CONFIG"].read_text()) == {"sim": {"robot": "tello"}}
+
+
+def test_plot_writes_every_figure_and_names_what_is_missing(tmp_path):
+    try:
+        from bgloco import robots
+        robot = robots.load("tello")
+    except Exception as exc:  # the robot loader is another engineer's
+        pytest.skip(f"tello unavailable: {exc}")
+    from bgloco.messages import bglcm
+
+    events = [(1_000_000, "BGLOCO_RUN_CONFIG",
+               json.dumps({"sim": {"robot": "tello", "course": "flat", "seed": 0, "mode": "lockstep",
+                                   "controller": "hold"}}).encode())]
+    for k in range(200):
+        t = 1_000_000 + 2000 * k
+        st = bglcm.joint_state_t()
+        st.seq, st.utime, st.num_joints = k, 2000 * k, 18
+        st.q = st.qd = st.tau = [0.0] * 18
+        events.append((t, "BG_JOINT_STATE", st.encode()))
+        c = bglcm.joint_command_t()
+        c.seq, c.state_seq, c.num_joints = k, k, 18
+        c.q_des = c.qd_des = c.kp = c.kd = c.tau_ff = [0.0] * 18
+        events.append((t + 300 + 10 * (k % 7), "BG_JOINT_COMMAND", c.encode()))
+        events.append((t + 50, "BG_SIM_TRUTH", _truth_msg(robot, k, x=0.001 * k,
+                                                           contact=(k % 50 < 25, True))))
+        if k % 10 == 0:
+            s = bglcm.status_t()
+            s.utime, s.tick, s.period, s.last_runtime, s.max_runtime = 2000 * k, k + 1, 0.002, 3e-4, 5e-4
+            events.append((t + 400, "BG_STATUS", s.encode()))
+    events.sort()
+    path = tmp_path / "run.lcmlog"
+    write_log(path, events)
+    r = subprocess.run([sys.executable, "-m", "bgloco.tools.log_cmd", "plot", str(path), "--out",
+                        str(tmp_path / "png")], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    pngs = sorted((tmp_path / "png").glob("log_*.png"))
+    assert [p.name for p in pngs] == ["log_com.png", "log_footsteps.png", "log_forces.png",
+                                      "log_tick_time.png"]
+    for p in pngs:
+        assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and p.stat().st_size > 20_000
+    # the latency the figure reports comes from the receive times: 0.30-0.36 ms here
+    lat = log_tools._state_command_latency(log_tools.read_log(path))
+    assert lat.size == 200 and lat.min() == pytest.approx(3e-4) and lat.max() == pytest.approx(3.6e-4)
+    # the left foot lifts off and lands again: 4 touchdowns (incl. the first sample)
+    feet = log_tools._feet_from_truth(log_tools.read_log(path).decoded("BG_SIM_TRUTH"), "tello", [])
+    assert len(feet["left"]["touchdowns"]) == 4 and len(feet["right"]["touchdowns"]) == 1
+    assert feet["left"]["p"][-1, 0] - feet["left"]["p"][0, 0] == pytest.approx(0.199, abs=1e-6)
+
+
+def test_plot_and_export_missing_file(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "bgloco.tools.log_cmd", "plot", str(tmp_path / "nope")],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "no log file" in r.stderr

@@ -3,6 +3,11 @@
     bgloco daemon --robot tello --mode lockstep --controller hold --summary-json out/daemon.json
 
 Stops cleanly on SIGINT/SIGTERM (or after --duration), writing its summary JSON.
+Real-time set-up: --rt-priority N (SCHED_FIFO), --cpus 2,3, --lock-memory (mlockall),
+or the [realtime] table of a --config file; each request's outcome is printed, and one
+that is not permitted says what to change (LimitRTPRIO=, LimitMEMLOCK=) and runs on.
+Under systemd (Type=notify) it sends READY=1 after the first tick and WATCHDOG=1 from the
+loop (systemd/bgloco-daemon.service, docs/install-systemd.md).
 Also runnable as `python -m bgloco.tools.daemon_cmd ...` (what `bgloco sim` starts).
 """
 
@@ -27,7 +32,30 @@ def _config(args) -> "DaemonConfig":  # noqa: F821
         value = getattr(args, flag)
         if value is not None:
             changes[name] = value
+    rt = {}
+    if args.rt_priority is not None:
+        rt["fifo_priority"] = args.rt_priority
+    if args.cpus is not None:
+        rt["cpus"] = parse_cpus(args.cpus)
+    if args.lock_memory:
+        rt["lock_memory"] = True
+    if rt:
+        changes["realtime"] = dataclasses.replace(base.realtime, **rt)
     return dataclasses.replace(base, **changes)
+
+
+def parse_cpus(text: str) -> tuple[int, ...]:
+    """"2,3" or "2-3" or "" (no affinity) -> CPU numbers."""
+    cpus: list[int] = []
+    for part in text.replace(" ", ",").split(","):
+        if not part:
+            continue
+        lo, sep, hi = part.partition("-")
+        try:
+            cpus.extend(range(int(lo), int(hi) + 1) if sep else [int(lo)])
+        except ValueError:
+            raise ValueError(f"--cpus {text!r}: expected CPU numbers like 2,3 or 2-3") from None
+    return tuple(cpus)
 
 
 def main(args) -> int:
@@ -74,6 +102,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", help="DaemonConfig TOML/JSON file; flags override it")
     p.add_argument("--lcm-url", dest="lcm_url", help="LCM URL (default $LCM_DEFAULT_URL or udpm default)")
     p.add_argument("--duration", type=float, help="stop after S seconds (lockstep: simulated time)")
+    p.add_argument("--rt-priority", dest="rt_priority", type=int,
+                   help="ask for SCHED_FIFO at this priority (1-99; 0 = off); refused -> a clear message, runs on")
+    p.add_argument("--cpus", help="pin the daemon to these CPUs (e.g. 2,3 or 2-3; empty = leave it)")
+    p.add_argument("--lock-memory", dest="lock_memory", action="store_true",
+                   help="mlockall the process (needs LimitMEMLOCK=infinity / ulimit -l unlimited)")
     p.add_argument("--summary-json", dest="summary_json", help="write the run summary JSON here")
     p.add_argument("--quiet", action="store_true", help="no summary line on stderr")
 

@@ -512,7 +512,10 @@ def run(config: SimConfig, *, stop: threading.Event | None = None, out=sys.stder
     files = {name: open(work / f"{name}.out", "wb") for name in ("daemon", "harness")}
     procs: dict[str, subprocess.Popen | None] = {"daemon": None, "harness": None}
     recorder = _Recorder(url, Path(config.log) if config.log else None)
+    from bgloco.sim_harness.courses import resolve as resolve_course
+
     recorder.write_config({"sim": to_dict(config), "lcm_url": url,
+                           "course_json": resolve_course(config.course, config.seed).to_json(),
                            "daemon_command": daemon_command(config, daemon_json, url)[1:],
                            "harness_command": harness_command(config, harness_json)})
     recorder.start()

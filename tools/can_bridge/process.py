@@ -76,6 +76,7 @@ from typing import Mapping
 import can
 import numpy as np
 
+from bgloco.daemon import sdnotify
 from bgloco.daemon.loop import FixedRateLoop, MonotonicClock
 from bgloco.messages import bglcm, channels, connect, joint_order_hash
 from bgloco.messages.transport import lcm_url
@@ -254,6 +255,8 @@ class BridgeProcess:
             self._close_buses()
             raise
         self.loop = FixedRateLoop(self.period, self.clock)
+        # systemd (Type=notify): READY=1 at the first cycle, WATCHDOG=1 from the cycle itself
+        self._beat = sdnotify.heartbeat("bgloco can-bridge cycling")
         self.n = len(mc.joints)
         self.hash = joint_order_hash(mc.joints)
         self._reply_timeout = config.reply_timeout_s or 0.5 * self.period
@@ -412,6 +415,7 @@ class BridgeProcess:
     # ------------------------------------------------------------------ tick
     def tick(self) -> None:
         """One control cycle: frames out, replies in, BG_JOINT_STATE / BG_MOTOR_STATE out."""
+        self._beat()
         bridge = self.bridge
         now = self.clock.now()
         if self._enable_pending and not bridge.motor_mode:
