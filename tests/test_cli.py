@@ -32,8 +32,39 @@ SMOKE = {
     "log": lambda tmp: ["log", "summary", _tiny_log(tmp)],
     "can-bridge": lambda tmp: ["can-bridge", "--interface", "virtual", "--channel-prefix", "smoke-",
                                "--lcm-url", "memq://", "--duration", "0.2"],
+    "train": lambda tmp: ["train", "--steps", "24", "--n-envs", "2", "--n-procs", "1",
+                          "--eval-freq", "1000000", "--out", str(tmp / "train")],
+    "export": lambda tmp: ["export", _tiny_model(tmp), "--out", str(tmp / "p.onnx")],
+    "eval2d": lambda tmp: ["eval2d", "--model", _tiny_onnx(tmp), "--episodes", "2",
+                           "--json", str(tmp / "e.json")],
     "bench": lambda tmp: ["bench", "mpc", "--solves", "20", "--json", str(tmp / "b.json")],
 }
+
+
+_TRAINED: dict[str, str] = {}
+
+
+def _has_torch() -> bool:
+    import importlib.util
+    return importlib.util.find_spec("torch") is not None and importlib.util.find_spec("stable_baselines3") is not None
+
+
+def _tiny_model(tmp) -> str:
+    """A 24-sample SAC model (made once per test session), for the export/eval2d smoke runs."""
+    if "zip" not in _TRAINED:
+        out = tmp / "tiny_train"
+        assert cli.main(["train", "--steps", "24", "--n-envs", "2", "--n-procs", "1",
+                         "--eval-freq", "1000000", "--out", str(out)]) == 0
+        _TRAINED["zip"] = str(out / "last_model.zip")
+    return _TRAINED["zip"]
+
+
+def _tiny_onnx(tmp) -> str:
+    if "onnx" not in _TRAINED:
+        path = tmp / "tiny.onnx"
+        assert cli.main(["export", _tiny_model(tmp), "--out", str(path)]) == 0
+        _TRAINED["onnx"] = str(path)
+    return _TRAINED["onnx"]
 
 
 def _private_url() -> str:
@@ -69,6 +100,10 @@ def test_smoke_run_of_each_command(name, tmp_path):
         import shutil
         if shutil.which("javac") is None:
             pytest.skip("javac not installed")
+    if name in ("train", "export", "eval2d") and not _has_torch():
+        if name == "train":  # without the training extra: a clear error, exit 2
+            assert cli.main(SMOKE[name](tmp_path)) == 2
+        pytest.skip("the training extra (torch, stable-baselines3) is not installed: make train-deps")
     assert cli.main(SMOKE[name](tmp_path)) == 0
 
 

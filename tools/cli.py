@@ -20,6 +20,7 @@ COMMAND_MODULES = [
     "bgloco.tools.log_cmd",
     "bgloco.tools.bench_cmd",
     "bgloco.tools.can_bridge_cmd",
+    "bgloco.tools.policy_cmds",
 ]
 
 

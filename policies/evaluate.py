@@ -1,0 +1,77 @@
+"""eval2d: success rate of a BG-policy on random 2D courses (no torch needed).
+
+Episode i runs on `courses.generate(seed + i, purpose="training")` (10
+obstacles) with the env's observation noise seeded by seed + i, the policy
+acting deterministically. Success: both feet past the last obstacle within
+the episode's steps without a step into a gap or a failed TO.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from bgloco.policies.env2d import Env2d, Env2dConfig
+from bgloco.sim_harness import courses
+
+SHIPPED_MODEL = Path(__file__).resolve().parent / "bg_policy.onnx"
+"""The shipped policy (ONNX); its metadata is bg_policy.json beside it."""
+
+
+def eval2d(episodes: int = 100, seed: int = 12345,
+           policy: Callable[[np.ndarray], np.ndarray] | None = None,
+           config: Env2dConfig | None = None, env: Env2d | None = None) -> dict:
+    """Run `episodes` episodes; returns success_rate, mean return/length and failure causes.
+
+    policy: obs (26,) float32 → action (4,) in [−1, 1]; default: the shipped ONNX model.
+    """
+    if policy is None:
+        from bgloco.policies.runtime import OnnxPolicy
+
+        policy = OnnxPolicy(SHIPPED_MODEL).act
+    env = env or Env2d(config)
+    succ, rets, lens, violate, to_fail, timeout = 0, [], [], 0, 0, 0
+    gait_counts = np.zeros(3, dtype=int)
+    for i in range(episodes):
+        course = courses.generate(seed + i, purpose="training")
+        obs, _ = env.reset(seed=seed + i, options={"course": course})
+        ret, n = 0.0, 0
+        while True:
+            obs, r, term, trunc, info = env.step(policy(obs))
+            ret += r
+            n += 1
+            gait_counts[info["gait"]] += 1
+            if term or trunc:
+                break
+        succ += info["success"]
+        violate += info["violate"]
+        to_fail += info["to_failed"]
+        timeout += bool(trunc and not info["success"])
+        rets.append(ret)
+        lens.append(n)
+    return {"episodes": episodes, "seed": seed, "success_rate": succ / episodes,
+            "mean_return": float(np.mean(rets)), "mean_length": float(np.mean(lens)),
+            "fail_violate": violate, "fail_to": to_fail, "fail_timeout": timeout,
+            "gait_counts": {"walk": int(gait_counts[0]), "leap": int(gait_counts[1]),
+                            "jump": int(gait_counts[2])}}
+
+
+def main(argv=None) -> int:
+    import argparse
+    import json
+
+    ap = argparse.ArgumentParser(description="Success rate of a BG-policy on random 2D courses")
+    ap.add_argument("--episodes", type=int, default=100)
+    ap.add_argument("--seed", type=int, default=12345)
+    ap.add_argument("--model", default=str(SHIPPED_MODEL), help="ONNX policy file")
+    a = ap.parse_args(argv)
+    from bgloco.policies.runtime import OnnxPolicy
+
+    print(json.dumps(eval2d(a.episodes, a.seed, OnnxPolicy(a.model).act), indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

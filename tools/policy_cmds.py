@@ -1,0 +1,111 @@
+"""`bgloco train`, `bgloco export`, `bgloco eval2d`: the BG-policy's training tools.
+
+Thin front ends over bgloco.policies (train.py, export.py, evaluate.py). Training
+and export need the training extra (`make train-deps`: torch CPU,
+stable-baselines3, gymnasium); eval2d needs only onnxruntime.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from pathlib import Path
+
+from bgloco.tools.benchmarks import write_json
+
+
+def _need_training_extra() -> str | None:
+    try:
+        import stable_baselines3  # noqa: F401
+        import torch  # noqa: F401
+    except ImportError as exc:
+        return (f"the training extra is not installed ({exc.name} missing): run `make train-deps` "
+                "(torch 2.13.0 CPU, stable-baselines3, gymnasium, tensorboard, onnx)")
+    return None
+
+
+def _train(args) -> int:
+    problem = _need_training_extra()
+    if problem:
+        print(f"bgloco train: {problem}", file=sys.stderr)
+        return 2
+    if args.steps <= 0:
+        print(f"bgloco train: --steps {args.steps} must be > 0", file=sys.stderr)
+        return 2
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    from bgloco.policies.train import TrainConfig, train
+
+    cfg = TrainConfig(n_envs=args.n_envs, n_procs=args.n_procs, gradient_steps=args.gradient_steps,
+                      eval_freq=args.eval_freq)
+    out = args.out or f"runs/{args.algo}_seed{args.seed}"
+    print(train(args.algo, args.steps, args.seed, out, cfg, args.vec))
+    return 0
+
+
+def _export(args) -> int:
+    problem = _need_training_extra()
+    if problem:
+        print(f"bgloco export: {problem}", file=sys.stderr)
+        return 2
+    if not Path(args.model).exists():
+        print(f"bgloco export: model {args.model!r} not found (an SB3 .zip from `bgloco train`, "
+              "e.g. runs/sac_seed0/best_model.zip)", file=sys.stderr)
+        return 2
+    from bgloco.policies.export import export
+
+    print(json.dumps(export(args.model, args.out, args.algo), indent=2))
+    return 0
+
+
+def _eval2d(args) -> int:
+    from bgloco.policies.evaluate import SHIPPED_MODEL, eval2d
+    from bgloco.policies.runtime import OnnxPolicy
+
+    model = Path(args.model or SHIPPED_MODEL)
+    if not model.exists():
+        print(f"bgloco eval2d: no policy at {model} (train one: `bgloco train`, then `bgloco export`)",
+              file=sys.stderr)
+        return 2
+    if args.episodes <= 0:
+        print(f"bgloco eval2d: --episodes {args.episodes} must be > 0", file=sys.stderr)
+        return 2
+    result = eval2d(args.episodes, args.seed, OnnxPolicy(str(model)).act)
+    result = write_json(args.json_out, {"model": str(model), "episodes": args.episodes,
+                                        "seed": args.seed, **result})
+    print(json.dumps(result, indent=2))
+    return 0
+
+
+def register(sub) -> None:
+    from bgloco.policies.train import TrainConfig
+
+    p = sub.add_parser("train", help="train the BG-policy in the 2D world (SAC or PPO)",
+                       description="Train the BG-policy (stable-baselines3) in the 2D single-rigid-body "
+                                   "world; resumes from the newest checkpoint in --out.")
+    p.add_argument("--algo", choices=("sac", "ppo"), default="sac")
+    p.add_argument("--steps", type=int, default=1_000_000, help="environment samples (default 1M)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default=None, help="output folder (default runs/<algo>_seed<seed>)")
+    p.add_argument("--n-envs", type=int, default=TrainConfig.n_envs)
+    p.add_argument("--n-procs", type=int, default=TrainConfig.n_procs)
+    p.add_argument("--gradient-steps", type=int, default=TrainConfig.gradient_steps)
+    p.add_argument("--eval-freq", type=int, default=TrainConfig.eval_freq)
+    p.add_argument("--vec", choices=("chunked", "subproc", "dummy"), default="chunked")
+    p.set_defaults(func=_train)
+
+    p = sub.add_parser("export", help="export a trained policy to ONNX + metadata JSON",
+                       description="ONNX (deterministic actor) + metadata JSON; checks onnxruntime "
+                                   "against torch.")
+    p.add_argument("model", help="SB3 model .zip")
+    p.add_argument("--algo", choices=("sac", "ppo"), default="sac")
+    p.add_argument("--out", default=str(Path(__file__).resolve().parents[1] / "policies" / "bg_policy.onnx"))
+    p.set_defaults(func=_export)
+
+    p = sub.add_parser("eval2d", help="success rate of a policy on random 2D courses",
+                       description="Success rate of an ONNX BG-policy on random 2D training courses.")
+    p.add_argument("--episodes", type=int, default=100)
+    p.add_argument("--seed", type=int, default=12345)
+    p.add_argument("--model", default=None, help="ONNX policy (default policies/bg_policy.onnx)")
+    p.add_argument("--json", dest="json_out", default=None, metavar="OUT", help="write the figures here")
+    p.set_defaults(func=_eval2d)
