@@ -240,6 +240,7 @@ ControllerFactory = Callable[[RobotFacts], Controller]
 CONTROLLERS: dict[str, tuple[str, str]] = {
     "hold": ("bgloco.daemon.hold", "HoldController"),
     "stand": ("bgloco.daemon.stand", "StandController"),
+    "walk": ("bgloco.daemon.walk", "WalkController"),
 }
 """Controller name -> (module, factory name); a factory takes the RobotFacts. Only the chosen
 controller's module is imported, so one controller's heavy or broken import never stops another.

@@ -204,6 +204,27 @@ class ContactSchedule:
         self._starts.append(t)
         return entry
 
+    def drop_after(self, t: float) -> int:
+        """Forget queued entries that start after t (not begun yet: a planner may re-plan them
+        from a newer prediction); returns how many were dropped."""
+        n = 0
+        while self._entries and self._entries[-1].t_start > t + 1e-9:
+            self._entries.pop()
+            self._starts.pop()
+            n += 1
+        return n
+
+    def retarget_last(self, foot: int, foothold: Foothold) -> SequenceEntry:
+        """Move the new foothold of `foot` (0 left, 1 right) of the LAST queued entry (a foot
+        whose swing has not begun may still be re-placed, e.g. from a newer prediction of the
+        state at its lift-off); later queries see the new target. Returns the new entry."""
+        if not self._entries:
+            raise ValueError("retarget_last: the queue is empty")
+        e = self._entries[-1]
+        target = tuple(foothold if f == foot else e.target[f] for f in range(2))
+        self._entries[-1] = SequenceEntry(e.action, e.t_start, e.start, target, e.sequence)
+        return self._entries[-1]
+
     def drop_before(self, t: float) -> None:
         """Forget entries that ended before t (keeps their last footholds as the initial ones)."""
         while self._entries and self._entries[0].t_end <= t - 1e-9:

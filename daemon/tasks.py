@@ -26,6 +26,7 @@ is the SO(3) log  e_W = log(R_des R^T)  (world frame, rad).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -312,27 +313,41 @@ class PointTask(Task):
 
 
 class SwingFootTask(Task):
-    """Swing foot of a line foot with toe point T and heel point H (sole sites), 4 rows:
+    """Swing foot of a line foot with toe point T and heel point H (sole sites), 4 rows
+    (5 with `control_yaw`):
 
         x[0:3] = (p_WT + p_WH) / 2     sole midpoint, m, world
         x[3]   = z_T - z_H             sole pitch as a height difference, m (0: sole level)
+        x[4]   = atan2(d_y, d_x)       foot heading, d = p_WT - p_WH, rad (control_yaw only)
 
     J and Jdv are the same combinations of the two points' linear LOCAL_WORLD_ALIGNED
     Jacobians and classical drift accelerations. The 4th row keeps the sole parallel to
-    the ground for landing; foot yaw is left to the joint posture task.
+    the ground for landing. Without `control_yaw` foot yaw is left to the joint posture
+    task; with it (turning), for r2 = d_x^2 + d_y^2 and dd = (J_T - J_H) v:
+
+        theta_dot  = (d_x dd_y - d_y dd_x) / r2
+        J_theta    = (d_x (J_T - J_H)_y - d_y (J_T - J_H)_x) / r2
+        Jdv_theta  = (d_x a_y - d_y a_x) / r2 - 2 theta_dot (d_x dd_x + d_y dd_y) / r2,
+                     a = a_T - a_H (drift accelerations).
     """
 
-    def __init__(self, model: pin.Model, toe_frame_id: int, heel_frame_id: int, kp, kd, name: str):
-        super().__init__(name, 4, model.nv, kp, kd)
+    def __init__(self, model: pin.Model, toe_frame_id: int, heel_frame_id: int, kp, kd, name: str,
+                 control_yaw: bool = False):
+        super().__init__(name, 5 if control_yaw else 4, model.nv, kp, kd)
         self.model = model
         self.toe = toe_frame_id
         self.heel = heel_frame_id
-        self.x_des = np.zeros(4)
+        self.control_yaw = control_yaw
+        self.x_des = np.zeros(self.dim)
+        self._yaw_des: float | None = None
 
-    def set_target(self, p_W_mid_des, v_W_mid_des=None, a_W_mid_des=None, dz_des: float = 0.0) -> None:
-        """Targets of the sole midpoint (m, m/s, m/s^2, world) and the toe-heel height difference (m)."""
+    def set_target(self, p_W_mid_des, v_W_mid_des=None, a_W_mid_des=None, dz_des: float = 0.0,
+                   yaw_des: float | None = None) -> None:
+        """Targets of the sole midpoint (m, m/s, m/s^2, world), the toe-heel height difference (m)
+        and, with control_yaw, the foot heading yaw_des (rad; None: hold the current heading)."""
         self.x_des[0:3] = p_W_mid_des
         self.x_des[3] = dz_des
+        self._yaw_des = yaw_des
         self.xd_des[:] = 0.0
         self.xdd_des[:] = 0.0
         if v_W_mid_des is not None:
@@ -352,6 +367,18 @@ class SwingFootTask(Task):
         self.J[3] = JT[2] - JH[2]
         self.Jdv[0:3] = 0.5 * (aT + aH)
         self.Jdv[3] = aT[2] - aH[2]
+        if self.control_yaw:
+            d = pT - pH
+            r2 = max(d[0] * d[0] + d[1] * d[1], 1e-12)
+            Jd = JT[0:2] - JH[0:2]
+            dd = Jd @ v
+            a = aT - aH
+            self.J[4] = (d[0] * Jd[1] - d[1] * Jd[0]) / r2
+            th_dot = (d[0] * dd[1] - d[1] * dd[0]) / r2
+            self.Jdv[4] = (d[0] * a[1] - d[1] * a[0]) / r2 - 2.0 * th_dot * (d[0] * dd[0] + d[1] * dd[1]) / r2
+            yaw = math.atan2(d[1], d[0])
+            yaw_des = yaw if self._yaw_des is None else self._yaw_des
+            self.e[4] = math.remainder(yaw_des - yaw, 2.0 * math.pi)
         self.xd[:] = self.J @ v
         self.e[0:3] = self.x_des[0:3] - 0.5 * (pT + pH)
         self.e[3] = self.x_des[3] - (pT[2] - pH[2])

@@ -93,6 +93,7 @@ class WbicConfig:
     kd_com: tuple[float, float, float] = (20.0, 20.0, 20.0)             # CoM position Kd, 1/s
     kp_swing: float = 400.0           # swing-foot position Kp, 1/s^2
     kd_swing: float = 40.0            # swing-foot position Kd, 1/s
+    swing_yaw: bool = False           # swing task also steers the foot heading (targets' 4th entry)
     kp_hand: float = 100.0            # hand position Kp, 1/s^2
     kd_hand: float = 20.0             # hand position Kd, 1/s
     kp_joint: float = 60.0            # joint posture Kp, 1/s^2
@@ -117,8 +118,9 @@ class WbicTargets:
 
     R_WB_des (3, 3), w_W_des (3,) rad/s, dw_W_des (3,) rad/s^2: body orientation.
     p_WCoM_des, v_WCoM_des, a_WCoM_des (3,): CoM position, velocity, acceleration.
-    swing: foot name -> (p_W_mid (3,), v_W_mid (3,), a_W_mid (3,)) of the sole midpoint, for
-        feet whose points are all out of contact (others are ignored).
+    swing: foot name -> (p_W_mid (3,), v_W_mid (3,), a_W_mid (3,)[, yaw_des rad]) of the sole
+        midpoint (and the foot heading, used with WbicConfig.swing_yaw), for feet whose
+        points are all out of contact (others are ignored).
     hands: hand name -> (p_W (3,), v_W (3,), a_W (3,)); absent hands have no task.
     q_joints_des: (nj,) joint posture target, rad, config order (None: nominal pose).
     """
@@ -232,7 +234,7 @@ class Wbic:
         for foot, (i_toe, i_heel) in wbc.foot_points.items():
             self.swing[foot] = SwingFootTask(model, wbc.contact_frame_ids[i_toe],
                                              wbc.contact_frame_ids[i_heel], c.kp_swing, c.kd_swing,
-                                             name=f"swing_{foot}")
+                                             name=f"swing_{foot}", control_yaw=c.swing_yaw)
         self.hands: dict[str, PointTask] = {
             name: PointTask(model, fid, c.kp_hand, c.kd_hand, name=f"hand_{name}")
             for name, fid in zip(wbc.hand_names, wbc.hand_frame_ids)}
@@ -312,7 +314,7 @@ class Wbic:
             tgt = targets.swing.get(foot)
             task.active = bool(in_swing and tgt is not None)
             if task.active:
-                task.set_target(*tgt)
+                task.set_target(*tgt[:3], yaw_des=tgt[3] if len(tgt) > 3 else None)
         for name, task in self.hands.items():
             tgt = targets.hands.get(name)
             task.active = tgt is not None

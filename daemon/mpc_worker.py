@@ -1,0 +1,217 @@
+"""MPC solves off the control tick: a synchronous solver (lockstep) and a worker process (real time).
+
+Both take the same request, `MpcRequest` (solve time t0, measured SRB state, contact
+window, reference), and hand back time-stamped `MpcPlan`s that the WBIC reads by time
+(`plan.sample(t)`), so a late plan never stalls a tick: until a new plan arrives the
+controller keeps sampling the newest one it has.
+
+- `SyncMpc`: solves inside `submit` (lockstep: "any MPC solve due at this time happens
+  inside this tick, in step with simulated time"; bit-reproducible).
+- `ProcessMpc`: one worker process (`python -m bgloco.daemon.mpc_worker`: a fresh
+  interpreter, no fork of the daemon's threads or LCM sockets) owning its own `ConvexMpc`;
+  requests and plans travel over a socket pair (multiprocessing Connection: pickled frozen
+  dataclasses, a few kB). At most one request is in flight; `poll`
+  never blocks. BLAS and OpenMP are limited to one thread in the worker (env vars set
+  before numpy loads there, and `limit_blas_threads(1)` once it runs): multithreaded
+  OpenBLAS on these small matrices is 10-50x slower on shared cores and would steal
+  the tick's core.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import time
+from multiprocessing.connection import Connection
+from dataclasses import dataclass
+
+from .mpc import ConvexMpc, MpcPlan, MpcReference, MpcSettings, SrbState
+from .schedule import ContactWindow
+
+
+@dataclass(frozen=True)
+class MpcRequest:
+    """One solve: at absolute time t0 (s) from `state`, over `window` with `reference`."""
+
+    t0: float
+    state: SrbState
+    window: ContactWindow
+    reference: MpcReference
+
+
+@dataclass(frozen=True)
+class MpcModel:
+    """What builds a ConvexMpc (picklable): mass kg, inertia (3,3) kg m^2 body frame about the
+    CoM, friction mu, normal-force bounds f_min / f_max N per point, settings."""
+
+    mass: float
+    inertia_B: tuple
+    mu: float
+    f_min: float
+    f_max: float
+    settings: MpcSettings
+
+    def build(self) -> ConvexMpc:
+        import numpy as np
+        return ConvexMpc(self.mass, np.array(self.inertia_B, float).reshape(3, 3), self.mu, self.f_min,
+                         self.f_max, self.settings)
+
+
+class SyncMpc:
+    """Solve in the caller's thread (lockstep)."""
+
+    asynchronous = False
+
+    def __init__(self, model: MpcModel):
+        self.mpc = model.build()
+        self._plan: MpcPlan | None = None
+        self.error: str | None = None
+        self.busy = False
+
+    def knot_times(self, t0: float):
+        return self.mpc.knot_times(t0)
+
+    def reset(self) -> None:
+        self.mpc.reset()
+        self._plan = None
+        self.error = None
+
+    def submit(self, req: MpcRequest) -> bool:
+        try:
+            self._plan = self.mpc.solve(req.t0, req.state, req.window, req.reference)
+            self.error = None
+        except ValueError as exc:    # the body is outside the model's range: fallen
+            self.error = str(exc)
+        return True
+
+    def poll(self) -> MpcPlan | None:
+        """The plan solved since the last poll, else None."""
+        plan, self._plan = self._plan, None
+        return plan
+
+    def close(self) -> None:
+        pass
+
+
+def _worker_main(conn, model: MpcModel) -> None:
+    """Worker loop: receive MpcRequest (or "reset" / None to stop), send MpcPlan or an error str."""
+    from bgloco.tools.bench_mpc import limit_blas_threads
+
+    limit_blas_threads(1)
+    mpc = model.build()
+    while True:
+        try:
+            req = conn.recv()
+        except (EOFError, OSError):
+            return
+        if req is None:
+            return
+        if isinstance(req, str) and req == "reset":
+            mpc.reset()
+            continue
+        cpu0 = time.thread_time()
+        try:
+            plan = mpc.solve(req.t0, req.state, req.window, req.reference)
+            conn.send((plan, time.thread_time() - cpu0))
+        except ValueError as exc:
+            conn.send((str(exc), time.thread_time() - cpu0))
+
+
+_THREAD_ENV = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+class ProcessMpc:
+    """Solve in a worker process (real time); the module docstring."""
+
+    asynchronous = True
+
+    def __init__(self, model: MpcModel):
+        self.mpc_local = model.build()          # for knot_times only (cheap, no solves)
+        # A fresh interpreter running this module (not multiprocessing's spawn, which would
+        # re-import the caller's __main__), talking over a socket pair wrapped as a
+        # multiprocessing Connection (length-prefixed pickles).
+        parent_sock, child_sock = socket.socketpair()
+        env = dict(os.environ)
+        for k in _THREAD_ENV:
+            env[k] = "1"
+        self._proc = subprocess.Popen([sys.executable, "-m", "bgloco.daemon.mpc_worker", str(child_sock.fileno())],
+                                      pass_fds=(child_sock.fileno(),), env=env, stdin=subprocess.DEVNULL)
+        child_sock.close()
+        self._conn = Connection(parent_sock.detach())
+        self._conn.send(model)
+        self.busy = False
+        self.error: str | None = None
+        self.solve_cpu_s: list[float] = []       # worker CPU time per solve, s (bounded)
+
+    def knot_times(self, t0: float):
+        return self.mpc_local.knot_times(t0)
+
+    def reset(self) -> None:
+        # drop an answer in flight, then cold-start the worker's MPC
+        if self.busy and self._conn.poll(1.0):
+            self._conn.recv()
+        self.busy = False
+        self._conn.send("reset")
+        self.error = None
+
+    def submit(self, req: MpcRequest) -> bool:
+        """Send `req` unless one is in flight (then False: try again next tick)."""
+        if self.busy:
+            return False
+        self._conn.send(req)
+        self.busy = True
+        return True
+
+    def poll(self) -> MpcPlan | None:
+        """The newest plan if one has arrived (never blocks)."""
+        if not self.busy or not self._conn.poll():
+            return None
+        ans, cpu = self._conn.recv()
+        self.busy = False
+        if len(self.solve_cpu_s) < 100000:
+            self.solve_cpu_s.append(cpu)
+        if isinstance(ans, str):
+            self.error = ans
+            return None
+        self.error = None
+        return ans
+
+    def wait(self, timeout: float = 5.0) -> MpcPlan | None:
+        """Block until the plan in flight arrives (start-up only: the first plan)."""
+        if self.busy:
+            self._conn.poll(timeout)
+        return self.poll()
+
+    def close(self) -> None:
+        if self._proc.poll() is not None:
+            return
+        try:
+            self._conn.send(None)
+        except (OSError, BrokenPipeError):
+            pass
+        try:
+            self._proc.wait(2.0)
+        except subprocess.TimeoutExpired:
+            self._proc.terminate()
+            self._proc.wait(2.0)
+
+    def __del__(self):
+        try:
+            self.close()
+        except Exception:  # noqa: BLE001 - interpreter shutdown
+            pass
+
+
+def main(argv=None) -> int:
+    """Worker entry: `python -m bgloco.daemon.mpc_worker FD` (FD: the socket from ProcessMpc)."""
+    argv = sys.argv[1:] if argv is None else argv
+    conn = Connection(int(argv[0]))
+    model = conn.recv()
+    _worker_main(conn, model)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

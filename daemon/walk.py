@@ -1,0 +1,598 @@
+"""Walking controller: estimator + planner + contact schedule + convex MPC + swing + WBIC.
+
+Per tick at time t (the joint state's time):
+
+1. Contact of each toe/heel point: the schedule's (planned) flags, corrected by touch-down
+   handling: a foot in planned swing past `early_td_phase` of its swing whose sole (from
+   the leg kinematics) is within `td_height` of its target height (relative to the stance
+   foot, so estimator drift does not matter) has touched down early: it is in contact from
+   then on; a foot that should be down but is still more than `td_height` above its target
+   keeps reaching down along -z at `late_td_speed` for at most `late_td_max` s (a late
+   touch-down) before it is taken as in contact anyway.
+2. State estimate (StateEstimator) with those contact flags.
+3. Keep the contact schedule covered (seed paper, "maintain constant prediction horizon"):
+   while the queued sequences do not cover [t, t + horizon], ask the planner for a new
+   `BgAction` from the MPC's predicted state at the queue's end (the estimate moved at its
+   velocity when no plan reaches that far). As in the paper ("from step n+3 to n+h the
+   policy outputs a new action every time the MPC produces a new prediction"), each new
+   plan re-plans the queued actions that have not started yet (`replan`), and the right
+   foot of the running action is re-placed until it lifts off. Footholds
+   (footholds.plan_footholds): x from the action in the stance (right) foot's heading
+   frame, z from the height map, y by the velocity-reversal rule p + y0 + k_d v from the
+   predicted CoM state at the foot's lift-off, with v measured relative to the nominal
+   periodic (H-LIP) orbit's lateral velocity v_orbit = y0 w tanh(w T/2) (with the raw
+   velocity the rule has no periodic solution for y0 != 0 and the stance widens to the
+   reach clip). Nothing pulls the CoM back to a lateral path: walks drift sideways.
+   The commanded speed is rate-limited per action (`accel_max`).
+4. MPC (ConvexMpc) re-solved every `mpc_period` s from the estimate: synchronously in
+   lockstep, in a worker process in real time (mpc_worker.py). The reference integrates
+   the action's v_des along the heading and the operator's yaw rate (omni-directional
+   walking). The contact points of feet standing on their current foothold are replaced
+   by the estimator's filtered contact points (where the feet really are).
+5. Targets read from the newest plan BY TIME (plan.sample(t)): CoM position / velocity and
+   orientation / angular velocity of the plan, CoM acceleration from the planned forces
+   (a = sum f / m + g), reference forces f_W. Swing feet: Bezier swings (swing.py) from
+   where the foot was at lift-off to its planned foothold, apex `swing_clearance` above the
+   highest terrain under the swing.
+6. WBIC: contact > orientation > CoM > swing feet > hands (operator carry) > posture,
+   then the joint command (Wbic.joint_command).
+
+Config: `WalkConfig` (typed), from $BGLOCO_WALK_CONFIG (TOML) when the daemon builds the
+controller with the robot facts only; $BGLOCO_WALK_PLANNER / $BGLOCO_WALK_MPC override
+`planner` (the daemon's --planner) and `mpc_worker` ("process" for real time).
+
+No ground truth is read: only ControllerInputs (encoders, IMU, height map, operator).
+The height map's origin is anchored at the estimated CoM at the scan's time (the scan is
+robot-relative, like a real sensor), and recent scans are kept so that footholds behind
+the newest scan's first sample are still known (`TerrainMemory`).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections import deque
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+import pinocchio as pin
+
+from .controller import (CommandMode, ControllerInputs, ControllerMode, JointCommand, RobotFacts)
+from .estimator import EstimatorConfig, EstimatorHealth, EstimatorOutput, StateEstimator
+from .footholds import FootholdParams, HeightMapLine, plan_footholds
+from .gait import GAIT_DURATION, GAITS, KNOT_DT, BgAction
+from .mpc import GRAVITY, MpcPlan, MpcSettings, SrbState, make_reference, rotz, yaw_of
+from .mpc_worker import MpcModel, MpcRequest, ProcessMpc, SyncMpc
+from .planner import PLANNERS, PlannerObs, ScriptedPlannerConfig
+from .schedule import ContactSchedule, ContactWindow, FootGeometry, Foothold
+from .swing import SwingTrajectory, plan_swing
+from .tasks import WbcModel, wbc_model_from_robot
+from .wbic import Wbic, WbicConfig, WbicOutput, WbicTargets
+
+G_W = np.array([0.0, 0.0, -GRAVITY])
+
+
+@dataclass(frozen=True)
+class WalkConfig:
+    """Walking controller settings (typed; robot facts come from the robot config)."""
+
+    planner: str = "scripted"        # high-level planner (planner.PLANNERS): --planner
+    mpc_worker: str = "sync"         # "sync": solve in the tick (lockstep); "process": worker (real time)
+    mpc_period: float = 0.03         # MPC re-solve period, s (20-50 ms)
+    start_delay: float = 0.3         # double support before the first action, s
+    com_height: float = 0.0          # CoM height above the soles, m (0: the robot's nominal)
+    com_height_drop: float = 0.02    # walk this much lower than standing (knee margin), m
+    swing_clearance: float = 0.12    # swing apex above the highest terrain under the swing, m
+    swing_clearance_step: float = 0.0   # extra clearance for a swing between different heights, m
+    swing_td_depth: float = 0.015    # swing ends this far below the foothold (lands on time), m
+    early_td_phase: float = 0.6      # a swing past this phase may touch down early
+    td_height: float = 0.012         # sole this close to its target height: touched down, m
+    late_td_speed: float = 0.3       # late touch-down: keep reaching down at this speed, m/s
+    late_td_max: float = 0.08        # ... for at most this long, s
+    max_tilt: float = 0.8            # torso tilt beyond which the walk gives up (damp), rad
+    accel_max: float = 0.3           # commanded speed changes at most this fast, m/s^2
+    mu: float = 0.6                  # friction coefficient for MPC and WBIC
+    f_max_factor: float = 1.5        # MPC normal-force bound per point, x m g
+    terrain_memory_s: float = 2.0    # height-map scans kept, s
+    yaw_des_window: float = 0.3      # held heading kept within this of the measured one, rad
+    foot_yaw_lead: float = 0.0      # feet turned ahead by this x yaw rate x time to touch-down
+    lateral_at_liftoff: bool = True  # lateral rule from the predicted state at the foot's lift-off (else touch-down)
+    replan: bool = True              # re-plan actions not started yet from each new MPC prediction
+    extrapolate_max: float = 0.4     # use a plan this far past its end (constant velocity), s
+    wbic: WbicConfig = field(default_factory=lambda: WbicConfig(
+        kp_com=(60.0, 60.0, 100.0), kd_com=(15.0, 15.0, 20.0), kp_swing=500.0, kd_swing=45.0,
+        swing_yaw=False))
+    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+    mpc: MpcSettings = field(default_factory=lambda: MpcSettings(q_v=(20.0, 20.0, 10.0)))
+    scripted: ScriptedPlannerConfig = field(default_factory=ScriptedPlannerConfig)
+
+
+def walk_config_from_env() -> WalkConfig:
+    """WalkConfig from the TOML file named by $BGLOCO_WALK_CONFIG (unknown keys rejected), plus
+    $BGLOCO_WALK_PLANNER / $BGLOCO_WALK_MPC overriding `planner` / `mpc_worker`; defaults
+    otherwise. (The daemon's --planner flag is to be wired to `planner`.)"""
+    path = os.environ.get("BGLOCO_WALK_CONFIG")
+    cfg = WalkConfig()
+    if path:
+        from bgloco.tools import typed_config
+        cfg = typed_config.load(WalkConfig, path)
+    over = {}
+    if os.environ.get("BGLOCO_WALK_PLANNER"):
+        over["planner"] = os.environ["BGLOCO_WALK_PLANNER"]
+    if os.environ.get("BGLOCO_WALK_MPC"):
+        over["mpc_worker"] = os.environ["BGLOCO_WALK_MPC"]
+    return replace(cfg, **over) if over else cfg
+
+
+class TerrainMemory:
+    """Recent height-map lines (anchored in the estimator's frame); a query reads the newest
+    line that covers the point, else the nearest end of the newest line."""
+
+    def __init__(self, keep_s: float, behind: float = 0.5):
+        self.keep_s = keep_s
+        self.behind = behind
+        self._lines: deque[tuple[float, HeightMapLine]] = deque()
+        self._last_utime = None
+
+    def add(self, t: float, line: HeightMapLine) -> None:
+        self._lines.append((t, line))
+        while self._lines and self._lines[0][0] < t - self.keep_s:
+            self._lines.popleft()
+
+    @property
+    def newest(self) -> HeightMapLine | None:
+        return self._lines[-1][1] if self._lines else None
+
+    def height_at_xy(self, x: float, y: float) -> float:
+        for _, line in reversed(self._lines):
+            s = line.along(x, y)
+            if -0.5 * line.resolution <= s < (line.heights.size - 0.5) * line.resolution:
+                return line.height_at(s)
+        line = self.newest
+        return math.nan if line is None else line.height_at_xy(x, y)
+
+    def line_for(self, x: float, y: float, ahead: float) -> HeightMapLine | None:
+        """A line covering from `behind` m before (x, y) to the newest scan's end, along the newest
+        heading: the newest scan with the memory's heights filled in behind its first sample
+        (unknown ground there reads as the scan's first sample)."""
+        line = self.newest
+        if line is None:
+            return None
+        s0 = line.along(x, y) - self.behind
+        if s0 >= -0.5 * line.resolution or len(self._lines) == 1:
+            return line
+        # extend the newest line backwards to `behind` m before (x, y) with remembered heights
+        res = line.resolution
+        n_back = int(math.ceil(-s0 / res)) + 1
+        c, s = math.cos(line.yaw), math.sin(line.yaw)
+        back = np.array([self.height_at_xy(line.origin_W[0] + (i - n_back) * res * c,
+                                           line.origin_W[1] + (i - n_back) * res * s) for i in range(n_back)])
+        back = np.where(np.isfinite(back), back, line.heights[0])
+        origin = line.origin_W - n_back * res * np.array([c, s])
+        return HeightMapLine(origin, line.yaw, res, np.concatenate([back, line.heights]), line.gap_below)
+
+
+@dataclass(frozen=True)
+class WalkDebug:
+    """Per-tick internals for tests and logs (no copies of large arrays)."""
+
+    t: float
+    contact: np.ndarray           # (4,) contact flags used
+    early: tuple[bool, bool]      # touch-down came early (per foot)
+    late: tuple[bool, bool]       # touch-down late: still reaching down (per foot)
+    plan_t0: float                # newest plan's time, s (nan: none)
+    action: BgAction | None       # action active at t
+
+
+class WalkController:
+    """Walk (module docstring). Implements the daemon's Controller protocol.
+
+    robot: the daemon's RobotFacts; robot_model: bgloco.robots.Robot (loaded when None);
+    config: WalkConfig (from $BGLOCO_WALK_CONFIG when None).
+    """
+
+    name = "walk"
+
+    def __init__(self, robot: RobotFacts, robot_model=None, config: WalkConfig | None = None):
+        if robot_model is None:
+            from bgloco import robots
+            robot_model = robots.load(robot.name)
+        if tuple(robot_model.joint_names) != tuple(robot.joint_names):
+            raise ValueError("walk: the robot model's joint order differs from the daemon's")
+        self.config = c = config if config is not None else walk_config_from_env()
+        if c.planner not in PLANNERS:
+            raise ValueError(f"walk: unknown planner {c.planner!r}; known: {sorted(PLANNERS)}")
+        if c.mpc_worker not in ("sync", "process"):
+            raise ValueError(f"walk: mpc_worker must be 'sync' or 'process', got {c.mpc_worker!r}")
+        self.robot = robot
+        self.wbc: WbcModel = wbc_model_from_robot(robot_model)
+        wcfg = replace(c.wbic, friction_mu=c.mu)
+        self.wbic = Wbic(self.wbc, wcfg)
+        self.estimator = StateEstimator(self.wbc, c.estimator)
+        self.mass = self.wbc.mass
+        srbd = robot_model.srbd
+        # nominal-pose geometry: CoM height above the soles, foot length, hands in the base frame
+        model = self.wbc.model
+        data = model.createData()
+        q_nom = np.array(robot_model.q_pin_nominal)
+        pin.framesForwardKinematics(model, data, q_nom)
+        com = pin.centerOfMass(model, data, q_nom)
+        pts = np.array([data.oMf[f].translation for f in self.wbc.contact_frame_ids])
+        self.com_height = (c.com_height if c.com_height > 0 else float(com[2] - pts[:, 2].mean())) - c.com_height_drop
+        half = 0.5 * float(np.mean([np.linalg.norm(pts[0] - pts[1]), np.linalg.norm(pts[2] - pts[3])]))
+        self.geometry = FootGeometry(toe_x=half, heel_x=half)   # foothold = sole midpoint
+        oMb = data.oMf[self.wbc.base_frame_id]
+        self.p_B_hands = {n: oMb.actInv(data.oMf[f].translation)
+                          for n, f in zip(self.wbc.hand_names, self.wbc.hand_frame_ids)}
+        y0 = float(robot_model.config.foot_offset_y0)
+        self.foothold_params = FootholdParams(h_com=self.com_height, t_swing=0.3, y0_left=y0, y0_right=-y0,
+                                              max_lateral=0.6 * y0 + 0.05)
+        w = math.sqrt(GRAVITY / self.com_height)
+        self._v_orbit = y0 * w * math.tanh(0.5 * self.foothold_params.t_swing * w)
+        planner_cls = PLANNERS[c.planner]
+        self.planner = planner_cls(half, half, c.scripted)
+        mpc_model = MpcModel(float(srbd.mass), tuple(np.asarray(srbd.I_C_B, float).ravel()), c.mu, 0.0,
+                             c.f_max_factor * float(srbd.mass) * GRAVITY, c.mpc)
+        self.mpc = ProcessMpc(mpc_model) if c.mpc_worker == "process" else SyncMpc(mpc_model)
+        self.horizon = c.mpc.horizon
+        self.terrain = TerrainMemory(c.terrain_memory_s)
+        self._com_hist: deque[tuple[float, float, float]] = deque(maxlen=200)
+        self._hm_utime = None
+        self.schedule: ContactSchedule | None = None
+        self.plan: MpcPlan | None = None
+        self._next_solve = 0.0
+        self._swings: dict[int, tuple[float, SwingTrajectory, float]] = {}   # lift-off, swing, yaw0
+        self._early = [None, None]           # per foot: touchdown time of the swing that landed early
+        self._landed = [None, None]          # per foot: t_touchdown of a late swing accepted as down
+        self.last_estimate: EstimatorOutput | None = None
+        self.last_wbic: WbicOutput | None = None
+        self.last_debug: WalkDebug | None = None
+        self.actions: list[tuple[float, BgAction]] = []     # (t_start, action) queued, for logs/tests
+        self.fault: str | None = None
+
+    @property
+    def mode(self) -> ControllerMode:
+        return ControllerMode.WALK
+
+    # ------------------------------------------------------------------ helpers
+    def _footholds_from_estimate(self, est: EstimatorOutput) -> tuple[Foothold, Foothold]:
+        out = []
+        for f in range(2):
+            toe, heel = est.p_W_contacts[2 * f], est.p_W_contacts[2 * f + 1]
+            d = toe - heel
+            out.append(Foothold(0.5 * (toe + heel), math.atan2(d[1], d[0])))
+        return out[0], out[1]
+
+    def _update_heightmap(self, inputs: ControllerInputs, est: EstimatorOutput) -> None:
+        hm = inputs.heightmap
+        self._com_hist.append((inputs.t, float(est.p_WCoM[0]), float(est.p_WCoM[1])))
+        if hm is None or hm.utime == self._hm_utime:
+            return
+        self._hm_utime = hm.utime
+        # anchor: the scan's first sample is at the CoM's ground projection when it was taken
+        t_scan = hm.utime * 1e-6
+        ox, oy = float(hm.origin[0]), float(hm.origin[1])
+        best = None
+        for t_h, x, y in reversed(self._com_hist):
+            if t_h <= t_scan + 1e-9:
+                best = (x, y)
+                break
+        if best is None and self._com_hist and abs(self._com_hist[0][0] - t_scan) < 0.1:
+            best = self._com_hist[0][1:]
+        if best is not None:
+            ox, oy = best
+        z_stance = float(np.mean(est.p_W_contacts[est.contact, 2])) if est.contact.any() else 0.0
+        line = HeightMapLine(np.array([ox, oy]), float(hm.yaw), float(hm.resolution), hm.heights,
+                             gap_below=z_stance - self.config.scripted.gap_depth)
+        self.terrain.add(inputs.t, line)
+
+    def _terrain_z(self, x: float, y: float) -> float:
+        return self.terrain.height_at_xy(x, y)
+
+    def _plan_state_at(self, t: float, est: EstimatorOutput):
+        """Predicted CoM position, velocity and heading at t: the newest plan's (held at constant
+        velocity for up to `extrapolate_max` past its end: a plan up to one MPC period old
+        ends just before the new action starts), else the estimate moved at its velocity."""
+        plan = self.plan
+        if plan is not None and plan.t_knots[0] <= t <= plan.t_knots[-1] + self.config.extrapolate_max:
+            t_end = float(plan.t_knots[-1])
+            ps = plan.sample(min(t, t_end))
+            dt = max(t - t_end, 0.0)
+            return ps.p_WC + dt * ps.v_WC, ps.v_WC, yaw_of(ps.R_WB)
+        return est.p_WCoM + max(t - est.t, 0.0) * est.v_WCoM, est.v_WCoM, yaw_of(est.R_WB)
+
+    def _cover_horizon(self, t: float, est: EstimatorOutput, op, replan: bool = False) -> None:
+        """Queue actions until the schedule covers the horizon. replan: first drop the queued
+        actions that have not started (re-planned from the newest prediction, as the seed
+        paper's policy does "every time the MPC produces a new prediction")."""
+        sched = self.schedule
+        if replan:
+            n = sched.drop_after(t)
+            if n:
+                del self.actions[-n:]
+            self._retarget_right(t, est)
+        while not sched.covers(t, self.horizon):
+            t_a = sched.t_end
+            p_c, v_c, yaw = self._plan_state_at(t_a, est)
+            left, right = sched.last_footholds()
+            # commanded speed, rate-limited per action (acceleration limit from a standstill)
+            v_prev = sched.entries[-1].action.v_des if sched.entries else 0.0
+            dv = self.config.accel_max * GAIT_DURATION
+            v_cmd = float(np.clip(op.nominal_speed, v_prev - dv, v_prev + dv))
+            obs = PlannerObs(t=t_a, p_WC=np.asarray(p_c), v_WC=np.asarray(v_c), yaw=float(yaw),
+                             stance_left=left, stance_right=right, v_nominal=v_cmd)
+            line = self.terrain.line_for(right.p_W[0], right.p_W[1], 1.0)
+            action = self.planner.plan(obs, line)
+            left_fh, right_fh = self._footholds(action, right, float(yaw), max(t_a, t), est)
+            sched.append(action, left_fh, right_fh, t_start=max(t_a, t))
+            self.actions.append((max(t_a, t), action))
+        sched.drop_before(t - 1.0)
+
+    def _retarget_right(self, t: float, est: EstimatorOutput) -> None:
+        """The right foot of the running action lifts off 0.3 s after the action starts: until
+        then its lateral placement is re-computed (velocity reversal) from the predicted CoM
+        state at ITS lift-off, not at the action's start (the lateral velocity reverses in
+        between); x stays the action's."""
+        sched = self.schedule
+        if not sched.entries:
+            return
+        e = sched.entries[-1]
+        t_lo = e.liftoff_time(1)
+        if not (e.t_start <= t < t_lo - 1e-9):
+            return
+        _, right = self._footholds(e.action, e.start[1], e.target[1].yaw, e.t_start, est)
+        sched.retarget_last(1, right)
+
+    def _footholds(self, action: BgAction, stance_right: Foothold, yaw: float, t_start: float,
+                   est: EstimatorOutput) -> tuple[Foothold, Foothold]:
+        """New (left, right) footholds of `action` starting at t_start: x from the action, z from
+        the terrain, y by velocity reversal from the predicted CoM state at each foot's OWN
+        touch-down (the pre-impact state of the velocity-reversal planner; during a swing the
+        CoM moves over the stance foot only, so that prediction does not depend on the foothold
+        being chosen)."""
+        g = GAITS[action.gait]
+        c = self.config
+        terrain = self._terrain_z if self.terrain.newest is not None else (lambda x, y: stance_right.p_W[2])
+        out = []
+        n_W = np.array([-math.sin(yaw), math.cos(yaw), 0.0])       # heading frame's +y (left)
+        for f in range(2):
+            t_ev = t_start + (g.liftoff_knot[f] if c.lateral_at_liftoff else g.touchdown_knot[f]) * KNOT_DT
+            p_c, v_c, _ = self._plan_state_at(t_ev, est)
+            # The velocity-reversal gain k_d is deadbeat on the pre-impact lateral velocity; with
+            # the nominal offset y0 the periodic walking orbit (H-LIP) has a lateral velocity
+            # v_orbit = y0 w tanh(w T / 2) towards the landing foot at touch-down, so the rule
+            # p_f = p + y0 + k_d v is applied to the deviation from that orbit (with the raw
+            # velocity no periodic orbit with y0 != 0 exists and the stance widens to the clip).
+            sign = (1.0 if f == 0 else -1.0) * (-1.0 if c.lateral_at_liftoff else 1.0)
+            v_rel = np.asarray(v_c) - sign * self._v_orbit * n_W
+            fp = plan_footholds(action, stance_right, yaw, np.asarray(p_c), v_rel, terrain,
+                                self.foothold_params)
+            fh = fp.left if f == 0 else fp.right
+            # turning: the foot points where the body will head at the foot's touch-down
+            t_td = g.touchdown_knot[f] * KNOT_DT
+            out.append(Foothold(fh.p_W, fh.yaw + self.config.foot_yaw_lead * self._yaw_rate_cmd * t_td))
+        return out[0], out[1]
+
+    def _window_with_measured_stance(self, window: ContactWindow, t: float, est: EstimatorOutput,
+                                     contact_now: np.ndarray) -> ContactWindow:
+        """Replace the planned points of feet standing on their current foothold by the
+        estimator's contact points (toe, heel) for every knot where that foothold is used."""
+        p_now = self.schedule.contact_points_W(t)
+        p = np.array(window.p_W)
+        for f in range(2):
+            i = slice(2 * f, 2 * f + 2)
+            if not contact_now[i].all():
+                continue
+            same = np.all(np.abs(p[:, i, :] - p_now[i]) < 1e-9, axis=(1, 2))
+            p[same, i, :] = est.p_W_contacts[i]
+        p.setflags(write=False)
+        return replace(window, p_W=p)
+
+    def _solve_mpc(self, t: float, est: EstimatorOutput, op, contact_now: np.ndarray) -> None:
+        tk = self.mpc.knot_times(t)
+        window = self._window_with_measured_stance(self.schedule.window(tk), t, est, contact_now)
+        state = SrbState(est.p_WCoM, est.R_WB, est.v_WCoM, est.w_B)
+        # the reference heading starts at the held heading yaw_des (integrated operator yaw rate),
+        # not the measured one: otherwise nothing holds the heading and straight walks curve
+        ref_from = SrbState(est.p_WCoM, rotz(self._yaw_des), est.v_WCoM, est.w_B)
+        ref = make_reference(tk, ref_from, window.v_des, float(op.yaw_rate), self.com_height, window.support_z)
+        self.mpc.submit(MpcRequest(t, state, window, ref))
+
+    def _swing_target(self, foot: int, t: float, est: EstimatorOutput):
+        """(p, v, a) of the sole midpoint of `foot` in planned swing at t, else None."""
+        phase = self.schedule.swing_phase(foot, t)
+        if phase is None or not (phase.t_liftoff - 1e-9 <= t < phase.t_touchdown - 1e-9):
+            return None, None
+        cached = self._swings.get(foot)
+        if cached is None or cached[0] != phase.t_liftoff:
+            p0 = 0.5 * (est.p_W_contacts[2 * foot] + est.p_W_contacts[2 * foot + 1])
+            # aim slightly below the foothold so that the foot lands on time (tracking lag)
+            target = phase.target.p_W + np.array([0.0, 0.0, self._z_offset(est) - self.config.swing_td_depth])
+            clearance = self.config.swing_clearance
+            if abs(phase.target.p_W[2] - phase.start.p_W[2]) > 0.02:     # a step up or down
+                clearance += self.config.swing_clearance_step
+            traj = plan_swing(p0, target, phase.t_liftoff, phase.t_touchdown, clearance,
+                              terrain=self._swing_terrain(est))
+            d = est.p_W_contacts[2 * foot] - est.p_W_contacts[2 * foot + 1]
+            self._swings[foot] = cached = (phase.t_liftoff, traj, math.atan2(d[1], d[0]))
+        return cached[1], phase
+
+    def _swing_terrain(self, est):
+        off = self._z_offset(est)
+        if self.terrain.newest is None:
+            return None
+        return lambda x, y: self.terrain.height_at_xy(x, y) + off
+
+    def _z_offset(self, est: EstimatorOutput) -> float:
+        """Estimator z minus planned z of the feet standing now (height-map frame -> estimate)."""
+        return self._zoff
+
+    # ------------------------------------------------------------------ protocol
+    def reset(self, inputs: ControllerInputs) -> None:
+        if inputs.num_joints != self.wbc.nj:
+            raise ValueError(f"walk: {inputs.num_joints} joints in the inputs, robot has {self.wbc.nj}")
+        contact = np.ones(self.wbc.num_contacts, bool)
+        est = self.estimator.reset(inputs.t, inputs.q, inputs.qd, inputs.imu_quat, inputs.imu_gyro, contact)
+        self.last_estimate = est
+        left, right = self._footholds_from_estimate(est)
+        self.schedule = ContactSchedule(left, right, inputs.t + self.config.start_delay, self.geometry)
+        self.mpc.reset()
+        self.plan = None
+        self._next_solve = inputs.t
+        self._swings.clear()
+        self._early = [None, None]
+        self._landed = [None, None]
+        self._zoff = 0.0
+        self._yaw_rate_cmd = float(inputs.operator.yaw_rate)
+        self._yaw_des = yaw_of(est.R_WB)
+        self._t_prev = inputs.t
+        self.actions.clear()
+        self.fault = None
+        self._com_hist.clear()
+        self._hm_utime = None
+        self.terrain = TerrainMemory(self.config.terrain_memory_s)
+        self._update_heightmap(inputs, est)
+        # first plan (cold start, a few passes) before the first tick, so that no tick waits;
+        # with the worker process this also waits for its start-up (imports)
+        op = inputs.operator
+        self._cover_horizon(inputs.t, est, op)
+        self._solve_mpc(inputs.t, est, op, np.ones(self.wbc.num_contacts, bool))
+        self.plan = self.mpc.wait(30.0) if self.mpc.asynchronous else self.mpc.poll()
+        self._next_solve = inputs.t + self.config.mpc_period
+
+    def _contact_flags(self, t: float, est_prev: EstimatorOutput) -> tuple[np.ndarray, list, list]:
+        """Planned contact corrected by early / late touch-down (module docstring, 1)."""
+        c = self.config
+        planned = self.schedule.contact_at(t)
+        contact = planned.copy()
+        early, late = [False, False], [False, False]
+        zoff = self._zoff
+        for f in range(2):
+            i = slice(2 * f, 2 * f + 2)
+            pts = est_prev.p_W_contacts[i]
+            if not planned[i].any():
+                phase = self.schedule.swing_phase(f, t)
+                if phase is None:
+                    continue
+                if self._early[f] == phase.t_touchdown:
+                    contact[i] = True
+                    early[f] = True
+                    continue
+                s = (t - phase.t_liftoff) / max(phase.t_touchdown - phase.t_liftoff, 1e-6)
+                dz = float(pts[:, 2].min()) - (phase.target.p_W[2] + zoff)
+                if s >= c.early_td_phase and dz < c.td_height:
+                    self._early[f] = phase.t_touchdown
+                    contact[i] = True
+                    early[f] = True
+            else:
+                # planned down: was this foot's last swing late (still above its foothold)?
+                ph = None
+                for p in self.schedule.swing_phases(f):
+                    if p.t_touchdown <= t + 1e-9:
+                        ph = p
+                if ph is None or t - ph.t_touchdown > c.late_td_max or ph.t_touchdown in (
+                        self._landed[f], self._early[f]):
+                    continue
+                dz = float(pts[:, 2].min()) - (ph.target.p_W[2] + zoff)
+                if dz > c.td_height:
+                    contact[i] = False
+                    late[f] = True
+                else:
+                    self._landed[f] = ph.t_touchdown
+        return contact, early, late
+
+    def step(self, inputs: ControllerInputs) -> JointCommand:
+        c = self.config
+        t = inputs.t
+        op = inputs.operator
+        contact, early, late = self._contact_flags(t, self.last_estimate)
+        est = self.estimator.step(t, inputs.q, inputs.qd, inputs.imu_quat, inputs.imu_gyro, inputs.imu_accel,
+                                  contact)
+        self.last_estimate = est
+        if est.health in (EstimatorHealth.DIVERGED, EstimatorHealth.NOT_INITIALIZED) or self.fault:
+            return self._damp(inputs)
+        # z offset of the estimate w.r.t. the planned footholds, from feet standing on theirs
+        feet = self.schedule.feet_at(t)[1]
+        dz = [float(est.p_W_contacts[2 * f:2 * f + 2, 2].mean()) - feet[f].p_W[2]
+              for f in range(2) if contact[2 * f:2 * f + 2].all() and not early[f]]
+        if dz:
+            self._zoff = 0.98 * self._zoff + 0.02 * float(np.mean(dz))
+        if est.R_WB[2, 2] < math.cos(c.max_tilt):
+            self.fault = f"tilt {math.degrees(math.acos(min(1.0, est.R_WB[2, 2]))):.0f} deg: fallen"
+            return self._damp(inputs)
+        self._yaw_rate_cmd = float(op.yaw_rate)
+        # held heading: integrate the commanded yaw rate, kept within yaw_des_window of the body's
+        yaw_est = yaw_of(est.R_WB)
+        self._yaw_des += self._yaw_rate_cmd * max(t - self._t_prev, 0.0)
+        err = math.remainder(self._yaw_des - yaw_est, 2 * math.pi)
+        err = min(max(err, -c.yaw_des_window), c.yaw_des_window)
+        self._yaw_des = yaw_est + err
+        self._t_prev = t
+        self._update_heightmap(inputs, est)
+        # --- MPC ---------------------------------------------------------------------
+        new = self.mpc.poll()
+        if new is not None:
+            self.plan = new
+        self._cover_horizon(t, est, op, replan=new is not None and c.replan)
+        if t >= self._next_solve - 1e-9:
+            if self.mpc.asynchronous:
+                if not self.mpc.busy:
+                    self._solve_mpc(t, est, op, contact)
+                    self._next_solve = t + c.mpc_period
+            else:
+                self._solve_mpc(t, est, op, contact)
+                self._next_solve = t + c.mpc_period
+                new = self.mpc.poll()
+                if new is not None:
+                    self.plan = new
+                    if c.replan:      # re-plan the tail from the new prediction (next solve uses it)
+                        self._cover_horizon(t, est, op, replan=True)
+        if self.mpc.error is not None and self.plan is None or (
+                self.mpc.error is not None and self.plan is not None and t - self.plan.t0 > 0.2):
+            self.fault = f"mpc: {self.mpc.error}"
+            return self._damp(inputs)
+        if self.plan is None:
+            return self._damp(inputs)
+        ps = self.plan.sample(t)
+        # --- targets -----------------------------------------------------------------
+        f_ref = ps.f_W
+        a_com = f_ref.sum(axis=0) / self.mass + G_W
+        swing = {}
+        for f, foot in enumerate(self.wbc.foot_points):
+            i = slice(2 * f, 2 * f + 2)
+            if contact[i].any():
+                continue
+            traj, phase = self._swing_target(f, t, est)
+            if traj is not None:
+                smp = traj.evaluate(t)
+                # heading turned from the start foothold's to the target's over the first 70 %
+                s_ph = min(max((t - phase.t_liftoff) / (phase.t_touchdown - phase.t_liftoff) / 0.7, 0.0), 1.0)
+                yaw0 = self._swings[f][2]        # measured heading at lift-off
+                yaw_f = yaw0 + s_ph * math.remainder(phase.target.yaw - yaw0, 2 * math.pi)
+                swing[foot] = (smp.p_W, smp.v_W, smp.a_W, yaw_f)
+            elif late[f]:
+                ph = [p for p in self.schedule.swing_phases(f) if p.t_touchdown <= t + 1e-9][-1]
+                tgt = ph.target.p_W + np.array([0.0, 0.0, self._zoff - c.late_td_speed * (t - ph.t_touchdown)])
+                swing[foot] = (tgt, np.array([0.0, 0.0, -c.late_td_speed]), np.zeros(3), ph.target.yaw)
+        hands = {}
+        if op.carry:
+            R, p = est.R_WB, est.p_WB
+            w_W = R @ est.w_B
+            for n, p_B in self.p_B_hands.items():
+                r_W = R @ p_B
+                hands[n] = (p + r_W, est.v_WB + np.cross(w_W, r_W), np.zeros(3))
+        tgt = WbicTargets(R_WB_des=ps.R_WB, w_W_des=ps.R_WB @ ps.w_B, p_WCoM_des=ps.p_WC, v_WCoM_des=ps.v_WC,
+                          a_WCoM_des=a_com, swing=swing, hands=hands)
+        out = self.wbic.step(est.q, est.v, contact, f_ref, tgt)
+        self.last_wbic = out
+        self.last_debug = WalkDebug(t, contact, tuple(early), tuple(late), self.plan.t0,
+                                    self.schedule.action_at(t))
+        return self.wbic.joint_command(out, inputs.q, inputs.qd)
+
+    def _damp(self, inputs: ControllerInputs) -> JointCommand:
+        nj = self.wbc.nj
+        return JointCommand(q_des=inputs.q, qd_des=np.zeros(nj), kp=np.zeros(nj), kd=self.robot.kd_damp,
+                            tau_ff=np.zeros(nj), mode=CommandMode.DAMP)
+
+    def close(self) -> None:
+        self.mpc.close()

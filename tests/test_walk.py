@@ -1,0 +1,360 @@
+"""Walking controller: planner rules, touch-down handling, and closed-loop walking in MuJoCo (the
+harness's in-process Emulator) from ESTIMATED state.
+
+The closed loop hands the controller only what the emulated devices deliver (encoders, IMU,
+height map), exactly what the daemon gets on BG_JOINT_STATE / BG_IMU / BG_HEIGHTMAP; ground
+truth (MuJoCo's qpos/qvel) is read by the test only to judge the result."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from bgloco import robots
+from bgloco.daemon.controller import (CONTROLLERS, Controller, ControllerInputs, HeightMap, OperatorRequest,
+                                      controller_factory, robot_facts_from_robot)
+from bgloco.daemon.footholds import HeightMapLine
+from bgloco.daemon.gait import BgAction, Gait
+from bgloco.daemon.planner import PlannerObs, ScriptedPlanner, patches
+from bgloco.daemon.schedule import Foothold
+from bgloco.daemon.walk import WalkConfig, WalkController
+from bgloco.messages import bglcm, joint_order_hash
+from bgloco.sim_harness import judge as judge_mod
+from bgloco.sim_harness.courses import Course, Flat, resolve
+from bgloco.sim_harness.emulator import Emulator
+
+_ROBOTS = {}
+FLAT_12M = Course("flat_12m", (Flat(1.5), Flat(11.0)))
+"""Flat ground ending at x = 12.5 m (the committed `flat` course ends at 7.5 m)."""
+
+
+def _robot(name):
+    if name not in _ROBOTS:
+        _ROBOTS[name] = robots.load(name)
+    return _ROBOTS[name]
+
+
+def run_walking(name, seconds, *, course="flat", speed=0.5, yaw_rate=0.0, config=WalkConfig(), seed=0,
+                stop_x=None, operator_at=None):
+    """Closed loop at 500 Hz on the Emulator (0.5 ms physics). Returns a dict of logs.
+
+    operator_at: optional callable t -> OperatorRequest (overrides speed / yaw_rate)."""
+    robot = _robot(name)
+    ctrl = WalkController(robot_facts_from_robot(robot), robot, config)
+    emu = Emulator(robot, course if isinstance(course, Course) else resolve(course), seed=seed, take_every=4)
+    msg = bglcm.joint_command_t()
+    msg.joint_order_hash = joint_order_hash(robot.joint_names)
+    msg.num_joints = robot.n_joints
+    enc = imu = hm = None
+
+    def inputs(op):
+        nonlocal enc, imu, hm
+        d = emu.take()
+        enc, imu = d.encoders or enc, d.imu or imu
+        if d.heightmap is not None:
+            s = d.heightmap
+            hm = HeightMap(utime=int(round(s.t * 1e6)), origin=s.origin, yaw=s.yaw, resolution=s.resolution,
+                           heights=s.heights)
+        return ControllerInputs(t=enc.t, state_seq=0, q=enc.q, qd=enc.qd, tau=enc.tau, imu_quat=imu.quat,
+                                imu_gyro=imu.gyro, imu_accel=imu.accel, heightmap=hm, operator=op)
+
+    op0 = OperatorRequest(nominal_speed=speed, yaw_rate=yaw_rate)
+    ctrl.reset(inputs(op0))
+    log = {"t": [], "x": [], "y": [], "z": [], "yaw": [], "vx_head": [], "v_des": [], "tilt": [],
+           "v_err": [], "vx_est": [], "vx_true": [], "verdict": None, "early": 0, "late": 0, "qp_failed": 0}
+    n = int(round(seconds / 0.002))
+    try:
+        for k in range(n):
+            op = operator_at(k * 0.002) if operator_at else op0
+            cmd = ctrl.step(inputs(op))
+            msg.seq, msg.mode = k, int(cmd.mode)
+            msg.q_des, msg.qd_des = cmd.q_des.tolist(), cmd.qd_des.tolist()
+            msg.kp, msg.kd, msg.tau_ff = cmd.kp.tolist(), cmd.kd.tolist(), cmd.tau_ff.tolist()
+            assert emu.apply_command(bglcm.joint_command_t.decode(msg.encode()))
+            emu.advance(4)
+            # --- evaluation only (ground truth) ---
+            qpos, qvel = emu.data.qpos, emu.data.qvel
+            R = pin.Quaternion(qpos[3], qpos[4], qpos[5], qpos[6]).toRotationMatrix()
+            yaw = math.atan2(R[1, 0], R[0, 0])
+            p_com, v_com = emu.com()
+            log["t"].append(emu.t)
+            log["x"].append(p_com[0])
+            log["y"].append(p_com[1])
+            log["z"].append(qpos[2])
+            log["yaw"].append(yaw)
+            log["tilt"].append(np.arccos(np.clip(R[2, 2], -1, 1)))
+            log["vx_head"].append(v_com[0] * math.cos(yaw) + v_com[1] * math.sin(yaw))
+            log["v_err"].append(float(np.linalg.norm(ctrl.last_estimate.v_WCoM - v_com)))
+            log["vx_est"].append(float(ctrl.last_estimate.v_WCoM[0]))
+            log["vx_true"].append(float(v_com[0]))
+            dbg = ctrl.last_debug
+            log["v_des"].append(dbg.action.v_des if dbg is not None and dbg.action is not None else 0.0)
+            if dbg is not None:
+                log["early"] += int(any(dbg.early))
+                log["late"] += int(any(dbg.late))
+            if ctrl.last_wbic is not None and ctrl.last_wbic.qp_status != 0:
+                log["qp_failed"] += 1
+            v = emu.judge_update()
+            if v.status != judge_mod.RUNNING:
+                log["verdict"] = v
+                break
+            if stop_x is not None and p_com[0] >= stop_x:
+                break
+    finally:
+        ctrl.close()
+    log["ctrl"] = ctrl
+    for key in ("t", "x", "y", "z", "yaw", "vx_head", "v_des", "tilt", "v_err", "vx_est", "vx_true"):
+        log[key] = np.array(log[key])
+    return log
+
+
+def speed_rms(log, t_from=2.0):
+    """RMS of (forward CoM speed, 0.6 s moving average over a gait cycle) - commanded, from t_from."""
+    v = log["vx_head"]
+    w = 300  # 0.6 s at 2 ms
+    if v.size < w + 10:
+        return math.inf
+    avg = np.convolve(v, np.ones(w) / w, mode="valid")
+    t = log["t"][w - 1:]
+    vd = log["v_des"][w - 1:]
+    m = t >= t_from
+    return float(np.sqrt(np.mean((avg[m] - vd[m]) ** 2)))
+
+
+def _failed(log):
+    v = log["verdict"]
+    return v is not None and v.status == judge_mod.FAILURE
+
+
+# ----------------------------------------------------------------------------- fast
+def test_walk_controller_is_registered_controller():
+    assert CONTROLLERS["walk"] == ("bgloco.daemon.walk", "WalkController")
+    assert controller_factory("walk") is WalkController
+    robot = _robot("tello")
+    ctrl = WalkController(robot_facts_from_robot(robot), robot)
+    try:
+        assert isinstance(ctrl, Controller) and ctrl.name == "walk"
+        assert ctrl.config.planner == "scripted"
+    finally:
+        ctrl.close()
+    with pytest.raises(ValueError):
+        WalkController(robot_facts_from_robot(robot), robot, WalkConfig(planner="nope"))
+
+
+def test_walk_config_from_toml_and_env(tmp_path, monkeypatch):
+    """The walk controller's typed config: TOML via $BGLOCO_WALK_CONFIG (unknown keys rejected),
+    planner / MPC-worker overrides from the environment (the daemon's --planner to wire)."""
+    from bgloco.daemon.walk import walk_config_from_env
+    f = tmp_path / "walk.toml"
+    f.write_text('planner = "scripted"\nmpc_period = 0.04\n[wbic]\nkp_swing = 300.0\n')
+    monkeypatch.setenv("BGLOCO_WALK_CONFIG", str(f))
+    monkeypatch.setenv("BGLOCO_WALK_MPC", "process")
+    cfg = walk_config_from_env()
+    assert cfg.mpc_period == 0.04 and cfg.wbic.kp_swing == 300.0 and cfg.mpc_worker == "process"
+    assert cfg.planner == "scripted"
+    f.write_text('plannr = "scripted"\n')
+    with pytest.raises(Exception):
+        walk_config_from_env()
+
+
+def _obs(x_c=0.0, v=0.5, vx=0.5):
+    return PlannerObs(t=0.0, p_WC=np.array([x_c, 0.0, 0.6]), v_WC=np.array([vx, 0.0, 0.0]), yaw=0.0,
+                      stance_left=Foothold([0.0, 0.1, 0.0], 0.0), stance_right=Foothold([0.0, -0.1, 0.0], 0.0),
+                      v_nominal=v)
+
+
+def _line(heights, res=0.05, x0=0.0):
+    return HeightMapLine(np.array([x0, 0.0]), 0.0, res, np.array(heights, float), gap_below=-0.25)
+
+
+def test_scripted_planner_nominal_flat():
+    pl = ScriptedPlanner(0.06, 0.06)
+    a = pl.plan(_obs(), _line(np.zeros(30)))
+    assert a.gait == Gait.WALK and a.v_des == 0.5
+    assert a.step_x_left == pytest.approx(0.45 * 0.5) and a.step_x_right == pytest.approx(0.75 * 0.5)
+    # faster than commanded: steps further
+    b = pl.plan(_obs(vx=0.8), _line(np.zeros(30)))
+    assert b.step_x_left > a.step_x_left
+
+
+def test_scripted_planner_never_steps_into_a_gap():
+    """A gap under the nominal footholds: the feet move to solid ground with toe/heel margin."""
+    h = np.zeros(40)
+    h[4:8] = -1.0     # gap [0.175, 0.375) m: under the nominal left (0.225) and right (0.375)
+    line = _line(h)
+    pl = ScriptedPlanner(0.06, 0.06)
+    a = pl.plan(_obs(), line)
+    ps = patches(line, 0.0, 0.02, 0.25)
+    for x in (a.step_x_left, a.step_x_right):
+        assert not line.is_gap(x)
+        for edge in (x - 0.06 - 0.03 + 1e-9, x + 0.06 + 0.03 - 1e-9):
+            assert not line.is_gap(edge), (x, ps)
+    assert pl.last_reason == "moved"
+
+
+def test_scripted_planner_one_step_per_stair():
+    """Stairs of 0.3 m treads from x = 0.3 m: both feet go to each tread's middle in turn."""
+    res = 0.05
+    xs = np.arange(60) * res
+    h = np.where(xs < 0.275, 0.0, np.minimum(np.floor((xs - 0.275) / 0.3) + 1, 5) * 0.1)
+    line = _line(h)
+    pl = ScriptedPlanner(0.06, 0.06)
+    a = pl.plan(_obs(x_c=0.05), line)
+    assert pl.last_reason == "stair"
+    mid1 = 0.275 + 0.15
+    assert a.step_x_left == pytest.approx(mid1, abs=0.03) and a.step_x_right == a.step_x_left
+    # standing on tread 1 (right foot at its middle): the next action goes to tread 2
+    obs = replace(_obs(x_c=0.0), stance_right=Foothold([mid1, -0.1, 0.1], 0.0),
+                  stance_left=Foothold([mid1, 0.1, 0.1], 0.0))
+    b = pl.plan(obs, line)
+    assert pl.last_reason == "stair"
+    assert b.step_x_left == pytest.approx(0.3, abs=0.03)
+    # on the last tread (x in [1.475, 1.775)), the top level beyond: both feet just past its edge
+    mid5 = 0.275 + 4 * 0.3 + 0.15
+    obs = replace(_obs(x_c=0.0), stance_right=Foothold([mid5, -0.1, 0.5], 0.0),
+                  stance_left=Foothold([mid5, 0.1, 0.5], 0.0))
+    h2 = np.where(xs < 1.775, h, 0.6)
+    c = pl.plan(obs, _line(h2))
+    assert pl.last_reason == "stair" and c.step_x_left == c.step_x_right
+    edge = 1.775 - mid5
+    assert edge + 0.06 + 0.03 <= c.step_x_left <= edge + 0.06 + 0.03 + 0.06
+
+
+def test_schedule_drop_after_and_retarget_last():
+    """Re-planning support: actions not started yet can be dropped, the last one's foot re-placed."""
+    from bgloco.daemon.schedule import ContactSchedule
+    sch = ContactSchedule(Foothold([0, 0.1, 0], 0.0), Foothold([0, -0.1, 0], 0.0), 0.0)
+    a = BgAction(0.3, 0.1, 0.2, Gait.WALK)
+    for k in range(3):
+        sch.append(a, Foothold([0.1 * (2 * k + 1), 0.1, 0], 0.0), Foothold([0.2 * (k + 1), -0.1, 0], 0.0))
+    assert sch.drop_after(0.7) == 1 and len(sch.entries) == 2 and sch.t_end == pytest.approx(1.2)
+    e = sch.retarget_last(1, Foothold([0.5, -0.2, 0.0], 0.3))
+    assert e.target[1].p_W[0] == 0.5 and sch.last_footholds()[1].yaw == 0.3
+    assert sch.last_footholds()[0].p_W[0] == pytest.approx(0.3)          # left untouched
+    # the right foot's swing in the last entry now ends at the new foothold
+    assert sch.swing_phase(1, 0.95).target.p_W[1] == -0.2
+
+
+def test_swing_yaw_row_jacobian_and_drift_match_finite_differences():
+    """SwingFootTask(control_yaw=True): the heading row's J and Jdv against finite differences of
+    the foot heading along q(t) = q0 (+) (v t + a t^2/2)."""
+    from bgloco.daemon.tasks import SwingFootTask, update_kinematics, wbc_model_from_robot
+    robot = _robot("tello")
+    wbc = wbc_model_from_robot(robot)
+    model = wbc.model
+    data = model.createData()
+    i_toe, i_heel = wbc.foot_points["left"]
+    task = SwingFootTask(model, wbc.contact_frame_ids[i_toe], wbc.contact_frame_ids[i_heel], 1.0, 1.0, "s",
+                         control_yaw=True)
+    rng = np.random.default_rng(3)
+    q0 = pin.integrate(model, np.array(robot.q_pin_nominal), 0.2 * rng.standard_normal(model.nv))
+    v = rng.standard_normal(model.nv)
+    a = rng.standard_normal(model.nv)
+
+    def heading(q):
+        pin.framesForwardKinematics(model, data, q)
+        d = data.oMf[task.toe].translation - data.oMf[task.heel].translation
+        return math.atan2(d[1], d[0])
+
+    update_kinematics(model, data, q0, v, np.zeros(model.nv))
+    task.set_target(np.zeros(3), yaw_des=0.0)
+    task.update(data, q0, v)
+    J4, Jdv4 = task.J[4].copy(), task.Jdv[4]
+    h = 1e-4
+    qt = lambda t: pin.integrate(model, q0, v * t + 0.5 * a * t * t)  # noqa: E731
+    th = [heading(qt(k * h)) for k in (-1, 0, 1)]
+    dth = (th[2] - th[0]) / (2 * h)
+    ddth = (th[2] - 2 * th[1] + th[0]) / (h * h)
+    # along this curve the joint acceleration is a (+ Lie-group terms of the base, second order)
+    assert dth == pytest.approx(J4 @ v, rel=1e-4, abs=1e-6)
+    assert ddth == pytest.approx(J4 @ a + Jdv4, rel=2e-3, abs=2e-3)
+    assert task.e[4] == pytest.approx(math.remainder(-th[1], 2 * math.pi), abs=1e-9)
+
+
+def test_process_worker_gives_the_same_plan_as_the_tick():
+    """The worker process solves the same request to the same plan as the synchronous solver."""
+    from bgloco.daemon.mpc import MpcSettings, SrbState, make_reference
+    from bgloco.daemon.mpc_worker import MpcModel, MpcRequest, ProcessMpc, SyncMpc
+    from bgloco.daemon.schedule import ContactSchedule
+    srbd = _robot("tello").srbd
+    model = MpcModel(float(srbd.mass), tuple(np.asarray(srbd.I_C_B).ravel()), 0.6, 0.0, 300.0, MpcSettings())
+    sync, proc = SyncMpc(model), ProcessMpc(model)
+    try:
+        sch = ContactSchedule(Foothold([0, 0.126, 0], 0.0), Foothold([0, -0.126, 0], 0.0), 0.1)
+        sch.append(BgAction(0.3, 0.1, 0.2, Gait.WALK), Foothold([0.1, 0.126, 0], 0.0), Foothold([0.2, -0.126, 0], 0.0))
+        state = SrbState([0.0, 0.0, 0.6], np.eye(3), [0.1, 0.0, 0.0], [0.0, 0.0, 0.0])
+        tk = sync.knot_times(0.03)
+        np.testing.assert_array_equal(tk, proc.knot_times(0.03))
+        win = sch.window(tk)
+        req = MpcRequest(0.03, state, win, make_reference(tk, state, win.v_des, 0.0, 0.6, win.support_z))
+        sync.submit(req)
+        a = sync.poll()
+        assert proc.submit(req) and not proc.submit(req)        # one request in flight at a time
+        b = proc.wait(30.0)
+        assert a is not None and b is not None and b.status == a.status == "solved"
+        np.testing.assert_allclose(b.f_W, a.f_W, atol=1e-9)
+        np.testing.assert_allclose(b.p_WC, a.p_WC, atol=1e-12)
+        assert not proc.busy and proc.poll() is None
+    finally:
+        proc.close()
+
+
+def test_tello_steps_and_walks_slowly_from_estimated_state():
+    """Tello walks 2.5 s at 0.3 m/s on flat ground in MuJoCo: no fall, moves forward, upright,
+    contact sequence follows the 0.6 s walk gait."""
+    log = run_walking("tello", 2.5, speed=0.3)
+    assert not _failed(log), log["verdict"]
+    assert log["t"][-1] >= 2.49
+    assert log["x"][-1] - log["x"][0] > 0.3, f"moved {log['x'][-1] - log['x'][0]:.2f} m"
+    assert log["tilt"].max() < 0.2
+    assert abs(log["y"][-1] - log["y"][0]) < 0.15
+    assert len(log["ctrl"].actions) >= 4
+    assert log["qp_failed"] < 0.01 * log["t"].size
+
+
+# ----------------------------------------------------------------------------- slow
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["tello", "mit_humanoid", "digit"])
+def test_walks_10m_flat(name):
+    """10 m on flat ground at 0.5 m/s commanded, from estimated state; speed error RMS < 0.1 m/s."""
+    log = run_walking(name, 30.0, course=FLAT_12M, speed=0.5, stop_x=10.3)
+    dist = log["x"][-1] - log["x"][0]
+    rms = speed_rms(log)
+    print(f"{name}: distance {dist:.2f} m in {log['t'][-1]:.1f} s, speed RMS {rms:.3f} m/s, "
+          f"early {log['early']} late {log['late']} ticks")
+    assert not _failed(log), log["verdict"]
+    assert dist >= 10.0
+    assert rms < 0.1
+
+
+@pytest.mark.slow
+def test_tello_turns_90_degrees():
+    """Yaw-rate command 0.5 rad/s for pi/2 / 0.5 s while walking at 0.2 m/s, then 1 s straight:
+    the heading turns 90 deg (+-10) without a fall. (The scene's ground is 2 m wide, |y| <= 1 m:
+    the run is kept short enough to stay on it.)"""
+    T = math.pi / 2 / 0.5
+
+    def op(t):
+        return OperatorRequest(nominal_speed=0.2, yaw_rate=0.5 if 1.0 <= t < 1.0 + T else 0.0)
+
+    log = run_walking("tello", 1.0 + T + 1.0, operator_at=op)
+    assert not _failed(log), log["verdict"]
+    assert log["t"][-1] >= 1.0 + T + 0.99
+    turn = float(np.unwrap(log["yaw"])[-1] - log["yaw"][0])
+    print(f"tello turn: {math.degrees(turn):.1f} deg, y {log['y'][-1]:.2f} m")
+    assert abs(math.degrees(turn) - 90.0) < 10.0
+    assert np.abs(log["y"]).max() < 1.0
+
+
+@pytest.mark.slow
+def test_tello_climbs_and_descends_stairs_scripted():
+    """Scripted planner, lockstep in-process: Tello climbs and descends stairs_5x0.1 (the course
+    judge's success: CoM past the end, no fall, no foot in a gap)."""
+    log = run_walking("tello", 40.0, course="stairs_5x0.1", speed=0.3)
+    v = log["verdict"]
+    print(f"tello stairs: verdict {v}, x {log['x'][-1]:.2f} m, t {log['t'][-1]:.1f} s")
+    assert v is not None and v.status == judge_mod.SUCCESS, v
