@@ -23,6 +23,17 @@ clamp. MODE_DAMP commands apply tau = -kd qd. No accepted command for
 `command_timeout` s: damping, tau = -kd_damp qd (the robot's damping gains),
 counted in `command_timeouts`.
 
+Via CAN (`motors`, a `can_motors.CanMotorBus`; `bgloco harness --via-can`): the joint
+command never reaches the actuators. Instead, at every physics step, the emulated motor
+firmware (MIT law on the decoded, quantised CAN frames, per-motor torque clamp, 25 ms
+firmware timeout) gives the motor torques from the true state mapped to the motors
+(p = J (q - q_off), pd = J qd), and the joint torques tau_q = J^T tau_p are applied as
+pure actuator forces (gain0 = tau_q / g, no bias terms; `forcerange` still clamps at
+tau_max). The physics then advances one step at a time (the law changes every step), the
+CAN buses are served before each step, and the joint encoders are not sampled (the motor
+replies are the joint state, published by `bgloco can-bridge`). No harness-level command
+timeout runs: the firmware's own does.
+
 Device timing: encoders read q, qd at the sample step exactly and the torque
 of the firmware law at that state; the IMU and the CoM (for the height map
 and the judge) come from MuJoCo's sensors of the last physics step, i.e. one
@@ -74,9 +85,13 @@ class Emulator:
         command_timeout: float = 0.02,
         carry_box_kg: float = 0.0,
         take_every: int | None = None,
+        motors=None,
     ):
         """`take_every`: in lockstep, the control period in physics steps (`take` is called only
-        then, so device samples superseded before it are not computed); None: every sample."""
+        then, so device samples superseded before it are not computed); None: every sample.
+        `motors`: a `can_motors.CanMotorBus` driving the joints instead of the joint command
+        (see the module docstring); None: the joint-space firmware law."""
+        self.motors = motors
         self.robot = robot
         self.scene_config = scene_config
         self.devices_config = devices_config
@@ -141,9 +156,14 @@ class Emulator:
         self.command = None  # newest accepted joint_command_t
         self._push_end = -1  # step at which the current push ends (-1: none)
         d.xfrc_applied[:] = 0.0
-        self._set_damping()
+        if self.motors is None:
+            self._set_damping()
+        else:
+            self.use_motor_torques()
         mujoco.mj_forward(m, d)
         self.judge.reset(d)
+        if self.motors is not None:  # the motors' encoders read the start pose (for their replies)
+            self.motors.torques(d.qpos[self._qi], d.qvel[self._vi], self.t)
         self._sample(0)
         for c in self.clocks.values():  # the devices ran before t = 0: first samples already delivered
             c.deliver_all_now(0)
@@ -215,6 +235,18 @@ class Emulator:
         self.commands_accepted += 1
         return True
 
+    def note_command(self, cmd) -> bool:
+        """Via CAN: check and count a joint command heard on LCM without applying it (the CAN
+        bridge turns it into motor frames; the harness only uses it to start physics).
+        False (and counted) if it does not fit this robot."""
+        if cmd.joint_order_hash != self.joint_hash:
+            return self._reject("joint_order_hash")
+        if cmd.num_joints != self.n:
+            return self._reject("num_joints")
+        self.command = cmd
+        self.commands_accepted += 1
+        return True
+
     def _reject(self, why: str) -> bool:
         self.commands_rejected += 1
         self.reject_reasons[why] = self.reject_reasons.get(why, 0) + 1
@@ -245,7 +277,11 @@ class Emulator:
 
     def advance(self, num_steps: int, on_step=None) -> None:
         """Step physics `num_steps` times, sampling devices, ending pushes and timing out
-        commands at their exact steps. `on_step(emulator)` is called at every event step."""
+        commands at their exact steps. `on_step(emulator)` is called at every event step
+        (via CAN: at every step)."""
+        if self.motors is not None:
+            self._advance_can(num_steps, on_step)
+            return
         target = self.step + num_steps
         m, d = self.model, self.data
         while self.step < target:
@@ -267,12 +303,39 @@ class Emulator:
             if on_step is not None:
                 on_step(self)
 
+    def _advance_can(self, num_steps: int, on_step=None) -> None:
+        """Via CAN: per physics step, serve the buses, run every motor's firmware law at the
+        true state, apply tau_q = J^T tau_p through the joint actuators, step MuJoCo once."""
+        m, d, mb = self.model, self.data, self.motors
+        a, qi, vi = self._ai, self._qi, self._vi
+        gain = m.actuator_gainprm
+        g = None if self._gear_one else self._gear
+        target = self.step + num_steps
+        while self.step < target:
+            t = self.step * self.dt
+            mb.serve(t)
+            tau = mb.torques(d.qpos[qi], d.qvel[vi], t)
+            gain[a, 0] = tau if g is None else tau / g
+            mujoco.mj_step(m, d, 1)
+            self.step += 1
+            if self.step == self._push_end:
+                d.xfrc_applied[self.scene.torso_body] = 0.0
+                self._push_end = -1
+            self._sample(self.step)
+            if on_step is not None:
+                on_step(self)
+
+    def use_motor_torques(self) -> None:
+        """Via CAN: actuators become pure torque sources (force = gain0 * ctrl, no bias terms)."""
+        z = np.zeros(self.n)
+        self._set_gains(z, z, z, z, z)
+
     # ------------------------------------------------------------------ devices
 
     def _sample(self, k: int) -> None:
         d, s, t = self.data, self.scene, k * self.dt
         ck, te = self.clocks, self.take_every
-        if ck["encoders"].due(k) and ck["encoders"].needed(k, te):
+        if self.motors is None and ck["encoders"].due(k) and ck["encoders"].needed(k, te):
             # (views: measure copies them into its sample)
             ck["encoders"].push(k, self.encoders.measure(t, d.qpos[self._qi], d.qvel[self._vi], self.joint_torque()))
         sd = d.sensordata

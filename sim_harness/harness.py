@@ -19,6 +19,12 @@ listens to BG_JOINT_COMMAND and BG_SIM_CONTROL. Two time modes:
   Physics starts with the first command (until then the robot hangs at its
   start pose and the devices report it every 10 ms).
 
+Via CAN (`via_can`, `bgloco harness --via-can`, real time only): the joints are driven by
+emulated MIT-mode motors on python-can buses (can_motors.py) that `bgloco can-bridge`
+commands; the harness does not publish BG_JOINT_STATE (the bridge does, from the motor
+replies) and never applies BG_JOINT_COMMAND: it listens to it only to release the gantry
+(physics starts once a valid command was heard and every motor is in motor mode).
+
 The run ends on the judge's verdict (unless `stop_on_verdict` is false), at
 `duration` (the judge's "timeout"), on COMMAND_STOP, SIGINT/SIGTERM, or when
 the daemon is lost; the summary is written in every case.
@@ -43,6 +49,7 @@ from bgloco import messages
 from bgloco.daemon import sdnotify
 from bgloco.messages import bglcm, channels
 from bgloco.sim_harness import courses as courses_mod
+from bgloco.sim_harness.can_motors import CanMotorsConfig
 from bgloco.sim_harness.courses import Course, CourseGenConfig
 from bgloco.sim_harness.devices import DevicesConfig
 from bgloco.sim_harness.emulator import Emulator
@@ -109,6 +116,8 @@ class HarnessConfig:
     course_gen: CourseGenConfig = CourseGenConfig()  # size ranges of --course random
     video: str = ""  # write an offscreen video here (.gif; .mp4 needs ffmpeg), "" = none
     video_config: VideoConfig = VideoConfig()  # frame rate, size, camera
+    via_can: bool = False  # joints driven by emulated CAN motors (commanded by `bgloco can-bridge`); realtime only
+    can: CanMotorsConfig = CanMotorsConfig()  # the emulated motors' buses (used with via_can)
 
     def __post_init__(self):
         if self.duration <= 0 or self.control_period <= 0:
@@ -123,6 +132,10 @@ class HarnessConfig:
             raise ValueError("truth_every must be >= 1, or 0 (auto)")
         if self.video:
             check_video_path(self.video)
+        if self.via_can and self.mode != "realtime":
+            raise ValueError("via_can (--via-can) needs mode realtime (--mode realtime): the CAN bridge runs "
+                             "its own 500 Hz timer on the wall clock, so the chain daemon -> can-bridge -> motors "
+                             "has no lockstep; lockstep runs drive the joints from BG_JOINT_COMMAND directly")
 
 
 @dataclass(frozen=True)
@@ -158,6 +171,8 @@ class HarnessSummary:
     video: str = ""  # path of the video written ("" = none)
     video_frames: int = 0
     course_json: str = ""  # the course as run (Course.to_json)
+    can: dict = field(default_factory=dict)  # via_can: the emulated motors' counters (CanMotorBus.stats); {} otherwise
+    torso: dict = field(default_factory=dict)  # torso height (m, world z of the free joint) and tilt (rad, body z from vertical) over the run
     config: dict = field(default_factory=dict)  # the effective HarnessConfig
 
     def to_json(self) -> str:
@@ -175,6 +190,11 @@ class _Reset(Exception):
 def _log(msg: str) -> None:
     print(f"bgloco harness: {msg}", file=sys.stderr, flush=True)
 
+
+_CAN_DRAIN_MAX = 4
+"""Via CAN, real time: LCM messages handled (each wait also answering the CAN frames waiting)
+before physics steps again. Unbounded, a host so loaded that one round takes longer than the
+commands' 2 ms period would keep the loop here and never step physics."""
 
 TRUTH_EVERY_LOCKSTEP = 5
 """Default (truth_every = 0) BG_SIM_TRUTH decimation in lockstep: every 5th period (100 Hz of
@@ -200,11 +220,19 @@ class Harness:
         self.robot = robots.load(config.robot)
         self.course = courses_mod.resolve(config.course, config.seed, config.course_gen)
         self.period_steps = int(round(config.control_period / config.scene.timestep))
+        self.can_bus = None
+        if config.via_can:
+            from bgloco.sim_harness.can_motors import CanMotorBus
+
+            self.can_bus = CanMotorBus(self.robot.name, self.robot.joint_names, config.can)
+        self._can_fds = self.can_bus.fileno_list() if self.can_bus is not None else []
+        self._can_poll = self.can_bus is not None and not self._can_fds  # buses without a descriptor: poll
         self.emu = Emulator(
             self.robot, self.course, seed=config.seed, scene_config=config.scene,
             devices_config=config.devices, judge_config=config.judge,
             command_timeout=config.command_timeout, carry_box_kg=config.carry_box_kg,
             take_every=self.period_steps if config.mode == "lockstep" else None,
+            motors=self.can_bus,
         )
         self._given_lc = lc is not None
         self.lc = lc if lc is not None else messages.connect(config.lcm_url or None)
@@ -235,6 +263,8 @@ class Harness:
         self._timeouts_logged = 0
         self.max_lag = 0.0  # realtime: largest lag of sim time behind the wall clock, s
         self.published: dict[str, int] = {}  # channel -> messages sent, re-sends included
+        self._torso: list[tuple[float, float, float]] = []  # per period: (t s, torso z m, cos tilt)
+        self._torso_z0 = float(self.emu.data.qpos[self.emu._free_qadr + 2])
         # systemd (Type=notify): READY=1 with the first publish, WATCHDOG=1 while publishing; no-op otherwise
         self._beat = sdnotify.heartbeat("bgloco harness publishing")
         self.video = None
@@ -254,6 +284,8 @@ class Harness:
             return
         if self.config.mode == "lockstep":
             self._pending_cmd = (cmd, key)
+        elif self.can_bus is not None:
+            self.emu.note_command(cmd)  # via CAN: heard (gantry release), never applied
         else:
             if self.emu.apply_command(cmd, key) and self.physics_started is None:
                 self._physics_start()
@@ -284,6 +316,7 @@ class Harness:
             elif c.command == C.COMMAND_RESET:
                 course = Course.from_json(c.course) if c.course else None
                 self.emu.reset(course, c.seed)
+                self._torso.clear()  # the summary's torso figures are those of the run since the reset
                 if course is not None:
                     self.course = course
                 self._pushes_due = sorted(self.config.pushes, key=lambda p: p.t)
@@ -332,7 +365,7 @@ class Harness:
             self.seq["hm"] += 1
         if d.encoders is not None:
             self._last_enc = d.encoders
-        if (d.encoders is not None or joint_state) and self._last_enc is not None:
+        if self.can_bus is None and (d.encoders is not None or joint_state) and self._last_enc is not None:
             s = self._last_enc
             out.append((channels.JOINT_STATE, enc_.joint_state(
                 self._utime(s.t), self.seq["js"], self.emu.joint_hash, s.q, s.qd, s.tau)))
@@ -403,8 +436,29 @@ class Harness:
             self.pushes_applied += 1
             _log(f"push force {p.force} torque {p.torque} for {p.duration} s at t = {self.emu.t:.3f} s")
 
+    def _track_torso(self):
+        """Per period: sim time, torso height and tilt for the summary's `torso` figures."""
+        q = self.emu.data.qpos
+        a = self.emu._free_qadr
+        x, y = q[a + 4], q[a + 5]
+        self._torso.append((self.emu.t, float(q[a + 2]), 1.0 - 2.0 * (x * x + y * y)))
+
+    def _torso_summary(self) -> dict:
+        if not self._torso:
+            return {}
+        t, z, c = (np.array(v) for v in zip(*self._torso))
+        tilt = np.arccos(np.clip(c, -1.0, 1.0))
+        last = t >= t[-1] - 1.0
+        settled = t > 0.5
+        return {"z_start": float(self._torso_z0), "z_final": float(z[-1]), "z_mean_last_1s": float(z[last].mean()),
+                "z_min": float(z.min()), "z_max": float(z.max()), "tilt_final": float(tilt[-1]),
+                "tilt_max": float(tilt.max()),
+                "tilt_max_after_0.5s": float(tilt[settled].max()) if settled.any() else 0.0,
+                "samples": int(len(t))}
+
     def _judge(self):
         """Judge after a period; raise _Stop on a verdict (if configured) or at the duration."""
+        self._track_torso()
         if self.emu.command_timeouts != self._timeouts_logged:
             self._timeouts_logged = self.emu.command_timeouts
             _log(f"no command for {self.config.command_timeout * 1e3:.0f} ms at t = {self.emu.t:.3f} s: "
@@ -421,13 +475,29 @@ class Harness:
     # ------------------------------------------------------------------ lockstep
 
     def _wait(self, timeout: float) -> bool:
-        """Handle LCM for up to `timeout` s of wall time; True if something was handled."""
+        """Handle LCM for up to `timeout` s of wall time; True if something was handled.
+
+        Via CAN it also wakes for CAN frames and answers them (at the current sim time);
+        the return value still says only whether LCM was handled."""
         fd = self.lc.fileno()
-        r, _, _ = select.select([fd], [], [], max(timeout, 0.0))
+        if self.can_bus is None:
+            r, _, _ = select.select([fd], [], [], max(timeout, 0.0))
+            if r:
+                self.lc.handle()
+                return True
+            return False
+        if self._can_poll:  # (virtual buses: no descriptor to wait on)
+            self.can_bus.serve(self.emu.t)
+            timeout = min(timeout, 2.5e-4)
+        r, _, _ = select.select([fd, *self._can_fds], [], [], max(timeout, 0.0))
+        handled = False
         if r:
-            self.lc.handle()
-            return True
-        return False
+            if fd in r:
+                self.lc.handle()
+                handled = True
+            if len(r) > handled:
+                self.can_bus.serve(self.emu.t)
+        return handled
 
     def _await_command(self, seq: int, first_msgs: list | None) -> None:
         """Block until the command answering state `seq` arrived (lockstep step 3)."""
@@ -497,6 +567,38 @@ class Harness:
 
     # ------------------------------------------------------------------ real time
 
+    def _gantry_can(self, start: float) -> None:
+        """Via CAN: hang on the gantry, answering the bridge's frames, until a joint command was
+        heard and every motor is in motor mode (the bridge's --enable); the devices (no joint
+        state: the bridge publishes it) report the start pose every 10 ms."""
+        cfg, bus = self.config, self.can_bus
+        n_motors = len(bus.motors)
+        next_pub = time.perf_counter() + 0.01
+        said = False
+        while True:
+            self._check_stop()
+            if self._controls:
+                self._handle_controls()
+            heard = self.emu.commands_accepted > 0
+            in_mode = bus.in_motor_mode()
+            if heard and in_mode == n_motors:
+                self._physics_start()
+                return
+            now = time.perf_counter()
+            if heard and not said:
+                _log(f"first command heard; waiting for every motor in motor mode ({in_mode}/{n_motors})")
+                said = True
+            if now - start > cfg.startup_timeout:
+                _log(f"via CAN: after {cfg.startup_timeout:g} s: command heard {heard}, {in_mode}/{n_motors} "
+                     f"motors in motor mode, {bus.frames_handled} frames handled (is `bgloco can-bridge "
+                     f"--interface udp_multicast --udp-port {cfg.can.udp_port} --enable` running?)")
+                self._stop("daemon lost")
+            if now >= next_pub:
+                self._utime0 = int(time.monotonic() * 1e6)
+                self._publish_deliveries(self.emu.take(), joint_state=True)
+                next_pub = now + 0.01
+            self._wait(max(0.0, min(0.01, next_pub - now)))
+
     def _run_realtime(self):
         cfg = self.config
         per = self.period_steps
@@ -506,6 +608,8 @@ class Harness:
         d0 = self.emu.take()
         self._utime0 = int(time.monotonic() * 1e6)
         self._publish_deliveries(d0, joint_state=True)
+        if self.can_bus is not None:
+            self._gantry_can(start)
         while self.physics_started is None:  # hang on the gantry until the first command
             self._check_stop()
             if self._controls:
@@ -537,10 +641,16 @@ class Harness:
                     self._publish_truth()
 
         paused_at = None
+        drain = None if self.can_bus is None else _CAN_DRAIN_MAX
         while True:
             self._check_stop()
-            while self._wait(0.0):
-                pass
+            if drain is None:
+                while self._wait(0.0):
+                    pass
+            else:  # via CAN each wait also answers frames: bounded, or a busy host never steps physics
+                for _ in range(drain):
+                    if not self._wait(0.0):
+                        break
             if self._controls:
                 if self._handle_controls():
                     step0 = self.emu.step
@@ -588,6 +698,8 @@ class Harness:
                     self.lc.unsubscribe(s)
                 except Exception:  # noqa: BLE001 - best effort on teardown
                     pass
+            if self.can_bus is not None:
+                self.can_bus.close()
             if self.video is not None:
                 self.video.close()
                 _log(f"video: {self.video.num_frames} frames -> {self.video.path}")
@@ -612,7 +724,10 @@ class Harness:
         return HarnessSummary(
             robot=self.robot.name, course=self.course.name, seed=cfg.seed, mode=cfg.mode,
             success=v.status == SUCCESS, reason=v.reason, distance=float(v.distance),
-            sim_time=e.t, wall_time=wall, command_timeouts=e.command_timeouts,
+            sim_time=e.t, wall_time=wall,
+            # via CAN: firmware timeouts of the motor that had the most (each motor counts its own)
+            command_timeouts=(e.command_timeouts if self.can_bus is None
+                              else max((m.timeouts for m in self.can_bus.motors), default=0)),
             realtime_factor=(e.t / phys_wall) if phys_wall > 0 else 0.0, max_lag=self.max_lag,
             course_length=self.course.length,
             obstacles_passed=sum(o["passed"] for o in obstacles), obstacles_total=len(obstacles),
@@ -624,6 +739,7 @@ class Harness:
             pushes=self.pushes_applied, carry_box_kg=cfg.carry_box_kg,
             video=str(self.video.path) if self.video else "", video_frames=self.video.num_frames if self.video else 0,
             course_json=self.course.to_json(), config=typed_config.to_dict(cfg),
+            can=self.can_bus.stats() if self.can_bus is not None else {}, torso=self._torso_summary(),
         )
 
 

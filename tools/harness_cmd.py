@@ -3,6 +3,9 @@
     bgloco harness --robot tello --course gap_0.3 --seed 1 --mode lockstep \
         --duration 20 --summary-json runs/h.json --push "t=2,force=0:30:0,duration=0.1"
 
+    bgloco harness --robot tello --mode realtime --via-can --udp-group 239.74.163.2 --udp-port 43200
+        # with: bgloco can-bridge --interface udp_multicast --udp-port 43200 --enable (sim only)
+
 Exit status: 0 when the run ended normally (whatever the verdict: read the
 summary), 2 on bad arguments or configuration, 3 when the daemon was lost
 (lockstep: no answer in time).
@@ -91,6 +94,12 @@ def config_from_args(args):
         over["goal"] = args.goal
     if args.no_stop_on_verdict:
         over["stop_on_verdict"] = False
+    if args.via_can:
+        over["via_can"] = True
+    can_over = {k: v for k, v in (("udp_group", args.udp_group), ("udp_port", args.udp_port),
+                                  ("motors", args.motor_map)) if v is not None}
+    if can_over:
+        over["can"] = dataclasses.replace(base.can, **can_over)
     return dataclasses.replace(base, **over)
 
 
@@ -142,6 +151,16 @@ def register(subparsers) -> None:
                    help="record an offscreen video (EGL) of the run: .gif, or .mp4 when ffmpeg is on PATH")
     p.add_argument("--lcm-url", dest="lcm_url", default=None, help="LCM URL (default $LCM_DEFAULT_URL or the bgloco default)")
     p.add_argument("--config", default=None, help="HarnessConfig TOML/JSON file (flags override it)")
+    p.add_argument("--via-can", dest="via_can", action="store_true",
+                   help="drive the joints with emulated MIT-mode CAN motors commanded by `bgloco can-bridge "
+                        "--interface udp_multicast --enable` (same --udp-group/--udp-port); the bridge publishes "
+                        "BG_JOINT_STATE, not the harness. Needs --mode realtime")
+    p.add_argument("--udp-group", dest="udp_group", default=None,
+                   help="--via-can: udp_multicast group of the CAN buses (default 239.74.163.2)")
+    p.add_argument("--udp-port", dest="udp_port", type=int, default=None,
+                   help="--via-can: UDP port of the first CAN bus; bus i uses PORT + i (default 43113)")
+    p.add_argument("--motor-map", dest="motor_map", default=None,
+                   help="--via-can: motor map file (default robots/<robot>/motors.toml)")
     p.add_argument("--no-stop-on-verdict", action="store_true", help="keep running after success/failure until --duration")
     p.add_argument("--print-config", action="store_true", help="print the effective config as JSON and exit")
     p.add_argument("--quiet", action="store_true", help="do not print the summary on stdout")

@@ -10,7 +10,16 @@ child as $LCM_DEFAULT_URL, so parallel runs never hear each other; --lcm-url ove
      (lcm.EventLog; see _Recorder for why not an lcm-logger child);
   2. the daemon: `python -m bgloco.tools.daemon_cmd` (waits for its first BG_STATUS);
   3. the harness: `bgloco harness ...` (bgloco.tools.harness_cmd), which runs the course for
-     --duration and writes its judge's verdict.
+     --duration and writes its judge's verdict;
+  4. with --via-can (real time only): `bgloco can-bridge --interface udp_multicast --enable`
+     (bgloco.tools.can_bridge_cmd; --enable is SIMULATION ONLY: motor mode without an operator
+     request), and the harness gets --via-can with the same private CAN group and ports
+     (bus i on UDP port P + i, P random and apart from the LCM port, TTL 0). The chain is then
+     daemon -> BG_JOINT_COMMAND -> can-bridge -> MIT-mode CAN frames -> emulated motor firmware
+     in the harness (sim_harness/can_motors.py) -> MuJoCo joints; the replies come back to the
+     bridge, which publishes BG_JOINT_STATE (the harness does not). The bridge's summary is
+     `can_bridge` in the merged summary. Lockstep has no CAN chain (the bridge keeps its own
+     500 Hz timer on the wall clock): --via-can with --mode lockstep is refused.
 
 While it runs, a status line (sim time, distance, tick p99, overruns) is built from
 BG_STATUS and BG_SIM_TRUTH (on a terminal; --quiet turns it off). When the harness ends
@@ -103,6 +112,21 @@ class SimConfig:
     startup_timeout_s: float = 30.0                      # wait for the daemon's first BG_STATUS, s
     stop_timeout_s: float = 10.0                         # wait for each process to exit after a signal, s
     progress: bool = True                                # live status line on stderr (only on a tty)
+    via_can: bool = False                                # daemon -> can-bridge -> CAN -> emulated motors (realtime only)
+    can_udp_group: str = ""                              # --via-can: udp_multicast group ("" = a random private one)
+    can_udp_port: int = 0                                # --via-can: UDP port of bus 0 (0 = random, apart from LCM's)
+    can_reply_fault_cycles: int = 100                    # --via-can: the bridge's missed-replies fault threshold (0 = the map's)
+    bridge_args: tuple[str, ...] = ()                    # further can-bridge arguments, verbatim
+
+    def __post_init__(self):
+        if self.via_can and self.mode != "realtime":
+            raise ValueError("--via-can needs --mode realtime: the CAN bridge runs its own 500 Hz timer on the "
+                             "wall clock, so there is no lockstep through CAN (lockstep runs drive the joints "
+                             "from BG_JOINT_COMMAND directly)")
+        if self.can_udp_port and not 1 <= self.can_udp_port <= 65533:
+            raise ValueError(f"--can-udp-port {self.can_udp_port}: bus i uses PORT + i, so PORT must be 1..65533")
+        if self.can_reply_fault_cycles < 0:
+            raise ValueError("--can-reply-fault-cycles must be >= 0")
 
 
 @dataclass
@@ -245,7 +269,55 @@ def subcommand_launcher(module: str, name: str) -> list[str]:
     return [sys.executable, "-c", code]
 
 
-def harness_command(config: SimConfig, summary_path: Path) -> list[str]:
+def private_can_bus(lcm_url: str, rng: random.Random | None = None) -> tuple[str, int]:
+    """(udp_multicast group, port of bus 0) for one run's CAN buses: a random group in
+    239.74.163.0/24 and a random port in [20000, 59990] whose three buses (port .. port + 2,
+    with a margin) keep clear of the LCM URL's port. Python-can binds each bus to its port
+    on every address, so it is the port that keeps runs apart."""
+    rng = rng or random.SystemRandom()
+    lcm_port = 0
+    tail = lcm_url.rsplit(":", 1)[-1].split("?")[0] if lcm_url.startswith("udpm://") else ""
+    if tail.isdigit():
+        lcm_port = int(tail)
+    while True:
+        port = rng.randint(20000, 59990)
+        if not port - 5 <= lcm_port <= port + 10:
+            return f"239.74.163.{rng.randint(2, 254)}", port
+
+
+def relaxed_motor_map(robot: str, reply_fault_cycles: int, out: Path) -> Path:
+    """robots/<robot>/motors.toml with `reply_fault_cycles` replaced, written to `out`.
+
+    Simulation only: the emulated firmware lives in the harness, a Python process that stalls
+    for tens of ms on a shared host (real firmware does not), and a fault latches and damps
+    every motor; 100 cycles (200 ms) is what tests/test_can_process.py uses for the same reason.
+    """
+    import re
+
+    from bgloco.tools.can_bridge_cmd import default_motor_map
+
+    text = default_motor_map(robot).read_text()
+    line = f"reply_fault_cycles = {int(reply_fault_cycles)}  # bgloco sim --via-can (see tools/sim_cmd.py)"
+    new, n = re.subn(r"(?m)^reply_fault_cycles\s*=\s*\d+[^\n]*$", line, text)
+    if n == 0:  # not in the file: a top-level key before the first table
+        head, sep, rest = text.partition("\n[")
+        new = head.rstrip("\n") + "\n" + line + "\n" + (sep + rest if sep else "")
+    out.write_text(new)
+    return out
+
+
+def bridge_command(config: SimConfig, summary_path: Path, url: str, group: str, port: int,
+                   motor_map: Path | None) -> list[str]:
+    """`bgloco can-bridge` for --via-can (udp_multicast, --enable: simulation only)."""
+    cmd = [sys.executable, "-m", "bgloco.tools.can_bridge_cmd", "--robot", config.robot,
+           "--interface", "udp_multicast", "--udp-group", group, "--udp-port", str(port),
+           "--enable", "--lcm-url", url, "--summary-json", str(summary_path)]
+    if motor_map is not None:
+        cmd += ["--config", str(motor_map)]
+    return cmd + list(config.bridge_args)
+
+
+def harness_command(config: SimConfig, summary_path: Path, can_bus: tuple[str, int] | None = None) -> list[str]:
     prefix = list(config.harness_prefix) or subcommand_launcher("bgloco.tools.harness_cmd", "harness")
     cmd = prefix + ["--robot", config.robot, "--course", config.course,
                    "--seed", str(config.seed), "--mode", config.mode,
@@ -267,6 +339,8 @@ def harness_command(config: SimConfig, summary_path: Path) -> list[str]:
         cmd += ["--viewer"]
     if config.video:
         cmd += ["--video", config.video]
+    if config.via_can and can_bus is not None:
+        cmd += ["--via-can", "--udp-group", can_bus[0], "--udp-port", str(can_bus[1])]
     return cmd + list(config.harness_args)
 
 
@@ -378,8 +452,9 @@ def merge_summaries(config: SimConfig, url: str, harness: dict, daemon: dict, li
     return out
 
 
-def check_log(log_path: str, daemon: dict, harness: dict, live: _Live) -> dict:
-    """Compare the log's per-channel counts with what the processes published / heard."""
+def check_log(log_path: str, daemon: dict, harness: dict, live: _Live, bridge: dict | None = None) -> dict:
+    """Compare the log's per-channel counts with what the processes published / heard
+    (with --via-can the can-bridge's BG_JOINT_STATE / BG_MOTOR_STATE too)."""
     from bgloco.messages import channels
     from bgloco.tools.log_tools import summarize_log
 
@@ -396,7 +471,12 @@ def check_log(log_path: str, daemon: dict, harness: dict, live: _Live) -> dict:
         for ch, n in published.items():
             if isinstance(n, int):
                 expected[ch] = n
-    if isinstance(harness.get("states_published"), int):
+    if bridge:
+        for ch, key in ((channels.JOINT_STATE, "joint_states_published"),
+                        (channels.MOTOR_STATE, "motor_states_published")):
+            if isinstance(bridge.get(key), int):
+                expected[ch] = bridge[key]
+    elif isinstance(harness.get("states_published"), int):
         # the harness re-sends its first state until the daemon answers: logged >= counted
         at_least[channels.JOINT_STATE] = harness["states_published"]
     heard = {channels.SIM_TRUTH: live.truth_count}
@@ -478,6 +558,15 @@ def format_block(summary: dict) -> str:
         f"  overruns   {summary['overruns']}   missed deadlines {summary['missed_deadlines']}   "
         f"rejects {summary['rejects']}",
     ]
+    cb = summary.get("can_bridge")
+    if cb is not None:
+        lp = cb.get("loop") or {}
+        can = (summary.get("harness") or {}).get("can") or {}
+        lines.append(
+            f"  can        bridge {cb.get('cycles', 0)} cycles, {cb.get('commands_accepted', 0)} commands, "
+            f"{cb.get('joint_states_published', 0)} joint states, overruns {lp.get('overruns', 'n/a')}, "
+            f"faults {len(cb.get('faults') or {})}; motors {can.get('frames_handled', 0)} frames, "
+            f"firmware timeouts {can.get('firmware_timeouts', 'n/a')}")
     lc = summary.get("log_check")
     if summary.get("log"):
         state = ("complete" if lc and lc["complete"] else "INCOMPLETE") if lc else "not checked"
@@ -508,16 +597,31 @@ def run(config: SimConfig, *, stop: threading.Event | None = None, out=sys.stder
     url = config.lcm_url or private_url()
     env = dict(os.environ, LCM_DEFAULT_URL=url)
     work = Path(tempfile.mkdtemp(prefix="bgloco_sim_"))
-    harness_json, daemon_json = work / "harness.json", work / "daemon.json"
-    files = {name: open(work / f"{name}.out", "wb") for name in ("daemon", "harness")}
-    procs: dict[str, subprocess.Popen | None] = {"daemon": None, "harness": None}
+    harness_json, daemon_json, bridge_json = work / "harness.json", work / "daemon.json", work / "can_bridge.json"
+    names = ("daemon", "harness") + (("bridge",) if config.via_can else ())
+    files = {name: open(work / f"{name}.out", "wb") for name in names}
+    procs: dict[str, subprocess.Popen | None] = {name: None for name in names}
+    can_bus = None
+    bridge_cmd: list[str] = []
+    if config.via_can:
+        if config.can_udp_port:
+            can_bus = (config.can_udp_group or "239.74.163.2", config.can_udp_port)
+        else:
+            group, port = private_can_bus(url)
+            can_bus = (config.can_udp_group or group, port)
+        motor_map = (relaxed_motor_map(config.robot, config.can_reply_fault_cycles, work / "motors.toml")
+                     if config.can_reply_fault_cycles else None)
+        bridge_cmd = bridge_command(config, bridge_json, url, can_bus[0], can_bus[1], motor_map)
     recorder = _Recorder(url, Path(config.log) if config.log else None)
     from bgloco.sim_harness.courses import resolve as resolve_course
 
-    recorder.write_config({"sim": to_dict(config), "lcm_url": url,
-                           "course_json": resolve_course(config.course, config.seed).to_json(),
-                           "daemon_command": daemon_command(config, daemon_json, url)[1:],
-                           "harness_command": harness_command(config, harness_json)})
+    run_config = {"sim": to_dict(config), "lcm_url": url,
+                  "course_json": resolve_course(config.course, config.seed).to_json(),
+                  "daemon_command": daemon_command(config, daemon_json, url)[1:],
+                  "harness_command": harness_command(config, harness_json, can_bus)}
+    if config.via_can:
+        run_config.update(can_bridge_command=bridge_cmd[1:], can_udp_group=can_bus[0], can_udp_port=can_bus[1])
+    recorder.write_config(run_config)
     recorder.start()
     show = config.progress and hasattr(out, "isatty") and out.isatty()
     interrupted = False
@@ -546,7 +650,9 @@ def run(config: SimConfig, *, stop: threading.Event | None = None, out=sys.stder
                 raise SimError(f"no BG_STATUS from the daemon within {config.startup_timeout_s} s:\n"
                                + _tail(work / "daemon.out"))
             time.sleep(0.02)
-        spawn("harness", harness_command(config, harness_json))
+        spawn("harness", harness_command(config, harness_json, can_bus))
+        if config.via_can:
+            spawn("bridge", bridge_cmd)
         last_line = 0.0
         while procs["harness"].poll() is None:
             if stop.is_set():
@@ -554,6 +660,10 @@ def run(config: SimConfig, *, stop: threading.Event | None = None, out=sys.stder
                 break
             if procs["daemon"].poll() is not None:
                 failure = f"the daemon exited with {procs['daemon'].returncode} during the run"
+                break
+            if config.via_can and procs["bridge"].poll() is not None:
+                failure = (f"the can-bridge exited with {procs['bridge'].returncode} during the run:\n"
+                           + _tail(work / "bridge.out"))
                 break
             now = time.monotonic()
             if show and now - last_line > 0.25:
@@ -569,6 +679,11 @@ def run(config: SimConfig, *, stop: threading.Event | None = None, out=sys.stder
             out.write("\r" + status_line(recorder.snapshot(), wall) + "\x1b[K\n")
         codes = {"harness": _stop_process(procs["harness"], signal.SIGINT, config.stop_timeout_s)}
         cpu1 = _children_cpu()
+        cpu_bridge = 0.0
+        if config.via_can:  # SIGINT: its safe exit sequence (all-zero command, exit motor mode), summary
+            codes["bridge"] = _stop_process(procs["bridge"], signal.SIGINT, config.stop_timeout_s)
+            cpu_bridge = _children_cpu() - cpu1
+            cpu1 += cpu_bridge
         time.sleep(0.2)  # the last commands reach the recorder
         codes["daemon"] = _stop_process(procs["daemon"], signal.SIGTERM, config.stop_timeout_s)
         cpu2 = _children_cpu()
@@ -578,18 +693,26 @@ def run(config: SimConfig, *, stop: threading.Event | None = None, out=sys.stder
             f.close()
     harness = _read_json(harness_json)
     daemon = _read_json(daemon_json)
+    bridge = _read_json(bridge_json) if config.via_can else {}
     live = recorder.snapshot()
     if not failure and codes["harness"] not in (0, None) and not interrupted:
         failure = f"the harness exited with {codes['harness']}:\n" + _tail(work / "harness.out")
+    if not failure and config.via_can and not bridge:
+        failure = "the can-bridge wrote no summary:\n" + _tail(work / "bridge.out")
     if not failure and not daemon:
         failure = "the daemon wrote no summary:\n" + _tail(work / "daemon.out")
     log_check = None
     if config.log and Path(config.log).is_file():
-        log_check = check_log(config.log, daemon, harness, live)
+        log_check = check_log(config.log, daemon, harness, live, bridge)
     summary = merge_summaries(config, url, harness, daemon, live, wall, codes, interrupted, log_check)
-    # CPU time of each process (children are reaped one at a time: harness, then daemon)
-    summary["cpu_s"] = {"harness": cpu1 - cpu0, "daemon": cpu2 - cpu1,
+    if config.via_can:
+        summary["can_bridge"] = bridge
+        summary["can_udp_group"], summary["can_udp_port"] = can_bus
+    # CPU time of each process (children are reaped one at a time: harness, [bridge,] then daemon)
+    summary["cpu_s"] = {"harness": cpu1 - cpu0 - cpu_bridge, "daemon": cpu2 - cpu1,
                         "sim": time.process_time() - cpu_self0}  # this process: recorder, status line
+    if config.via_can:
+        summary["cpu_s"]["can_bridge"] = cpu_bridge
     summary["error"] = failure
     if failure:
         summary["work_dir"] = str(work)  # process outputs kept for a post-mortem
@@ -611,13 +734,20 @@ def _config(args) -> SimConfig:
         speed=args.speed, yaw_rate=args.yaw_rate, operator=tuple(args.operator or ()), goal=args.goal,
         harness_args=tuple(shlex.split(args.harness_args or "")),
         daemon_args=tuple(shlex.split(args.daemon_args or "")),
-        harness_prefix=tuple(shlex.split(args.harness_cmd or "")), progress=not args.quiet)
+        harness_prefix=tuple(shlex.split(args.harness_cmd or "")), progress=not args.quiet,
+        via_can=args.via_can, can_udp_group=args.can_udp_group or "", can_udp_port=args.can_udp_port or 0,
+        can_reply_fault_cycles=args.can_reply_fault_cycles,
+        bridge_args=tuple(shlex.split(args.bridge_args or "")))
 
 
 def main(args) -> int:
     from bgloco.messages.transport import LcmUnavailable
 
-    config = _config(args)
+    try:
+        config = _config(args)
+    except ValueError as exc:
+        print(f"bgloco sim: {exc}", file=sys.stderr)
+        return 2
     stop = threading.Event()
     previous = {}
 
@@ -677,6 +807,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--harness-cmd", dest="harness_cmd", metavar="CMD",
                    help="command that starts the harness (default: `bgloco harness`)")
     p.add_argument("--quiet", action="store_true", help="no live status line")
+    p.add_argument("--via-can", dest="via_can", action="store_true",
+                   help="run the CAN motor-driver chain: daemon -> `bgloco can-bridge` (udp_multicast, --enable: "
+                        "simulation only) -> MIT-mode frames -> emulated motor firmware in the harness; the bridge "
+                        "publishes BG_JOINT_STATE. Needs --mode realtime")
+    p.add_argument("--can-udp-group", dest="can_udp_group", metavar="G",
+                   help="--via-can: udp_multicast group of the CAN buses (default: a random private one)")
+    p.add_argument("--can-udp-port", dest="can_udp_port", type=int, metavar="P",
+                   help="--via-can: UDP port of CAN bus 0, bus i on P + i (default: random, apart from LCM's)")
+    p.add_argument("--can-reply-fault-cycles", dest="can_reply_fault_cycles", type=int, default=100, metavar="N",
+                   help="--via-can: missed replies in a row before the bridge faults a motor (default 100: the "
+                        "emulated firmware shares a loaded host; 0 = the motor map's, Tello 10)")
+    p.add_argument("--bridge-args", dest="bridge_args", metavar="ARGS",
+                   help="--via-can: further can-bridge arguments, one shell-quoted string")
 
 
 def register(subparsers) -> None:

@@ -395,13 +395,11 @@ def encode_reply(reply: MotorReply, ranges: MotorModelRanges, *, dlc: int = 8) -
     if not 0 <= reply.motor_id <= 0xFF:
         raise ValueError(f"motor id {reply.motor_id} does not fit the reply's 8-bit id byte")
     r = ranges
-    flags = Clamped.NONE
-    p, c = _clamp(reply.p, r.p_min, r.p_max, "p")
-    flags |= Clamped.P if c else Clamped.NONE
-    v, c = _clamp(reply.v, r.v_min, r.v_max, "v")
-    flags |= Clamped.V if c else Clamped.NONE
-    t, c = _clamp(reply.t, r.t_min, r.t_max, "t")
-    flags |= Clamped.T if c else Clamped.NONE
+    p, cp = _clamp(reply.p, r.p_min, r.p_max, "p")
+    v, cv = _clamp(reply.v, r.v_min, r.v_max, "v")
+    t, ct = _clamp(reply.t, r.t_min, r.t_max, "t")
+    bits = cp | cv << 1 | ct << 4  # Clamped's bit values (P, V, T); one flag object per reply (the
+    flags = Clamped(bits) if bits else Clamped.NONE  # emulated firmware sends thousands a second)
     p_u = float_to_uint(p, r.p_min, r.p_max, P_BITS)
     v_u = float_to_uint(v, r.v_min, r.v_max, V_BITS)
     t_u = float_to_uint(t, r.t_min, r.t_max, T_BITS)

@@ -184,6 +184,11 @@ class EmulatedMotorNode:
     def __init__(self, bus: can.BusABC, motors: Iterable[EmulatedMotor]):
         self.bus = bus
         self.motors = {m.params.can_id: m for m in motors}
+        # one reply message per motor, reused (python-can's send packs or copies it at once)
+        self._reply_msgs = {
+            i: can.Message(arbitration_id=m.params.host_id, data=bytes(8), is_extended_id=False)
+            for i, m in self.motors.items()
+        }
 
     def poll(self, now_s: float, *, timeout_s: float = 0.0, max_frames: int | None = None) -> int:
         """Handle every frame waiting (the first may be waited for up to timeout_s); returns frames handled.
@@ -203,9 +208,10 @@ class EmulatedMotorNode:
                     n += 1
                     data = motor.handle_frame(msg.arbitration_id, bytes(msg.data), now_s)
                     if data is not None:
-                        self.bus.send(
-                            can.Message(arbitration_id=motor.params.host_id, data=data, is_extended_id=False)
-                        )
+                        reply = self._reply_msgs[msg.arbitration_id]
+                        reply.data = bytearray(data)
+                        reply.dlc = len(data)
+                        self.bus.send(reply)
             if max_frames is not None and read >= max_frames:
                 break
             msg = self.bus.recv(timeout=0.0)
