@@ -42,10 +42,10 @@ test-slow: $(STAMP) messages
 spy: $(STAMP) messages
 	$(VENV)/bin/bgloco spy
 
-# The main job, headless: Tello on a random course (seed 1) in lockstep; summary + log.
+# The main job, headless: Tello standing (estimator + WBIC) on a random course (seed 1) in lockstep; summary + log.
 demo: $(STAMP) messages
 	@mkdir -p $(DEMO_OUT)
-	$(VENV)/bin/bgloco sim --robot tello --course random --seed 1 --mode lockstep --duration 5 \
+	$(VENV)/bin/bgloco sim --robot tello --course random --seed 1 --mode lockstep --duration 5 --controller stand \
 		--log $(DEMO_OUT)/demo.lcmlog --summary-json $(DEMO_OUT)/summary.json
 	$(VENV)/bin/bgloco log summary $(DEMO_OUT)/demo.lcmlog
 
