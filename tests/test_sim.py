@@ -26,6 +26,8 @@ def fake_harness_main(argv=None) -> int:
     the command with state_seq == n (lockstep) or runs on the wall clock (realtime)."""
     import signal
 
+    stop = [False]  # a stop request may arrive during the (slow, cold-cache) imports below
+    signal.signal(signal.SIGINT, lambda *_: stop.__setitem__(0, True))
     import numpy as np
 
     from bgloco.daemon.controller import robot_facts
@@ -37,8 +39,6 @@ def fake_harness_main(argv=None) -> int:
     p.add_argument("--seed", type=int)
     p.add_argument("--duration", type=float)
     args, _ = p.parse_known_args(argv)
-    stop = [False]
-    signal.signal(signal.SIGINT, lambda *_: stop.__setitem__(0, True))
     robot = robot_facts(args.robot)
     n = robot.num_joints
     lc = connect()

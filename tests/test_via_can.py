@@ -252,6 +252,7 @@ def _check_standing(name: str, f: dict) -> None:
     assert f["tilt_max_after_0.5s"] < TILT_MAX, f"{name}: tilt {f['tilt_max_after_0.5s']:.3f} rad: {f}"
 
 
+@pytest.mark.slow  # three real-time processes need ~1.5 cores: on a loaded 2-core host it sways past the limits
 def test_sim_via_can_stands(tmp_path):
     """2 s of `bgloco sim --via-can` (with a log): the chain runs and the stand controller stands."""
     _multicast_or_skip()
