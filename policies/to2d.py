@@ -35,7 +35,8 @@ Two solvers of this same problem:
 * `SqpTO`: the fast one. Condensed (forces only; states are the exact
   bilinear rollout of the forces) and re-linearised: each iteration
   linearises the rollout X(u) at the current forces, solves the resulting
-  convex QP on proxsuite, and repeats. One linearised QP alone is a trap
+  convex QP (DAQP, a dual active-set solver; proxsuite as an option), and
+  repeats. One linearised QP alone is a trap
   (its forces, rolled out in the bilinear dynamics, drift in pitch:
   training.md), so at least two QPs are always solved.
 
@@ -52,7 +53,7 @@ from dataclasses import dataclass, field
 import casadi as ca
 import numpy as np
 import proxsuite
-from scipy.linalg.lapack import dtrtri
+from scipy.linalg.lapack import dpotrf, dpotrs, dtrtri
 
 from bgloco.daemon.gait import GAITS, KNOT_DT, NUM_KNOTS, Gait, GaitSequence
 from bgloco.policies.srbd import (GRAVITY, NC, NX, POINT_FOOT, Contacts, SrbdParams, rollout,
@@ -347,7 +348,7 @@ class IpoptTO:
 
 
 class SqpTO:
-    """Fast TO: condensed QP on proxsuite, re-linearised (SQP).
+    """Fast TO: condensed QP (DAQP by default, or proxsuite), re-linearised (SQP).
 
     Variables u, per foot-knot with the foot on the ground (toe and heel of a
     flat line foot stand at the same height): [F_x, f_z,toe, f_z,heel], scaled
@@ -377,12 +378,41 @@ class SqpTO:
     linearisation + 2 re-linearisations), and up to `extra_qps` more while the
     true rollout still breaks the pitch limit by more than 1e-4 rad; the
     returned forces are those of the last QP and X is their exact rollout.
+
+    QP back end (`qp_solver`):
+
+    * "daqp" (default): DAQP, a dual active-set solver (CasADi's `conic`
+      plugin), exact to `primal_tol`, one dense problem per gait built once and
+      evaluated through CasADi's buffer API. With `whiten` (default) the QP is
+      posed in w = Lᵀ u (H = L Lᵀ, identity Hessian; the f_z bounds become
+      rows, the F_x bounds, implied by friction and f_z ≤ f_max, are left
+      out). From the third QP on, the previous QP's active set (DAQP's working
+      set) is tried first: its KKT system is solved in numpy and accepted only
+      if primal feasible with multipliers of the right sign, i.e. when it IS
+      the optimum; else corrected up to `guess_iters` times, else DAQP solves
+      it from scratch (`_active_set_solve`). A solution DAQP returns is
+      checked primal feasible (a dual active-set method is primal feasible
+      only at the optimum); not feasible = infeasible QP = failure.
+    * "proxsuite": the earlier back end (proxsuite dense, warm-started),
+      kept for comparison: `max_iter`, `max_iter_in`, `eps_abs`, `eps_first`.
+
+    `cost_rtol` (default 5e-3, the 0.5 % the bench asks of the cost; None: exactly
+    `qps` QPs, the earlier rule):
+    after the `qps` QPs, more (up to `max_qps` in all) while the true rollout
+    cost of successive iterates still changes by more than cost_rtol
+    (relative), or the pitch limit is broken. A QP with the pitch rows that
+    turns out infeasible is, once, replaced by one without them from the same
+    point (the rows linearised far from the solution can be infeasible for a
+    feasible problem); success needs the last QP to enforce every row.
+    `last_guessed` (diagnostic): QPs of the last solve that the active-set
+    guess solved.
     """
 
     def __init__(self, params: SrbdParams | None = None, weights: CostWeights | None = None,
                  qps: int = 3, max_iter: int = 100, lm: float = 0.0, eps_abs: float = 1e-9,
                  whiten: bool = True, max_iter_in: int = 100, extra_qps: int = 2,
-                 eps_first: float = 1e-9):
+                 eps_first: float = 1e-9, qp_solver: str = "daqp", primal_tol: float = 1e-9,
+                 cost_rtol: float | None = 5e-3, max_qps: int = 6, guess_iters: int = 3):
         if qps < 2:
             raise ValueError("one linearised QP is a trap (training.md): qps must be >= 2")
         self.params = params or training_srbd()
@@ -395,6 +425,14 @@ class SqpTO:
         self.lm = lm
         self.eps_abs = eps_abs
         self.whiten = whiten
+        if qp_solver not in ("daqp", "proxsuite"):
+            raise ValueError(f"qp_solver must be 'daqp' or 'proxsuite', not {qp_solver!r}")
+        self.qp_solver = qp_solver
+        self.primal_tol = primal_tol
+        self.cost_rtol = cost_rtol
+        self.max_qps = max_qps
+        self.last_guessed = 0
+        self.guess_iters = guess_iters
         self.f_scale = self.params.mass * GRAVITY
         self._g = {}
         for g in Gait:
@@ -502,7 +540,12 @@ class SqpTO:
         state_lo_first[2 * n_kin:], state_hi_first[2 * n_kin:] = -1e3, 1e3
         lo_all = np.concatenate([fr_l, np.zeros(len(state_rows)), l_box])
         hi_all = np.concatenate([fr_u, np.zeros(len(state_rows)), u_box])
-        extra = dict(n_fr=n_fr, state_rows=state_rows, state_lo=state_lo, state_hi=state_hi,
+        kin_k = plan.kin[:, 0]
+        pairs = [(a, b) for a in range(len(kin_k)) for b in range(a + 1, len(kin_k))
+                 if kin_k[a] == kin_k[b]]
+        kin_pairs = (np.array([a for a, _ in pairs], dtype=int), np.array([b for _, b in pairs], dtype=int))
+        extra = dict(kin_first=np.flatnonzero(kin_k == 1), kin_pairs=kin_pairs,
+                     n_fr=n_fr, state_rows=state_rows, state_lo=state_lo, state_hi=state_hi,
                      state_lo_first=state_lo_first, state_hi_first=state_hi_first,
                      lo_all=lo_all, hi_all=hi_all, eye=np.eye(n_u),
                      C_all=np.zeros((n_fr + len(state_rows) + n_u, n_u)),
@@ -522,6 +565,54 @@ class SqpTO:
                              pt_knot=np.array([k for k, _, pts in groups for _ in pts]),
                              pt_index=np.array([i for _, _, pts in groups for i in pts]),
                              pt_count=np.array([len(pts) for _, _, pts in groups]), **extra)
+        if self.qp_solver == "daqp":
+            self._build_daqp(gait)
+
+    def _build_daqp(self, gait: Gait) -> None:
+        """The dense QP on DAQP (dual active set, CasADi's `conic` plugin), built once
+        per gait and evaluated through CasADi's buffer API on preallocated arrays.
+
+        Rows: foot friction (constant) and the state rows of the kinematic box and
+        the pitch limit (their rows of J); the force bounds are DAQP's simple bounds.
+        DAQP factorises H itself (it works in the whitened variables internally),
+        so no Cholesky / triangular inverse is done here.
+        """
+        d = self._g[gait]
+        n_u, n_fr, n_s = d["n_u"], d["n_fr"], len(d["state_rows"])
+        n_in = n_fr + n_s
+        fz_all = d["fz_all"]
+        # whitened: the f_z bounds become rows (the F_x bounds are implied by friction
+        # and f_z ≤ f_max: left out, they only add degenerate active rows)
+        n_rows = n_in + len(fz_all) if self.whiten else n_in
+        conic = ca.conic(f"qp_{gait.name.lower()}", "daqp",
+                         {"h": ca.Sparsity.dense(n_u, n_u), "a": ca.Sparsity.dense(n_rows, n_u)},
+                         {"error_on_fail": False, "print_time": False,
+                          "daqp": {"primal_tol": self.primal_tol, "iter_limit": 1000}})
+        dq = dict(h=np.zeros((n_u, n_u)), g=np.zeros(n_u),
+                  a=np.zeros((n_u, n_rows)),  # row-major (n_u × n_rows) = column-major A (n_rows × n_u)
+                  lba=np.zeros(n_rows), uba=np.zeros(n_rows),
+                  lbx=np.full(n_u, -np.inf), ubx=np.full(n_u, np.inf),
+                  x=np.zeros(n_u), cost=np.zeros(1), lam_a=np.zeros(n_rows), lam_x=np.zeros(n_u))
+        dq["lba"][:n_fr], dq["uba"][:n_fr] = d["fr_l"], d["fr_u"]
+        # the QP's rows in u, transposed: [friction | state rows (set per QP) | (I if whitened)]
+        CT = np.zeros((n_u, n_rows))
+        CT[:, :n_fr] = d["fr"].T
+        if self.whiten:
+            CT[fz_all, n_in + np.arange(len(fz_all))] = 1.0
+            dq["lba"][n_in:], dq["uba"][n_in:] = d["l_box"][fz_all], d["u_box"][fz_all]
+            dq["h"][:] = np.eye(n_u)
+        else:
+            dq["a"][:] = CT
+            dq["lbx"][:], dq["ubx"][:] = d["l_box"], d["u_box"]
+        dq["CT"] = CT
+        buf, ev = conic.buffer()
+        for i, nm in enumerate(conic.name_in()):
+            if nm in dq:
+                buf.set_arg(i, memoryview(dq[nm]))
+        for i, nm in enumerate(conic.name_out()):
+            if nm in dq:
+                buf.set_res(i, memoryview(dq[nm]))
+        d["daqp"] = dict(conic=conic, buf=buf, ev=ev, io=dq, n_in=n_in)
 
     def _presolve(self, problem: ToProblem, fk: np.ndarray) -> bool:
         """Cheap necessary conditions of the kinematic box (exact implications of
@@ -532,20 +623,20 @@ class SqpTO:
         * a state bound to two feet needs their boxes to intersect:
           max_j(a_j + lo) ≤ min_j(a_j + hi) in x and in z.
         """
-        prm, plan = self.params, PLANS[problem.gait]
-        k = plan.kin[:, 0]
-        lo_x, hi_x = fk[:, 0] + prm.kin_x_lo, fk[:, 0] + prm.kin_x_hi
-        lo_z, hi_z = fk[:, 1] + prm.kin_z_lo, fk[:, 1] + prm.kin_z_hi
+        prm, d = self.params, self._g[Gait(problem.gait)]
         tol = 1e-9
-        p1 = problem.x0[0:2] + DT * problem.x0[3:5]
-        first = k == 1
-        if np.any(p1[0] < lo_x[first] - tol) or np.any(p1[0] > hi_x[first] + tol) \
-                or np.any(p1[1] < lo_z[first] - tol) or np.any(p1[1] > hi_z[first] + tol):
+        x0 = problem.x0
+        # x_1 in the box of every foot bound to it
+        rel = x0[0:2] + DT * x0[3:5] - fk[d["kin_first"]]  # (n_first, 2) CoM − foot
+        if rel.size and (rel[:, 0].min() < prm.kin_x_lo - tol or rel[:, 0].max() > prm.kin_x_hi + tol
+                         or rel[:, 1].min() < prm.kin_z_lo - tol or rel[:, 1].max() > prm.kin_z_hi + tol):
             return False
-        for kk in np.unique(k):
-            m = k == kk
-            if m.sum() > 1 and (lo_x[m].max() > hi_x[m].min() + tol
-                                or lo_z[m].max() > hi_z[m].min() + tol):
+        # two boxes on the same state intersect iff their feet are within the box's width
+        pa, pb = d["kin_pairs"]
+        if len(pa):
+            sep = np.abs(fk[pa] - fk[pb])
+            if sep[:, 0].max() > prm.kin_x_hi - prm.kin_x_lo + tol \
+                    or sep[:, 1].max() > prm.kin_z_hi - prm.kin_z_lo + tol:
                 return False
         return True
 
@@ -567,6 +658,165 @@ class SqpTO:
         return f
 
     def solve(self, problem: ToProblem) -> ToSolution:
+        if self.qp_solver == "daqp":
+            return self._solve_daqp(problem)
+        return self._solve_proxsuite(problem)
+
+    def _solve_daqp(self, problem: ToProblem) -> ToSolution:
+        """The SQP with its QPs on DAQP (see `_build_daqp`); same iterations as
+        `_solve_proxsuite` (`qps` QPs, + up to `extra_qps` while the true rollout
+        breaks the pitch limit, the first QP without the pitch rows), + the
+        `cost_rtol` rule (class docstring)."""
+        gait = Gait(problem.gait)
+        d = self._g[gait]
+        prm, plan = self.params, d["plan"]
+        t0 = time.perf_counter()
+        x0 = problem.x0
+        io = d["io"]
+        io["x0"][:] = x0
+        io["feet"][:] = problem.feet_W.ravel()
+        fk = problem.feet_W[plan.kin[:, 1], plan.kin[:, 2]]  # (n_kin, 2) foot of each box row
+        if not self._presolve(problem, fk):
+            t = time.perf_counter() - t0
+            forces = np.zeros((N, NC, 2))
+            X, cost = evaluate(problem, forces, prm, self.weights)
+            return ToSolution(False, forces, X, cost, t, 0)
+        fk_flat = np.concatenate([fk[:, 0], fk[:, 1], np.zeros(N)])
+        x_des = problem.x_des.ravel()
+        dq = d["daqp"]
+        qio, ev = dq["io"], dq["ev"]
+        A, lba, uba, Hq, gq, xq = qio["a"], qio["lba"], qio["uba"], qio["h"], qio["g"], qio["x"]
+        n_fr, rows, pitch_rows = d["n_fr"], d["state_rows"], d["pitch_rows"]
+        q, r_half = d["q"], 0.5 * d["r_diag"]
+        lbx, ubx, CT = qio["lbx"], qio["ubx"], qio["CT"]
+        whiten, n_in = self.whiten, dq["n_in"]
+        rtol = self.cost_rtol
+        j_prev = np.inf
+        lba_s, uba_s = lba[n_fr:n_in], uba[n_fr:n_in]  # views: the state rows' bounds
+        s_lo, s_hi = d["state_lo"] + fk_flat, d["state_hi"] + fk_flat
+        s_lo_first, s_hi_first = d["state_lo_first"] + fk_flat, d["state_hi_first"] + fk_flat
+        guess = None
+        n_guess = 0
+        diag = np.diag_indices(d["n_u"])
+        tol = 1e-6  # feasibility of a returned QP solution (scaled units: 1e-6 m g ≈ 2e-4 N)
+        u_bar = d["u0"]
+        ok = True
+        n_qp = 0
+        n_loop = (max(self.qps, self.max_qps) if rtol is not None else self.qps) + self.extra_qps
+        relax = True  # the first QP leaves the pitch rows out
+        relaxed_last = False
+        retried = False
+        for it in range(n_loop):
+            io["u"][:] = u_bar
+            if it >= 1 and (rtol is not None or it >= self.qps):
+                # the true rollout of the last QP's forces (no Jacobian needed)
+                io["sim_eval"]()
+                Xs = io["Xsim"]
+                pitch_ok = np.max(np.abs(Xs[pitch_rows])) <= prm.pitch_max + 1e-4
+                if rtol is None:
+                    if pitch_ok and not relaxed_last:
+                        break  # the linearised pitch limit holds in the true rollout: done
+                else:
+                    e = Xs - x_des
+                    j_cur = float(e @ (q * e) + u_bar @ (r_half * u_bar))
+                    if it >= self.qps and pitch_ok and not relaxed_last and (
+                            abs(j_cur - j_prev) <= rtol * j_cur or it >= self.max_qps):
+                        break  # the rollout cost stopped changing (or the cap)
+                    j_prev = j_cur
+            io["lin_eval"]()
+            Xb, JT = io["X"], io["JT"]  # X(ū) (6N,), Jᵀ = (∂X/∂u)ᵀ (n_u × 6N)
+            JQ = JT * q
+            H = JQ @ JT.T
+            # X(u) ≈ c + J u, c = X(ū) − J ū:  Jᵀ Q (c − X^des) = Jᵀ Q (X(ū) − X^des) − JᵀQJ ū
+            g = JQ @ (Xb - x_des) - H @ u_bar
+            if self.lm:
+                lam = self.lm * np.max(H[diag])
+                H[diag] += lam
+                g -= lam * u_bar
+            H[diag] += r_half
+            Jr = JT[:, rows]  # (n_u × n_s): the state rows' Jacobian, transposed
+            if whiten:
+                # u = L⁻ᵀ w, H = L Lᵀ: the QP in w has the identity Hessian, its rows
+                # (force bounds included) are C L⁻ᵀ, stored transposed: L⁻¹ Cᵀ
+                L, info = dpotrf(H, lower=1, clean=1)
+                if info == 0:
+                    Linv, info = dtrtri(L, lower=1)
+                if info != 0:
+                    ok = False
+                    break
+                CT[:, n_fr:n_in] = Jr
+                np.matmul(Linv, CT, out=A)
+                np.matmul(Linv, g, out=gq)
+            else:
+                s = 1.0 / np.max(H[diag])
+                np.multiply(H, s, out=Hq)
+                np.multiply(g, s, out=gq)
+                A[:, n_fr:n_in] = Jr
+            cr = Xb[rows] - u_bar @ Jr
+            np.subtract(s_lo_first if relax else s_lo, cr, out=lba_s)
+            np.subtract(s_hi_first if relax else s_hi, cr, out=uba_s)
+            w = None
+            guessed = False
+            if whiten and guess is not None:
+                # the previous QP's active set, corrected a few times, often is this
+                # QP's: solve its KKT system and accept it only if it is the optimum
+                w, guess = _active_set_solve(A, gq, lba, uba, guess, self.guess_iters)
+                guessed = w is not None
+                n_guess += guessed
+            if w is None:
+                ev()
+                w = xq
+                if whiten and self.guess_iters and n_qp >= 1:
+                    # (not from the first QP: it leaves the pitch rows out, and its
+                    # active set rarely is the second's; measured)
+                    # DAQP's working set at the optimum (rows with a multiplier):
+                    # linearly independent, unlike every row that merely touches its bound
+                    act = np.flatnonzero(qio["lam_a"])
+                    guess = (act, qio["lam_a"][act] > 0)
+            n_qp += 1
+            u_new = Linv.T @ w if whiten else xq.copy()
+            # DAQP ends primal feasible at the optimum, or reports infeasibility
+            # (not visible through the buffer API): check the returned point
+            # (a guessed solution was checked in _active_set_solve, to 1e-9)
+            if not guessed:
+                Cu = w @ A if whiten else u_new @ A  # (whitened: Aᵀw = C u)
+                viol = max((lba - Cu).max(), (Cu - uba).max())
+                if not whiten:
+                    viol = max(viol, (lbx - u_new).max(), (u_new - ubx).max())
+                if not viol <= tol:  # (False for NaN too)
+                    if not relax and not retried and it + 2 < n_loop:
+                        # the pitch rows, linearised at a point far from the solution,
+                        # can be infeasible for a feasible problem: once, take one
+                        # more QP without them from here, then enforce them again
+                        retried = relax = True
+                        guess = None
+                        continue
+                    ok = False
+                    break
+            relaxed_last, relax = relax, False
+            u_bar = u_new
+        ok = ok and not relaxed_last  # the last QP solved enforced every constraint
+        self.last_guessed = n_guess
+        return self._finish(problem, d, u_bar, ok, n_qp, t0)
+
+    def _finish(self, problem: ToProblem, d: dict, u_bar: np.ndarray, ok: bool, n_qp: int,
+                t0: float) -> ToSolution:
+        """Forces of u_bar, their exact rollout and cost."""
+        io = d["io"]
+        u_bar = u_bar.copy()
+        u_bar[d["fz_all"]] = np.maximum(u_bar[d["fz_all"]], 0.0)  # QP tolerance: f_z ≥ 0 exactly
+        forces = self.forces_of(problem.gait, u_bar)
+        X = np.empty((N + 1, NX))
+        X[0] = problem.x0
+        io["u"][:] = u_bar
+        io["sim_eval"]()
+        X[1:] = io["Xsim"].reshape(N, NX)
+        e = X[1:] - problem.x_des
+        cost = float(np.sum(d["q2"] * e * e) + self.weights.force * np.sum(forces * forces))
+        t = time.perf_counter() - t0
+        return ToSolution(ok, forces, X, cost, t, n_qp)
+
+    def _solve_proxsuite(self, problem: ToProblem) -> ToSolution:
         gait = Gait(problem.gait)
         d = self._g[gait]
         prm, plan = self.params, d["plan"]
@@ -685,6 +935,49 @@ class SqpTO:
         return ToSolution(ok, forces, X, cost, t, n_qp)
 
 
+def _active_set_solve(A: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                      guess: tuple[np.ndarray, np.ndarray], iters: int):
+    """Solve  min ½‖w‖² + gᵀw  s.t.  lo ≤ Aᵀw ≤ hi  from a guessed active set.
+
+    A: (n, m) constraint rows as columns. guess: (rows, at_upper). Each try solves
+    the KKT system of the guessed rows as equalities (w = A_S ν − g,
+    A_Sᵀ A_S ν = b_S + A_Sᵀ g) and accepts w only if it is primal feasible and
+    every multiplier has the sign of its bound (ν ≥ 0 on a lower, ≤ 0 on an upper
+    bound): then w is THE optimum (the objective is strictly convex). Otherwise
+    the wrong-signed rows leave, the violated rows join, and it tries again, at
+    most `iters` times. Returns (w, final guess) or (None, None): the caller then
+    solves the QP from scratch.
+    """
+    act, up = guess
+    for _ in range(iters):
+        if act.size > A.shape[0]:
+            return None, None
+        if act.size == 0:
+            nu = np.zeros(0)
+            w = -g
+        else:
+            M = A[:, act]
+            b = np.where(up, hi[act], lo[act])
+            c, info = dpotrf(M.T @ M, lower=0, clean=0)
+            if info != 0:
+                return None, None
+            nu, info = dpotrs(c, b + g @ M, lower=0)
+            if info != 0:
+                return None, None
+            w = M @ nu - g
+        r = w @ A
+        v_lo = lo - r > 1e-9
+        v_hi = r - hi > 1e-9
+        wrong = np.where(up, nu > 1e-10, nu < -1e-10)
+        if not (v_lo.any() or v_hi.any() or wrong.any()):
+            return w, (act, up)
+        keep = ~wrong
+        new_lo, new_hi = np.flatnonzero(v_lo), np.flatnonzero(v_hi)
+        act = np.concatenate([act[keep], new_lo, new_hi])
+        up = np.concatenate([up[keep], np.zeros(len(new_lo), bool), np.ones(len(new_hi), bool)])
+    return None, None
+
+
 # --------------------------------------------------------------------------- benchmark
 
 
@@ -726,7 +1019,7 @@ def sample_problem(rng: np.random.Generator, gait: Gait,
 
 def bench_to(n_problems: int = 1000, seed: int = 0, json_out: str | None = None,
              qps: int = 3) -> dict:
-    """Fast (SQP on proxsuite) vs reference (Ipopt) on the same sampled problems.
+    """Fast (SQP on DAQP) vs reference (Ipopt) on the same sampled problems.
 
     Per gait: median solve time of each over all problems and over those both
     solve, the time ratio (Ipopt / fast), the rollout-cost ratio (fast rollout

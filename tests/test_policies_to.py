@@ -113,3 +113,100 @@ def test_bench_to_reports_every_gait(tmp_path):
     for g in out["gaits"].values():
         assert g["speedup"] > 0 and g["fast_median_ms"] > 0
     assert (tmp_path / "b.json").exists()
+
+
+# ----------------------------------------------------------------- the fast solver's QP back ends
+
+
+def test_one_qp_is_refused_in_every_form(params):
+    with pytest.raises(ValueError):
+        to2d.SqpTO(params, qps=1, cost_rtol=1e-4, max_qps=6)
+    with pytest.raises(ValueError):
+        to2d.SqpTO(params, qp_solver="osqp")
+
+
+def _reference_qp(A, g, lo, hi):
+    """min ½‖w‖² + gᵀw s.t. lo ≤ Aᵀw ≤ hi on CasADi's qpOASES (an independent solver)."""
+    import casadi as ca
+
+    n, m = A.shape
+    s = ca.conic("ref", "qpoases", {"h": ca.Sparsity.dense(n, n), "a": ca.Sparsity.dense(m, n)},
+                 {"printLevel": "none", "print_time": False})
+    out = s(h=np.eye(n), g=g, a=A.T, lba=lo, uba=hi)
+    assert s.stats()["success"]
+    return np.asarray(out["x"]).ravel()
+
+
+def test_active_set_solve_is_exact_or_declines():
+    """The guessed-active-set solve returns the QP's optimum or nothing, never a wrong point."""
+    rng = np.random.default_rng(0)
+    hits = 0
+    for trial in range(40):
+        n, m = 8, 14
+        A = rng.normal(size=(n, m))
+        g = rng.normal(size=n) * 3
+        lo = -rng.random(m)
+        hi = rng.random(m)
+        w_ref = _reference_qp(A, g, lo, hi)
+        r = w_ref @ A
+        act = np.flatnonzero((r <= lo + 1e-7) | (r >= hi - 1e-7))
+        up = r[act] >= hi[act] - 1e-7
+        # the true active set: found in one try
+        w, _ = to2d._active_set_solve(A, g, lo, hi, (act, up), 1)
+        assert w is not None
+        np.testing.assert_allclose(w, w_ref, atol=1e-6)
+        # a corrupted guess: either the optimum or None
+        bad = (rng.permutation(m)[:3], rng.random(3) < 0.5)
+        w, _ = to2d._active_set_solve(A, g, lo, hi, bad, 3)
+        if w is not None:
+            hits += 1
+            np.testing.assert_allclose(w, w_ref, atol=1e-6)
+    assert hits < 40  # the corrupted guesses do get declined sometimes
+
+
+@pytest.mark.parametrize("gait", list(Gait))
+def test_backends_and_guess_agree(solvers, params, gait):
+    """DAQP (default, with and without the active-set guess) and proxsuite: same solution."""
+    ipopt, fast = solvers
+    no_guess = to2d.SqpTO(params, guess_iters=0)
+    prox = to2d.SqpTO(params, qp_solver="proxsuite")
+    raw = to2d.SqpTO(params, whiten=False)
+    for p, si in _feasible_problems(ipopt, gait, 3, seed=30 + int(gait)):
+        sf = fast.solve(p)
+        assert sf.success and sf.iterations >= 2
+        for other in (no_guess, raw):
+            so = other.solve(p)
+            assert so.success
+            assert so.cost == pytest.approx(sf.cost, rel=1e-6)
+        sp = prox.solve(p)  # the earlier back end: iterative, to its own tolerance
+        assert sp.success
+        assert sp.cost == pytest.approx(sf.cost, rel=5e-3)
+        assert max(sp.cost, sf.cost) <= si.cost * 1.005 + 1e-9
+
+
+@pytest.mark.parametrize("gait", list(Gait))
+def test_cost_stopping_rule(solvers, params, gait):
+    """The true-rollout-cost rule: at least `qps` QPs, at most the cap, Ipopt's cost."""
+    ipopt, fast = solvers
+    fixed = to2d.SqpTO(params, cost_rtol=None)
+    for p, si in _feasible_problems(ipopt, gait, 3, seed=40 + int(gait)):
+        sf = fast.solve(p)
+        assert sf.success and 3 <= sf.iterations <= fast.max_qps + fast.extra_qps
+        assert sf.cost <= si.cost * 1.005 + 1e-9
+        assert fixed.solve(p).iterations >= 3
+
+
+def test_cost_rule_fixes_slow_sqp_convergence(solvers, params):
+    """A walk problem (bench seed 0, #416) where 3 QPs end 2.2 % above Ipopt: the
+    cost rule goes on and reaches Ipopt's cost."""
+    ipopt, fast = solvers
+    rng = np.random.default_rng(0)
+    for _ in range(417):
+        p = to2d.sample_problem(rng, Gait.WALK, params)
+    si = ipopt.solve(p)
+    assert si.success
+    s3 = to2d.SqpTO(params, cost_rtol=None).solve(p)
+    sf = fast.solve(p)
+    assert sf.success and sf.iterations > 3
+    assert sf.cost <= si.cost * 1.005
+    assert sf.cost < s3.cost
