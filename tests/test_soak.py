@@ -47,6 +47,7 @@ def vm_rss_kb(pid: int) -> int | None:
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(int(SOAK_MINUTES * 60) + 300)  # the suite's 600 s cap would cut the soak short
 def test_soak_lockstep_standing_no_fall_no_rss_growth(tmp_path):
     url = f"udpm://239.255.76.67:{random.SystemRandom().randint(20000, 60000)}?ttl=0"
     wall_s = SOAK_MINUTES * 60.0
