@@ -161,11 +161,11 @@ def test_daemon_sends_ready_then_watchdog_from_the_loop_and_stops_while_stalled(
     assert any("STATUS=bgloco daemon" in d for _t, d in fake.received)
 
 
-def test_daemon_without_watchdog_usec_sends_ready_but_no_pings(tmp_path):
+def _run_under_fake_systemd(tmp_path, args, watchdog_usec):
+    """Run `bgloco ARGS` with a fake NOTIFY_SOCKET until it exits; (FakeSystemd, returncode, output)."""
     fake = FakeSystemd(tmp_path / "notify.sock")
-    proc = subprocess.Popen([str(VENV_BGLOCO), "daemon", "--mode", "realtime", "--duration", "1.0",
-                             "--quiet"], env=_env(fake.path, None), stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True)
+    proc = subprocess.Popen([str(VENV_BGLOCO), *args], env=_env(fake.path, watchdog_usec),
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         deadline = time.monotonic() + 30
         while proc.poll() is None and time.monotonic() < deadline:
@@ -175,7 +175,13 @@ def test_daemon_without_watchdog_usec_sends_ready_but_no_pings(tmp_path):
     finally:
         _stop(proc)
         fake.close()
-    assert proc.returncode == 0, out
+    return fake, proc.returncode, out
+
+
+def test_daemon_without_watchdog_usec_sends_ready_but_no_pings(tmp_path):
+    fake, rc, out = _run_under_fake_systemd(
+        tmp_path, ["daemon", "--mode", "realtime", "--duration", "1.0", "--quiet"], None)
+    assert rc == 0, out
     assert len(fake.times("READY=1")) == 1 and not fake.times("WATCHDOG=1"), fake.received
 
 
@@ -218,20 +224,9 @@ def test_harness_sends_ready_when_it_publishes(tmp_path):
 
 
 def test_can_bridge_sends_ready_and_watchdog_from_its_cycle(tmp_path):
-    fake = FakeSystemd(tmp_path / "notify.sock")
-    proc = subprocess.Popen([str(VENV_BGLOCO), "can-bridge", "--interface", "virtual", "--channel-prefix",
-                             "sd-", "--lcm-url", "memq://", "--duration", "1.0"],
-                            env=_env(fake.path, 100_000), stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True)
-    try:
-        deadline = time.monotonic() + 30
-        while proc.poll() is None and time.monotonic() < deadline:
-            fake.pump(time.monotonic() + 0.2)
-        fake.pump(time.monotonic() + 0.2)
-        out = proc.communicate(timeout=20)[0]
-    finally:
-        _stop(proc)
-        fake.close()
-    assert proc.returncode == 0, out
+    fake, rc, out = _run_under_fake_systemd(
+        tmp_path, ["can-bridge", "--interface", "virtual", "--channel-prefix", "sd-", "--lcm-url", "memq://",
+                   "--duration", "1.0"], 100_000)
+    assert rc == 0, out
     ready, pings = fake.times("READY=1"), fake.times("WATCHDOG=1")
     assert len(ready) == 1 and len(pings) >= 5, fake.received
