@@ -1,8 +1,9 @@
 """eval2d: success rate of a BG-policy on random 2D courses (no torch needed).
 
-Episode i runs on `courses.generate(seed + i, purpose="training")` (10
-obstacles) with the env's observation noise seeded by seed + i, the policy
-acting deterministically. Success: both feet past the last obstacle within
+Episode i runs on `courses.generate(seed + i, purpose=purpose)`: by default
+the seed paper's validation courses (3 obstacles: gaps, platforms, stairs);
+`purpose="training"` gives the 10-obstacle training courses. The env's
+observation noise is seeded by seed + i, the policy acting deterministically. Success: both feet past the last obstacle within
 the episode's steps without a step into a gap or a failed TO.
 """
 
@@ -22,7 +23,8 @@ SHIPPED_MODEL = Path(__file__).resolve().parent / "bg_policy.onnx"
 
 def eval2d(episodes: int = 100, seed: int = 12345,
            policy: Callable[[np.ndarray], np.ndarray] | None = None,
-           config: Env2dConfig | None = None, env: Env2d | None = None) -> dict:
+           config: Env2dConfig | None = None, env: Env2d | None = None,
+           purpose: str = "validation") -> dict:
     """Run `episodes` episodes; returns success_rate, mean return/length and failure causes.
 
     policy: obs (26,) float32 → action (4,) in [−1, 1]; default: the shipped ONNX model.
@@ -35,7 +37,7 @@ def eval2d(episodes: int = 100, seed: int = 12345,
     succ, rets, lens, violate, to_fail, timeout = 0, [], [], 0, 0, 0
     gait_counts = np.zeros(3, dtype=int)
     for i in range(episodes):
-        course = courses.generate(seed + i, purpose="training")
+        course = courses.generate(seed + i, purpose=purpose)
         obs, _ = env.reset(seed=seed + i, options={"course": course})
         ret, n = 0.0, 0
         while True:
@@ -51,7 +53,7 @@ def eval2d(episodes: int = 100, seed: int = 12345,
         timeout += bool(trunc and not info["success"])
         rets.append(ret)
         lens.append(n)
-    return {"episodes": episodes, "seed": seed, "success_rate": succ / episodes,
+    return {"episodes": episodes, "seed": seed, "courses": purpose, "success_rate": succ / episodes,
             "mean_return": float(np.mean(rets)), "mean_length": float(np.mean(lens)),
             "fail_violate": violate, "fail_to": to_fail, "fail_timeout": timeout,
             "gait_counts": {"walk": int(gait_counts[0]), "leap": int(gait_counts[1]),

@@ -51,11 +51,14 @@ class TrainConfig:
     the policy's own Gaussian exploration is as broad and cheaper to collect)."""
     ppo_n_steps: int = 256
     """PPO: steps per env per rollout (n_envs × ppo_n_steps samples per update)."""
-    eval_freq: int = 50_000
+    eval_freq: int = 25_000
     """Samples between evaluations (eval.csv)."""
-    eval_episodes: int = 20
+    eval_episodes: int = 50
     eval_seed: int = 900_000
     """Evaluation courses: seeds eval_seed .. eval_seed + eval_episodes − 1 (not 12345's)."""
+    eval_courses: str = "validation"
+    """Kind of the evaluation courses: "validation" (3 obstacles, what `bgloco eval2d`
+    scores by default) or "training" (10)."""
     ckpt_freq: int = 100_000
     """Samples between checkpoints."""
     torch_threads: int = 1
@@ -162,7 +165,7 @@ def _callbacks(out: Path, cfg: TrainConfig, total: int, algo: str):
             def pol(obs):
                 return self.model.predict(obs, deterministic=True)[0]
 
-            res = eval2d(cfg.eval_episodes, cfg.eval_seed, pol, env=self.env)
+            res = eval2d(cfg.eval_episodes, cfg.eval_seed, pol, env=self.env, purpose=cfg.eval_courses)
             with open(self.path, "a", newline="") as fh:
                 csv.writer(fh).writerow([self.model.num_timesteps, res["success_rate"],
                                          res["mean_return"], res["mean_length"],

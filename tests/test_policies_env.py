@@ -45,7 +45,8 @@ def test_step_into_a_gap_is_done_without_a_to(fast):
     env, spy = _env(fast)
     env.reset(seed=0)
     x_r = env.feet_W[1, 0]
-    act = BgAction(0.8, 1.15 - x_r, 0.6, Gait.WALK)  # left foot centre in the gap (1.0-1.3)
+    act = BgAction(1.2, 1.15 - x_r, 1.0, Gait.WALK)  # left foot centre in the gap (1.0-1.3)
+    assert decode_action(encode_action(act)).step_x_left == pytest.approx(act.step_x_left)
     obs, r, term, trunc, info = env.step(encode_action(act))
     assert term and not trunc and info["violate"]
     assert r == -10.0 and info["r_fail"] == -10.0
@@ -132,11 +133,18 @@ def test_build_observation_layout():
 
 
 def test_action_decoding_and_gait_thresholds():
-    assert decode_action([0, 0, 0, -0.9]).gait == Gait.WALK
-    assert decode_action([0, 0, 0, 0.0]).gait == Gait.LEAP
+    assert decode_action([0, 0, 0, -0.9]).gait == Gait.LEAP
+    assert decode_action([0, 0, 0, 0.0]).gait == Gait.WALK
     assert decode_action([0, 0, 0, 0.9]).gait == Gait.JUMP
+    # the zero action is the steady walk at 0.75 m/s: right foot 0.6 s x 0.75 m/s ahead, left half-way
+    z = decode_action([0, 0, 0, 0])
+    assert (z.v_des, z.step_x_right, z.step_x_left) == pytest.approx((0.75, 0.45, 0.225))
     a = decode_action([-1, 1, -1, 5])  # clipped
-    assert a.v_des == pytest.approx(0.0) and a.step_x_right == pytest.approx(0.0) and a.gait == Gait.JUMP
+    assert a.v_des == pytest.approx(0.0) and a.step_x_right == pytest.approx(-0.4) and a.gait == Gait.JUMP
+    assert a.step_x_left == pytest.approx(0.5 * -0.4 + 0.4)
+    # the widest gap (0.35 m) plus a foot (0.15 m) is within reach of both feet
+    far = decode_action([1, 1, 1, -1])
+    assert far.step_x_right >= 0.5 + 0.35 and far.step_x_left >= 0.5 + 0.35 and far.gait == Gait.LEAP
     act = BgAction(0.9, 0.3, 0.55, Gait.LEAP)
     b = decode_action(encode_action(act))
     assert (b.v_des, b.step_x_left, b.step_x_right, b.gait) == pytest.approx(

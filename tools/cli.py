@@ -21,6 +21,7 @@ COMMAND_MODULES = [
     "bgloco.tools.bench_cmd",
     "bgloco.tools.can_bridge_cmd",
     "bgloco.tools.policy_cmds",
+    "bgloco.tools.eval_cmd",
 ]
 
 

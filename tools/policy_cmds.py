@@ -70,7 +70,7 @@ def _eval2d(args) -> int:
     if args.episodes <= 0:
         print(f"bgloco eval2d: --episodes {args.episodes} must be > 0", file=sys.stderr)
         return 2
-    result = eval2d(args.episodes, args.seed, OnnxPolicy(str(model)).act)
+    result = eval2d(args.episodes, args.seed, OnnxPolicy(str(model)).act, purpose=args.courses)
     result = write_json(args.json_out, {"model": str(model), "episodes": args.episodes,
                                         "seed": args.seed, **result})
     print(json.dumps(result, indent=2))
@@ -103,7 +103,11 @@ def register(sub) -> None:
     p.set_defaults(func=_export)
 
     p = sub.add_parser("eval2d", help="success rate of a policy on random 2D courses",
-                       description="Success rate of an ONNX BG-policy on random 2D training courses.")
+                       description="Success rate of an ONNX BG-policy on random 2D courses: the seed "
+                                   "paper's validation courses (3 obstacles) by default, or its "
+                                   "10-obstacle training courses.")
+    p.add_argument("--courses", choices=("validation", "training"), default="validation",
+                   help="course kind (default validation: 3 obstacles; training: 10)")
     p.add_argument("--episodes", type=int, default=100)
     p.add_argument("--seed", type=int, default=12345)
     p.add_argument("--model", default=None, help="ONNX policy (default policies/bg_policy.onnx)")

@@ -1,0 +1,93 @@
+"""The BG-policy as a daemon planner: the ONNX policy trained in the 2D world, fed
+from the 3D robot's predicted state and its BG_HEIGHTMAP line.
+
+    planner = BgPolicyPlanner()                  # policies/bg_policy.onnx
+    action = planner.plan(obs, heightmap)        # Planner protocol (planner.py)
+
+The observation is built by the ONE function the 2D world uses
+(`bgloco.policies.observation.build_observation`), so the daemon and the training
+env give the policy the same bytes for the same state (tests/test_bg_policy.py).
+The 3D quantities are projected onto the sagittal plane of the heading (frame H:
+x along the heading `yaw`, z up), the plane the 2D world lives in:
+
+    p_com = (along(p_WC), z_WC)      v_com = (v_WC · heading, vz_WC)
+    p_stance = (along(right foot), z of its sole)
+    pitch, pitch rate: about the heading frame's y axis (nose down positive)
+    heights: the height-map line read at x_stance + 0.05 k, k = 1..20
+
+`along` is the distance along the height-map line (HeightMapLine.along): both the
+CoM and the stance foot are measured along that line, so only differences enter,
+exactly as in the 2D world. Only numpy and onnxruntime are needed (no torch).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from bgloco.policies.action import decode_action
+from bgloco.policies.observation import build_observation
+
+from .footholds import HeightMapLine
+from .gait import BgAction
+from .planner import PlannerObs
+
+SHIPPED_POLICY = Path(__file__).resolve().parents[1] / "policies" / "bg_policy.onnx"
+"""The shipped policy file (its metadata is the .json beside it)."""
+
+
+def policy_observation(p_WC: np.ndarray, v_WC: np.ndarray, pitch: float, pitch_rate: float,
+                       stance_right_W: np.ndarray, heightmap: HeightMapLine) -> np.ndarray:
+    """The policy's (26,) float32 observation from 3D world quantities (module docstring).
+
+    p_WC, v_WC: (3,) CoM position and velocity, world frame. pitch, pitch_rate: about the
+    heading frame's y axis, rad and rad/s (nose down positive). stance_right_W: (3,) the
+    right (stance) foot's foothold, world. heightmap: the BG_HEIGHTMAP line along the heading.
+    """
+    p_WC = np.asarray(p_WC, dtype=float)
+    v_WC = np.asarray(v_WC, dtype=float)
+    s = np.asarray(stance_right_W, dtype=float)
+    c, sn = math.cos(heightmap.yaw), math.sin(heightmap.yaw)
+    p_com = (heightmap.along(p_WC[0], p_WC[1]), p_WC[2])
+    v_com = (v_WC[0] * c + v_WC[1] * sn, v_WC[2])
+    p_stance = (heightmap.along(s[0], s[1]), s[2])
+    return build_observation(p_com, v_com, pitch, pitch_rate, p_stance, lambda xs: _read_line(heightmap, xs))
+
+
+def _read_line(line: HeightMapLine, x_along: np.ndarray) -> np.ndarray:
+    """Heights at distances x_along along the line: HeightMapLine.height_at for an array
+    (nearest sample, the end samples hold beyond the line)."""
+    i = np.floor(np.asarray(x_along, dtype=float) / line.resolution + 0.5).astype(int)
+    return line.heights[np.clip(i, 0, line.heights.size - 1)]
+
+
+class BgPolicyPlanner:
+    """`Planner` (planner.py) that asks the ONNX BG-policy for each action.
+
+    pitch and pitch rate come from the PlannerObs when it carries them (fields `pitch`,
+    `pitch_rate`), else 0 (the MPC keeps the body level; the 2D world's pitch stays
+    within a few degrees on every gait).
+    """
+
+    name = "bg_policy"
+
+    def __init__(self, path: str | Path | None = None):
+        from bgloco.policies.runtime import OnnxPolicy
+
+        self.path = Path(path or SHIPPED_POLICY)
+        if not self.path.exists():
+            raise FileNotFoundError(
+                f"BG-policy: no policy file at {self.path} (train one with `bgloco train`, "
+                f"export it with `bgloco export`, or pass the path of an .onnx file)")
+        self.policy = OnnxPolicy(str(self.path))
+        self.last_observation: np.ndarray | None = None
+
+    def plan(self, obs: PlannerObs, heightmap: HeightMapLine | None) -> BgAction:
+        if heightmap is None:
+            raise ValueError("BG-policy: no BG_HEIGHTMAP received yet (the policy needs the terrain)")
+        o = policy_observation(obs.p_WC, obs.v_WC, float(getattr(obs, "pitch", 0.0)),
+                               float(getattr(obs, "pitch_rate", 0.0)), obs.stance_right.p_W, heightmap)
+        self.last_observation = o
+        return decode_action(self.policy.act(o))

@@ -1,0 +1,87 @@
+"""The daemon's BG-policy planner sees what the 2D world shows the policy (same bytes)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from bgloco.daemon.bg_policy import BgPolicyPlanner, policy_observation
+from bgloco.daemon.footholds import HeightMapLine
+from bgloco.daemon.gait import BgAction, Gait
+from bgloco.policies.action import encode_action
+from bgloco.policies.env2d import Env2d, Env2dConfig
+from bgloco.sim_harness import courses
+
+
+def _quiet_env(seed: int, course_seed: int) -> Env2d:
+    env = Env2d(Env2dConfig(obs_noise=(0.0,) * 6))
+    env.reset(seed=seed, options={"course": courses.generate(course_seed, purpose="validation")})
+    return env
+
+
+def _line_for(env: Env2d, yaw: float, y0: float, res: float = 0.05, n: int = 60) -> HeightMapLine:
+    """A BG_HEIGHTMAP line along `yaw` whose samples lie on the stance foot + k res (k = 0..n-1),
+    read from the env's course (world x of the 2D course = distance along the line)."""
+    x_r = env.feet_W[1, 0]
+    c, s = math.cos(yaw), math.sin(yaw)
+    heights = env.course.height_at(x_r + res * np.arange(n))
+    origin = np.array([x_r * c - y0 * s, x_r * s + y0 * c])  # the stance foot's (x_r, y0) in H, rotated
+    return HeightMapLine(origin, yaw, res, heights), origin, (c, s)
+
+
+def _daemon_obs(env: Env2d, yaw: float, y0: float):
+    line, origin, (c, s) = _line_for(env, yaw, y0)
+    x_r = env.feet_W[1, 0]
+
+    def world(x_h, z):  # a point at distance x_h along the heading through the stance foot
+        d = x_h - x_r
+        return np.array([origin[0] + d * c, origin[1] + d * s, z])
+
+    x = env.x
+    p_WC = world(x[0], x[1])
+    v_WC = np.array([x[3] * c, x[3] * s, x[4]])
+    stance = world(env.feet_W[1, 0], env.feet_W[1, 1])
+    return policy_observation(p_WC, v_WC, x[2], x[5], stance, line)
+
+
+@pytest.mark.parametrize("course_seed", [3, 7, 11])
+def test_env_and_daemon_observations_are_the_same_bytes(course_seed):
+    env = _quiet_env(seed=course_seed, course_seed=course_seed)
+    for k in range(4):  # walk a few steps so the state, the stance foot and the terrain ahead vary
+        obs_env = env._observe()
+        obs_daemon = _daemon_obs(env, yaw=0.0, y0=0.0)
+        assert obs_daemon.dtype == obs_env.dtype == np.float32
+        assert obs_daemon.tobytes() == obs_env.tobytes(), f"step {k}: {obs_env} != {obs_daemon}"
+        _, _, term, trunc, _ = env.step(encode_action(BgAction(0.5, 0.15, 0.3, Gait.WALK)))
+        if term or trunc:
+            break
+
+
+def test_daemon_observation_is_the_same_along_any_heading():
+    env = _quiet_env(seed=5, course_seed=5)
+    ref = env._observe()
+    for yaw, y0 in ((0.7, -1.2), (-2.5, 3.0), (math.pi, 0.4)):
+        o = _daemon_obs(env, yaw, y0)
+        np.testing.assert_allclose(o, ref, atol=1e-6)  # rotation rounding only
+        np.testing.assert_array_equal(o[6:], ref[6:])  # the terrain samples exactly
+
+
+def test_terrain_ahead_reaches_the_observation():
+    # a 0.3 m gap 0.4 m ahead of the stance foot reads -1 in the samples over it
+    course = courses.Course("g", (courses.Flat(0.7), courses.Gap(0.3), courses.Flat(3.0)))
+    env = Env2d(Env2dConfig(obs_noise=(0.0,) * 6), course=course)
+    env.reset(seed=0)
+    x_r = env.feet_W[1, 0]
+    obs = _daemon_obs(env, 0.3, 0.0)
+    ahead = x_r + 0.05 * np.arange(1, 21)
+    in_gap = (ahead > 0.7 + 1e-9) & (ahead < 1.0 - 1e-9)
+    assert in_gap.any()
+    np.testing.assert_array_equal(obs[6:][in_gap], -1.0)
+    np.testing.assert_array_equal(obs[6:][ahead < 0.7 - 1e-9], 0.0)
+
+
+def test_planner_without_a_policy_file_says_what_to_do(tmp_path):
+    with pytest.raises(FileNotFoundError, match="bgloco train"):
+        BgPolicyPlanner(tmp_path / "missing.onnx")
