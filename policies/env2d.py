@@ -69,6 +69,14 @@ class Env2dConfig:
     """m: a foot is on one flat piece when its sole heights agree within this."""
     sqp_qps: int = 3
     """QPs per TO (to2d.SqpTO)."""
+    gate_by_velocity: bool = True
+    """r = w_vel r_vel + r_vel (w_opt r_opt + w_gait r_gait): the TO and gait terms are
+    earned in proportion to the velocity term. With the paper's plain sum (False) a
+    1M-sample SAC run (runs/sac_a2_seed0, 2026-12-13) settled from 125k samples on
+    stepping in place before the first obstacle: r_opt + r_gait ≈ 1 per step forever
+    (the 80-step cut is a bootstrapped truncation) beat the risk of the obstacle;
+    every evaluation episode timed out, 0 % success. Gated, standing still earns
+    nothing and the only reward is in moving on."""
 
 
 PROPER_GAIT = {"gap": Gait.LEAP, "platform_up": Gait.JUMP, "platform_down": Gait.JUMP,
@@ -145,7 +153,7 @@ class Env2d(gym.Env):
         info["r_opt"] = self.reward_opt(sol.cost)
         info["r_gait"] = self.reward_gait(act.gait, self.feet_W[1, 0], new_feet[1, 0])
         c = self.config
-        reward = c.w_vel * info["r_vel"] + c.w_opt * info["r_opt"] + c.w_gait * info["r_gait"]
+        reward = self.combine(info["r_vel"], info["r_opt"], info["r_gait"])
         # the true state moves on without noise; the feet stand on their new footholds
         self.x = x_n.copy()
         self.feet_W = new_feet
@@ -207,6 +215,12 @@ class Env2d(gym.Env):
                 proper = PROPER_GAIT[o.kind]
                 break
         return float(Gait(gait) == proper)
+
+    def combine(self, r_vel: float, r_opt: float, r_gait: float) -> float:
+        """The step's reward from its terms (Env2dConfig.gate_by_velocity)."""
+        c = self.config
+        rest = c.w_opt * r_opt + c.w_gait * r_gait
+        return float(c.w_vel * r_vel + (r_vel * rest if c.gate_by_velocity else rest))
 
     def reward_fail(self) -> float:
         """The penalty of a step into a gap or a failed TO."""

@@ -88,7 +88,8 @@ def test_step_runs_algorithm_1_and_logs_each_reward_term(fast):
     c = env.config
     for k in ("r_vel", "r_opt", "r_gait"):
         assert np.isfinite(info[k])
-    assert r == pytest.approx(c.w_vel * info["r_vel"] + c.w_opt * info["r_opt"] + c.w_gait * info["r_gait"])
+    assert r == pytest.approx(c.w_vel * info["r_vel"]
+                              + info["r_vel"] * (c.w_opt * info["r_opt"] + c.w_gait * info["r_gait"]))
     assert info["r_vel"] == pytest.approx(np.exp(-c.vel_b * (env.x[3] - 1.0) ** 2))
     assert info["r_opt"] == pytest.approx(min(0.1 / (info["to_cost"] / 12), 1.0))
     assert info["r_gait"] == 1.0  # walking on flat ground is the proper gait
@@ -111,6 +112,16 @@ def test_noise_only_on_the_observation(fast):
     np.testing.assert_allclose(obs2, build_observation(quiet.x[0:2], quiet.x[3:5], quiet.x[2],
                                                        quiet.x[5], quiet.feet_W[1],
                                                        quiet.course.height_at), atol=1e-6)
+
+
+def test_standing_still_earns_nothing_but_moving_on_does(fast):
+    env, _ = _env(fast)
+    env.reset(seed=0)
+    # gated (default): the TO and gait terms count only as much as the velocity term
+    assert env.combine(0.0, 1.0, 1.0) == 0.0
+    assert env.combine(1.0, 1.0, 1.0) == pytest.approx(2.0 + 0.5 + 0.5)
+    plain, _ = _env(fast, gate_by_velocity=False)  # the paper's plain sum
+    assert plain.combine(0.0, 1.0, 1.0) == pytest.approx(1.0)
 
 
 def test_gait_reward_prefers_leap_over_a_gap(fast):
