@@ -54,6 +54,7 @@ import dataclasses
 import json
 import math
 import select
+import struct
 import sys
 import threading
 import time
@@ -223,9 +224,12 @@ class Daemon:
         self._status_seq = 0
         self._next_status = -math.inf
         self._status_period = 1.0 / config.rates.status_hz
-        self._cmd = bglcm.joint_command_t()
-        self._cmd.num_joints = n
-        self._cmd.joint_order_hash = self.hash
+        # BG_JOINT_COMMAND bytes, packed directly (fingerprint, utime, seq, state_seq,
+        # joint_order_hash, mode, num_joints, then the (5, n) rows as big-endian doubles): the
+        # bytes of joint_command_t.encode() exactly (tests/test_daemon_loop.py checks it),
+        # without building the message and packing 5 n floats one by one every tick
+        self._cmd_head = struct.Struct(">8sqqqqbi")
+        self._cmd_fp = bglcm.joint_command_t._get_packed_fingerprint()
         self._status = bglcm.status_t()
         self._status.controller = controller.name
         self._status.period = self.loop.period
@@ -361,7 +365,8 @@ class Daemon:
                                        imu_idle_ticks=self._imu_idle)
         if rejected:
             faults |= Fault.STALE_STATE
-        if faults & Fault.STALE_STATE and self._state_rx is not None:
+        # (`faults and`: flag arithmetic on an IntFlag costs a microsecond; most ticks have none)
+        if faults and faults & Fault.STALE_STATE and self._state_rx is not None:
             self.stale_ticks += 1
         if self._stall_pending:
             self._maybe_stall(utime * 1e-6 if self.lockstep else now - (self._t_loop0 or now))
@@ -399,7 +404,8 @@ class Daemon:
         if self.loop.last_overran:
             faults |= Fault.OVERRUN
         self.faults = faults
-        self.faults_seen |= faults
+        if faults:
+            self.faults_seen |= faults
         if seq >= 0:
             if self._first_utime is None:
                 self._first_utime = utime
@@ -421,14 +427,14 @@ class Daemon:
               f"{self.config.debug_stall_s * 1e3:.1f} ms at t = {t:.3f} s", file=sys.stderr, flush=True)
         time.sleep(self.config.debug_stall_s)
 
+    def encode_command(self, cmd, seq: int, utime: int) -> bytes:
+        """The BG_JOINT_COMMAND bytes of `cmd` answering state `seq` (= joint_command_t.encode()
+        with seq = the commands sent so far)."""
+        head = self._cmd_head.pack(self._cmd_fp, utime, self.commands, seq, self.hash, int(cmd.mode), self._n)
+        return head + cmd.rows.astype(">f8").tobytes()
+
     def _publish_command(self, cmd, seq: int, utime: int) -> None:
-        m = self._cmd
-        m.utime = utime
-        m.seq = self.commands
-        m.state_seq = seq
-        m.mode = int(cmd.mode)
-        m.q_des, m.qd_des, m.kp, m.kd, m.tau_ff = cmd.rows.tolist()
-        data = m.encode()
+        data = self.encode_command(cmd, seq, utime)
         self.lc.publish(channels.JOINT_COMMAND, data)
         self.commands += 1
         self._last_cmd_bytes = data

@@ -108,12 +108,19 @@ class ControllerInputs:
     operator: OperatorRequest = field(default_factory=OperatorRequest)  # newest request
 
     def __post_init__(self):
-        n = np.shape(self.q)[0] if np.ndim(self.q) == 1 else -1
+        q = self.q
+        if type(q) is np.ndarray and q.ndim == 1:
+            n = q.shape[0]
+        else:
+            n = np.shape(q)[0] if np.ndim(q) == 1 else -1
         if n < 0:
             raise ValueError(f"q: expected a 1-D array, got shape {np.shape(self.q)}")
         for name, shape in (("q", (n,)), ("qd", (n,)), ("tau", (n,)), ("imu_quat", (4,)),
                             ("imu_gyro", (3,)), ("imu_accel", (3,))):
-            object.__setattr__(self, name, _frozen_array(getattr(self, name), shape, name))
+            value = getattr(self, name)
+            frozen = _frozen_array(value, shape, name)
+            if frozen is not value:  # (already a read-only float64 array: kept as it is)
+                object.__setattr__(self, name, frozen)
 
     @property
     def num_joints(self) -> int:
@@ -139,6 +146,22 @@ class JointCommand:
     FIELDS = ("q_des", "qd_des", "kp", "kd", "tau_ff")
 
     def __post_init__(self):
+        # common case: five (n,) arrays stack into (5, n) in one call; anything else (ragged,
+        # scalars, other ranks) goes the field-by-field way, which names the bad field
+        try:
+            rows = np.array((self.q_des, self.qd_des, self.kp, self.kd, self.tau_ff), dtype=float)
+        except (TypeError, ValueError):
+            rows = None
+        if rows is None or rows.ndim != 2:
+            rows = self._rows_checked()
+        rows.flags.writeable = False
+        object.__setattr__(self, "rows", rows)
+        for i, name in enumerate(self.FIELDS):
+            object.__setattr__(self, name, rows[i])
+        if type(self.mode) is not CommandMode:
+            object.__setattr__(self, "mode", CommandMode(self.mode))
+
+    def _rows_checked(self) -> np.ndarray:
         n = np.shape(self.q_des)[0] if np.ndim(self.q_des) == 1 else -1
         if n < 0:
             raise ValueError(f"q_des: expected a 1-D array, got shape {np.shape(self.q_des)}")
@@ -148,11 +171,7 @@ class JointCommand:
             if np.shape(value) != (n,):
                 raise ValueError(f"{name}: expected shape {(n,)}, got {np.shape(value)}")
             rows[i] = value
-        rows.flags.writeable = False
-        object.__setattr__(self, "rows", rows)
-        for i, name in enumerate(self.FIELDS):
-            object.__setattr__(self, name, rows[i])
-        object.__setattr__(self, "mode", CommandMode(self.mode))
+        return rows
 
     @property
     def num_joints(self) -> int:

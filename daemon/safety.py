@@ -164,6 +164,14 @@ class SafetyChecker:
         self._kd_max = f * np.where(robot.kd_hold > 0, robot.kd_hold,
                                     max(robot.kd_hold.max(), robot.kd_damp.max()))
         self._kd_max = np.maximum(self._kd_max, robot.kd_damp)   # damping is always allowed
+        # (5, n) bounds of a command's rows that pass every command check at once (post_check's
+        # fast path): q_des in the position limits, qd_des finite, 0 <= kp, kd <= their maxima,
+        # |tau_ff| <= tau_max. NaN fails every comparison. A command outside them (or a q_des
+        # outside with kp = 0, which is allowed) goes through the checks one by one.
+        big = np.finfo(float).max
+        n = robot.num_joints
+        self._rows_lo = np.vstack((self._q_lo, np.full(n, -big), np.zeros(n), np.zeros(n), -robot.tau_max))
+        self._rows_hi = np.vstack((self._q_hi, np.full(n, big), self._kp_max, self._kd_max, robot.tau_max))
 
     # ------------------------------------------------------------------ operator
     def operator_request(self, request: ModeRequest) -> None:
@@ -226,6 +234,8 @@ class SafetyChecker:
         if cmd.num_joints != robot.num_joints:
             return f"command has {cmd.num_joints} joints, robot has {robot.num_joints}"
         rows = cmd.rows  # (5, n): q_des, qd_des, kp, kd, tau_ff
+        if ((rows >= self._rows_lo) & (rows <= self._rows_hi)).all():  # every check below passes
+            return self.check_foot_targets(foot_targets) if foot_targets is not None else ""
         if not np.isfinite(rows).all():
             for i, name in enumerate(JointCommand.FIELDS):
                 if not np.isfinite(rows[i]).all():

@@ -17,6 +17,7 @@ the value and the limit.
 from __future__ import annotations
 
 import math
+import struct
 
 import numpy as np
 
@@ -109,40 +110,74 @@ def _check_array(msg, tname, value, dims, where, limit):
             _check_scalar(tname, item, f"{where}[{i}]", limit)
 
 
-_PLANS: dict[type, list] = {}
+_PLANS: dict[type, tuple] = {}
 
 
 def _plan(cls):
-    """Per-type check plan, built once: what the fast path checks for each field."""
+    """Per-type check plan, built once: (fields, rare, quaternions).
+
+    fields: (field, tname, dims, limit, enum) per field, what the fast path checks;
+    rare: the type has a bit-set field (only the detailed path knows the bits);
+    quaternions: the fields that must hold unit quaternions."""
     plan = _PLANS.get(cls)
     if plan is None:
-        plan = []
+        fields = []
         for field, tname, dims in zip(cls.__slots__, cls.__typenames__, cls.__dimensions__):
             limit = _LIMITS.get((cls.__name__, field))
             enum = None
             if dims is None and tname in _INT_RANGES and (cls.__name__, field) not in _BITSETS:
                 values = _enum_values(cls, field)
                 enum = frozenset(values) if values else None
-            plan.append((field, tname, dims, limit, enum))
-        _PLANS[cls] = plan
+            fields.append((field, tname, dims, limit, enum))
+        rare = any(t == cls.__name__ for (t, _) in _BITSETS)
+        quats = tuple(f for (t, f) in _QUATERNIONS if t == cls.__name__)
+        plan = _PLANS[cls] = (tuple(fields), rare, quats)
     return plan
 
 
+_isfinite = math.isfinite
+
+
+def _floats_ok(value, n: int, limit) -> bool:
+    """Fast check of a 1-D float array given as a tuple or list (what the decoders give):
+    n elements, all finite (and within `limit`). The sum of the elements is finite only if
+    every element is (a NaN or an inf makes it NaN or inf); a sum that overflows from finite
+    elements only sends the message to the detailed path, which decides."""
+    if len(value) != n:
+        return False
+    try:
+        total = sum(value)
+        if not isinstance(total, (float, int)) or not _isfinite(total):
+            return False
+    except (TypeError, OverflowError):  # not numbers, or an int beyond the float range
+        return False
+    if limit is not None and n and (min(value) < limit[0] or max(value) > limit[1]):
+        return False
+    return True
+
+
 def _fast_ok(msg) -> bool:
-    """Vectorised checks of the common case; False means: run the detailed path."""
-    cls = type(msg)
-    for field, tname, dims, limit, enum in _plan(cls):
+    """Cheap checks of the common case; False means: run the detailed path (which decides)."""
+    fields, rare, quats = _plan(type(msg))
+    if rare:
+        return False  # rare types: the detailed path knows the bits
+    for field, tname, dims, limit, enum in fields:
         value = getattr(msg, field)
         if dims is None:
             if tname in _FLOATS:
-                if type(value) is not float or not math.isfinite(value):
-                    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                if type(value) is not float or not _isfinite(value):
+                    if isinstance(value, bool) or not isinstance(value, (int, float)) or not _isfinite(value):
                         return False
             elif tname in _INT_RANGES:
                 lo, hi = _INT_RANGES[tname]
                 if type(value) is not int or not lo <= value <= hi or (enum is not None and value not in enum):
                     return False
             if limit is not None and not limit[0] <= value <= limit[1]:
+                return False
+            continue
+        if len(dims) == 1 and tname in _FLOATS and type(value) in (tuple, list):
+            d = dims[0]
+            if not _floats_ok(value, getattr(msg, d) if isinstance(d, str) else int(d), limit):
                 return False
             continue
         shape = tuple(getattr(msg, d) if isinstance(d, str) else int(d) for d in dims)
@@ -163,11 +198,12 @@ def _fast_ok(msg) -> bool:
             return False
         elif tname == "string" and not all(isinstance(x, str) for x in value):
             return False
-    for (t, field) in _BITSETS:
-        if t == cls.__name__:
-            return False  # rare types: the detailed path knows the bits
-    for (t, field) in _QUATERNIONS:
-        if t == cls.__name__ and abs(math.sqrt(sum(x * x for x in getattr(msg, field))) - 1.0) > 1e-3:
+    for field in quats:
+        q = getattr(msg, field)
+        try:
+            if abs(math.hypot(*q) - 1.0) > 1e-3:
+                return False
+        except TypeError:
             return False
     return True
 
@@ -220,12 +256,89 @@ def _validate_detailed(msg) -> None:
             raise ValidationError(f"{tname_cls}.{field}: norm {norm:.6f} is not 1 (tolerance 1e-3)")
 
 
+_STRUCT_CODES = {"int8_t": "b", "int16_t": "h", "int32_t": "i", "int64_t": "q", "float": "f", "double": "d"}
+
+
+class _FlatDecoder:
+    """Decoder of a type whose fields are all numeric scalars or 1-D numeric arrays (of fixed
+    size or sized by an earlier field): the message `cls.decode` gives (arrays as tuples, as
+    the generated code makes them), from one `struct.unpack_from` per run of fixed-size
+    fields and one per sized array, without the generated code's BytesIO and `__init__`.
+
+    `__call__` returns None for anything but a well-formed message of exactly its length
+    (wrong fingerprint, short, trailing bytes, negative count): the generated decoder then
+    decides, so what is accepted or rejected, and how, does not change."""
+
+    def __init__(self, cls):
+        self.cls = cls
+        self.fingerprint = cls._get_packed_fingerprint()
+        self.segments = []  # ("fixed", Struct, [(field, index, count or None)]) | ("sized", field, code, size field)
+        fmt, assign, index = "", [], 0
+        for field, tname, dims in zip(cls.__slots__, cls.__typenames__, cls.__dimensions__):
+            code = _STRUCT_CODES[tname]
+            if dims is None or isinstance(dims[0], int):
+                count = None if dims is None else int(dims[0])
+                fmt += code if count is None else f"{count}{code}"
+                assign.append((field, index, count))
+                index += 1 if count is None else count
+            else:
+                if assign:
+                    self.segments.append(("fixed", struct.Struct(">" + fmt), assign))
+                fmt, assign, index = "", [], 0
+                self.segments.append(("sized", field, code, dims[0]))
+        if assign:
+            self.segments.append(("fixed", struct.Struct(">" + fmt), assign))
+        self._sized: dict[tuple[str, int], struct.Struct] = {}
+
+    @staticmethod
+    def supports(cls) -> bool:
+        return all(t in _STRUCT_CODES and (d is None or len(d) == 1)
+                   for t, d in zip(cls.__typenames__, cls.__dimensions__))
+
+    def __call__(self, data):
+        if type(data) is not bytes or data[:8] != self.fingerprint:
+            return None
+        size = len(data)
+        off = 8
+        msg = object.__new__(self.cls)
+        for seg in self.segments:
+            if seg[0] == "fixed":
+                st = seg[1]
+                if off + st.size > size:
+                    return None
+                vals = st.unpack_from(data, off)
+                off += st.size
+                for field, i, count in seg[2]:
+                    setattr(msg, field, vals[i] if count is None else vals[i:i + count])
+            else:
+                _, field, code, size_field = seg
+                n = getattr(msg, size_field)
+                if n < 0:
+                    return None
+                st = self._sized.get((code, n))
+                if st is None:
+                    st = self._sized[(code, n)] = struct.Struct(f">{n}{code}")
+                if off + st.size > size:
+                    return None
+                setattr(msg, field, st.unpack_from(data, off))
+                off += st.size
+        return msg if off == size else None
+
+
+_DECODERS: dict[type, _FlatDecoder | None] = {}
+
+
 def decode(cls, data: bytes):
     """Decode `data` as `cls` and validate it; any failure is a ValidationError."""
-    try:
-        msg = cls.decode(data)
-    except Exception as exc:  # lcm's decoders raise ValueError, struct.error, UnicodeDecodeError, ...
-        raise ValidationError(f"{cls.__name__}: cannot decode {len(data)} bytes: {exc}") from None
+    fast = _DECODERS.get(cls, False)
+    if fast is False:
+        fast = _DECODERS[cls] = _FlatDecoder(cls) if _FlatDecoder.supports(cls) else None
+    msg = fast(data) if fast is not None else None
+    if msg is None:
+        try:
+            msg = cls.decode(data)
+        except Exception as exc:  # lcm's decoders raise ValueError, struct.error, UnicodeDecodeError, ...
+            raise ValidationError(f"{cls.__name__}: cannot decode {len(data)} bytes: {exc}") from None
     validate(msg)
     return msg
 

@@ -310,7 +310,7 @@ class Course:
     def support_height_at(self, x):
         """Ground level (world z, m) at world x, where a gap reads its rim (the level
         around it): the surface a robot walks on, for "torso too low" checks."""
-        if np.ndim(x) == 0:
+        if type(x) is float or np.ndim(x) == 0:
             return self._rims_list[self._interval_scalar(float(x))]
         return self._rims[self._interval(x)]
 

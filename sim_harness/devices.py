@@ -225,13 +225,40 @@ class SampleClock:
 # --------------------------------------------------------------------------- devices
 
 
+class NormalStream:
+    """Standard-normal draws of one shape from `rng`, taken `block` draws at a time.
+
+    numpy's Generator fills an array element by element from one stream, so the draws are
+    the same numbers, in the same order, as one `rng.standard_normal(shape)` per draw (and
+    `scale`, broadcast against `shape`, multiplies them exactly as the caller would), at a
+    fraction of the per-call cost. The stream owns `rng` from here on: nobody else may draw
+    from it (the block draws ahead)."""
+
+    def __init__(self, rng: np.random.Generator, shape: tuple[int, ...], scale=1.0, block: int = 512):
+        self.rng = rng
+        self._shape = tuple(shape)
+        self._scale = scale
+        self._block = block
+        self._buf = np.empty((0, *self._shape))
+        self._i = 0
+
+    def next(self) -> np.ndarray:
+        """The next draw, shape `shape` (a read-only view: the block is never reused)."""
+        if self._i == len(self._buf):
+            self._buf = self.rng.standard_normal((self._block, *self._shape)) * self._scale
+            self._buf.flags.writeable = False
+            self._i = 0
+        row = self._buf[self._i]
+        self._i += 1
+        return row
+
+
 class JointEncoders:
     """q, qd and torque of every joint: white noise, then quantisation."""
 
     def __init__(self, config: EncoderConfig, num_joints: int, rng: np.random.Generator):
         self.config = config
         self.num_joints = num_joints
-        self.rng = rng
         c, n = config, num_joints
         self._sigma = np.repeat([c.q_noise, c.qd_noise, c.tau_noise], n)
         quantum = np.repeat([c.q_resolution, c.qd_resolution, c.tau_resolution], n)
@@ -239,16 +266,24 @@ class JointEncoders:
         self._quantum = np.where(self._raw, 1.0, quantum)
         self._inv_quantum = np.where(self._raw, 1.0, 1.0 / self._quantum)
         self._any_raw = bool(self._raw.any())
+        self.reset(rng)
 
     def reset(self, rng: np.random.Generator) -> None:
         self.rng = rng
+        self._noise = NormalStream(rng, (3 * self.num_joints,), self._sigma)  # sigma * N(0, 1), (3 n,)
 
     def measure(self, t: float, q: np.ndarray, qd: np.ndarray, tau: np.ndarray) -> EncoderSample:
         """q (rad), qd (rad/s), tau (N*m): true values, shape (num_joints,)."""
         n = self.num_joints
-        x = np.concatenate((q, qd, tau)) + self._sigma * self.rng.standard_normal(3 * n)
-        xq = np.round(x * self._inv_quantum) * self._quantum  # quantise
-        x = np.where(self._raw, x, xq) if self._any_raw else xq
+        x = np.concatenate((q, qd, tau))
+        x += self._noise.next()
+        if self._any_raw:
+            xq = np.round(x * self._inv_quantum) * self._quantum  # quantise
+            x = np.where(self._raw, x, xq)
+        else:  # quantise, in place: round(x / quantum) * quantum
+            x *= self._inv_quantum
+            np.rint(x, out=x)  # (= np.round, decimals 0: half to even, without its Python wrapper)
+            x *= self._quantum
         return EncoderSample(t, x[:n], x[n:2 * n], x[2 * n:])
 
 
@@ -262,19 +297,23 @@ class Imu:
 
     def reset(self, rng: np.random.Generator) -> None:
         self.rng = rng
-        self.gyro_bias = self.config.gyro_bias * rng.standard_normal(3)
-        self.accel_bias = self.config.accel_bias * rng.standard_normal(3)
+        c = self.config
+        self.gyro_bias = c.gyro_bias * rng.standard_normal(3)
+        self.accel_bias = c.accel_bias * rng.standard_normal(3)
+        # then per sample rows (quat rotation, gyro, accel) of scaled white noise
+        self._noise = NormalStream(rng, (3, 3), np.array([[c.quat_noise], [c.gyro_noise], [c.accel_noise]]))
 
     def measure(self, t: float, quat_WI: np.ndarray, w_I: np.ndarray, f_I: np.ndarray) -> ImuSample:
         """quat_WI (4,) w x y z; w_I (3,) rad/s; f_I (3,) specific force m/s^2 (IMU frame)."""
-        c = self.config
-        noise = self.rng.standard_normal((3, 3))
+        noise = self._noise.next()  # (3, 3): rows already scaled by quat_noise, gyro_noise, accel_noise
         quat = np.array(quat_WI, dtype=float)
-        mujoco.mju_quatIntegrate(quat, c.quat_noise * noise[0], 1.0)  # quat_WI * exp(noise / 2): body-frame rotation
+        mujoco.mju_quatIntegrate(quat, noise[0], 1.0)  # quat_WI * exp(noise / 2): body-frame rotation
         if quat[0] < 0:
             quat = -quat
-        gyro = w_I + self.gyro_bias + c.gyro_noise * noise[1]
-        accel = f_I + self.accel_bias + c.accel_noise * noise[2]
+        gyro = w_I + self.gyro_bias
+        gyro += noise[1]
+        accel = f_I + self.accel_bias
+        accel += noise[2]
         return ImuSample(t, quat, gyro, accel)
 
 

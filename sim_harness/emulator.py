@@ -135,6 +135,14 @@ class Emulator:
             self._gear_one = bool(np.all(self._gear == 1.0))
             self._qi, self._vi, self._ai = (_as_slice(i) for i in (self._qi, self._vi, self._ai))
             self._free_qadr = int(self.model.jnt_qposadr[self.model.body_jntadr[s.torso_body]])
+            # views into the MjData buffers (which never move), made once: the joint state when
+            # the joints are contiguous (else indexed at each use) and the IMU's sensor slices
+            d = self.data
+            self._q_view = d.qpos[self._qi] if isinstance(self._qi, slice) else None
+            self._qd_view = d.qvel[self._vi] if isinstance(self._vi, slice) else None
+            sd = d.sensordata
+            self._imu_views = (sd[s.imu_quat_adr:s.imu_quat_adr + 4], sd[s.imu_gyro_adr:s.imu_gyro_adr + 3],
+                               sd[s.imu_accel_adr:s.imu_accel_adr + 3])
             self.judge = Judge(course, s, self.robot.config.base_height_nominal, self.judge_config)
         if seed is not None:
             self.seed = int(seed)
@@ -200,11 +208,17 @@ class Emulator:
         z = np.zeros(self.n)
         self._set_gains(z, z, z, self.kd_damp if kd is None else kd, z)
 
+    def _joint_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """(q, qd) of the robot's joints, (n,) each: views of the true state where possible."""
+        q, qd = self._q_view, self._qd_view
+        d = self.data
+        return (d.qpos[self._qi] if q is None else q), (d.qvel[self._vi] if qd is None else qd)
+
     def joint_torque(self) -> np.ndarray:
         """(n,) N*m: the firmware law's torque at the current state (what the motors apply)."""
-        d = self.data
         c, kp, kd = self._law
-        tau = c - kp * d.qpos[self._qi] - kd * d.qvel[self._vi]
+        q, qd = self._joint_state()
+        tau = c - kp * q - kd * qd
         # = np.clip(tau, -tau_max, tau_max), without np.clip's Python-level overhead
         return np.minimum(np.maximum(tau, self._neg_tau_max), self.tau_max)
 
@@ -333,20 +347,21 @@ class Emulator:
     # ------------------------------------------------------------------ devices
 
     def _sample(self, k: int) -> None:
-        d, s, t = self.data, self.scene, k * self.dt
+        t = k * self.dt
         ck, te = self.clocks, self.take_every
-        if self.motors is None and ck["encoders"].due(k) and ck["encoders"].needed(k, te):
+        c = ck["encoders"]
+        if self.motors is None and c.due(k) and c.needed(k, te):
             # (views: measure copies them into its sample)
-            ck["encoders"].push(k, self.encoders.measure(t, d.qpos[self._qi], d.qvel[self._vi], self.joint_torque()))
-        sd = d.sensordata
-        if ck["imu"].due(k) and ck["imu"].needed(k, te):
-            # (views: measure computes new arrays from them)
-            ck["imu"].push(k, self.imu.measure(
-                t, sd[s.imu_quat_adr:s.imu_quat_adr + 4], sd[s.imu_gyro_adr:s.imu_gyro_adr + 3],
-                sd[s.imu_accel_adr:s.imu_accel_adr + 3]))
-        if ck["heightmap"].due(k) and ck["heightmap"].needed(k, te):
-            ck["heightmap"].push(k, self.scanner.measure(
-                t, self.course, sd[s.com_adr:s.com_adr + 3], self.torso_yaw(), float(d.qpos[self._free_qadr + 2])))
+            c.push(k, self.encoders.measure(t, *self._joint_state(), self.joint_torque()))
+        c = ck["imu"]
+        if c.due(k) and c.needed(k, te):
+            c.push(k, self.imu.measure(t, *self._imu_views))  # (views: measure computes new arrays from them)
+        c = ck["heightmap"]
+        if c.due(k) and c.needed(k, te):
+            d, s = self.data, self.scene
+            c.push(k, self.scanner.measure(
+                t, self.course, d.sensordata[s.com_adr:s.com_adr + 3], self.torso_yaw(),
+                float(d.qpos[self._free_qadr + 2])))
 
     def take(self) -> Deliveries:
         """The newest delivered sample of each device (each None if nothing new since last take)."""

@@ -48,7 +48,7 @@ class Verdict:
 
 
 class Judge:
-    """Evaluates one run; `update` is cheap (vectorised over contacts and the 4 foot sites)."""
+    """Evaluates one run; `update` is cheap (a loop over the few contacts, vectorised over the 4 foot sites)."""
 
     def __init__(self, course: Course, scene, base_height_nominal: float, config: JudgeConfig = JudgeConfig()):
         self.course = course
@@ -64,6 +64,8 @@ class Judge:
         # id of a pair is the robot's
         ter, non = np.flatnonzero(scene.terrain_geom), np.flatnonzero(~scene.terrain_geom)
         self._terrain_first = len(non) == 0 or len(ter) == 0 or ter.max() < non.min()
+        self._cls_list = self._cls.tolist()  # (the per-contact loop reads Python lists)
+        self._terrain_list = np.asarray(scene.terrain_geom, dtype=bool).tolist()
         self._gaps = [(g.x_start, g.x_end, g.rim - config.gap_margin) for g in course.gaps]
         self.reset(None)
 
@@ -79,18 +81,27 @@ class Judge:
         if n == 0:
             return False, False, -1
         con = data.contact
-        geom = con.geom[:n]
-        if self._terrain_first:
-            other = geom.max(axis=1)
-        else:
-            ter = self.scene.terrain_geom[geom]
-            other = np.where(ter[:, 0], geom[:, 1], geom[:, 0])
-        other = other[con.dist[:n] <= self.config.contact_distance]
-        cls = self._cls[other].tolist()
-        body = -1
-        if 3 in cls:
-            body = int(self.scene.model.geom_bodyid[other[cls.index(3)]])
-        return 1 in cls, 2 in cls, body
+        # a plain loop over the few contacts (a handful while standing or walking) costs less
+        # than the numpy calls; the first other body in contact order is reported, as before
+        cls, ter, limit = self._cls_list, self._terrain_list, self.config.contact_distance
+        left = right = False
+        other_geom = -1
+        for (g1, g2), dist in zip(con.geom[:n].tolist(), con.dist[:n].tolist()):
+            if dist > limit:
+                continue
+            if self._terrain_first:
+                g = g1 if g1 > g2 else g2
+            else:
+                g = g2 if ter[g1] else g1
+            k = cls[g]
+            if k == 1:
+                left = True
+            elif k == 2:
+                right = True
+            elif k == 3 and other_geom < 0:
+                other_geom = g
+        body = int(self.scene.model.geom_bodyid[other_geom]) if other_geom >= 0 else -1
+        return left, right, body
 
     def update(self, t: float, data) -> Verdict:
         """Judge the state in `data` at sim time t; a decided verdict stays."""

@@ -101,7 +101,7 @@ class CommandCache:
         key = data[:8] + data[32:]
         if key == self._key and len(data) >= 32:
             last = self._last
-            cmd = bglcm.joint_command_t()
+            cmd = object.__new__(bglcm.joint_command_t)  # every field is set below: no __init__ defaults
             cmd.utime, cmd.seq, cmd.state_seq = self._HEAD.unpack_from(data, 8)
             cmd.joint_order_hash, cmd.mode, cmd.num_joints = last.joint_order_hash, last.mode, last.num_joints
             cmd.q_des, cmd.qd_des, cmd.kp, cmd.kd, cmd.tau_ff = last.q_des, last.qd_des, last.kp, last.kd, last.tau_ff

@@ -219,6 +219,47 @@ def test_damping_command_and_post_check():
     assert safety.pre_check(1.0, 0.0, 0.0, (1, 0, 0, 0), True) & Fault.STALE_STATE
 
 
+def test_post_check_fast_path_agrees_with_the_checks_one_by_one():
+    """post_check's one-comparison fast path passes only commands every check passes: random
+    commands near the limits get the same verdict as the field-by-field checks."""
+    robot = fake_robot()
+    safety = SafetyChecker(robot)
+    rng = np.random.default_rng(3)
+    n = robot.num_joints
+    verdicts = set()
+    for _ in range(400):
+        rows = np.vstack((rng.uniform(robot.q_min - 0.3, robot.q_max + 0.3),
+                          rng.normal(0.0, 1.0, n),
+                          rng.uniform(-1.0, 1.2, n) * safety._kp_max,
+                          rng.uniform(-0.1, 1.2, n) * safety._kd_max,
+                          rng.uniform(-1.2, 1.2, n) * robot.tau_max))
+        rows[:, rng.random(n) < 0.5] = np.vstack((robot.q_nominal, np.zeros((4, n))))[:, :1]
+        if rng.random() < 0.1:
+            rows[rng.integers(5), rng.integers(n)] = rng.choice([np.nan, np.inf, -np.inf])
+        cmd = JointCommand(*rows, mode=CommandMode(int(rng.integers(2))))
+        fast = safety.post_check(cmd)
+        lo, hi = safety._rows_lo, safety._rows_hi
+        safety._rows_lo, safety._rows_hi = np.full_like(lo, np.inf), np.full_like(hi, -np.inf)  # fast path off
+        slow = safety.post_check(cmd)
+        safety._rows_lo, safety._rows_hi = lo, hi
+        assert fast == slow
+        verdicts.add(fast == "")
+    assert verdicts == {True, False}
+
+
+def test_command_bytes_are_those_of_the_generated_encoder():
+    lc, robot, d, _ = memq_daemon(mode="lockstep")
+    rng = np.random.default_rng(0)
+    n = robot.num_joints
+    for mode in (CommandMode.ACTIVE, CommandMode.DAMP):
+        cmd = JointCommand(*rng.normal(size=(5, n)), mode=mode)
+        m = bglcm.joint_command_t()
+        m.utime, m.seq, m.state_seq, m.joint_order_hash = 123456, d.commands, 77, joint_order_hash(robot.joint_names)
+        m.mode, m.num_joints = int(mode), n
+        m.q_des, m.qd_des, m.kp, m.kd, m.tau_ff = cmd.rows.tolist()
+        assert d.encode_command(cmd, 77, 123456) == m.encode()
+
+
 # ---------------------------------------------------------------------------- daemon over LCM
 def joint_state(robot, seq, q=None, utime=None, n=None, hash_=None) -> bglcm.joint_state_t:
     m = bglcm.joint_state_t()
@@ -492,3 +533,32 @@ def test_a_controller_that_raises_or_commands_nonsense_is_vetoed_to_damping():
     assert [c.mode for c in col.commands] == [bglcm.joint_command_t.MODE_DAMP] * 2
     assert d.safety.vetoes == 2 and "not finite" in d.safety.last_veto
     assert d.faults & Fault.LIMIT
+
+
+def test_fast_decoder_gives_the_generated_decoders_message_or_defers_to_it():
+    """messages.decode's struct decoder of flat types (joint state, IMU, height map, command):
+    the message of the generated decoder, field by field and type by type; truncated, padded
+    or foreign bytes go to the generated decoder, so they fail (or pass) exactly as before."""
+    from bgloco.messages import ValidationError, decode
+    from bgloco.messages.validate import _FlatDecoder
+
+    rng = np.random.default_rng(1)
+    robot = fake_robot()
+    msgs = [joint_state(robot, 5), imu(3)]
+    hm = bglcm.heightmap_t()
+    hm.utime, hm.seq, hm.origin, hm.yaw, hm.resolution = 1, 2, (0.1, 0.2, 0.3), 0.4, 0.05
+    hm.num_samples, hm.heights = 7, tuple(rng.normal(size=7))
+    cmd = bglcm.joint_command_t()
+    cmd.num_joints, cmd.mode = 3, 1
+    cmd.q_des, cmd.qd_des, cmd.kp, cmd.kd, cmd.tau_ff = (tuple(rng.uniform(0, 1, 3)) for _ in range(5))
+    msgs += [hm, cmd]
+    for m in msgs:
+        cls, data = type(m), m.encode()
+        fast = _FlatDecoder(cls)(data)
+        ref = cls.decode(data)
+        for f in cls.__slots__:
+            assert getattr(fast, f) == getattr(ref, f) and type(getattr(fast, f)) is type(getattr(ref, f)), f
+        assert _FlatDecoder(cls)(data[:-1]) is None and _FlatDecoder(cls)(data + b"\0") is None
+        with pytest.raises(ValidationError):
+            decode(cls, data[:-1])
+        assert decode(cls, data).seq == m.seq
