@@ -654,3 +654,13 @@ def test_video_is_written_offscreen(tmp_path):
         if __import__("shutil").which("ffmpeg"):
             raise ValueError("ffmpeg present: .mp4 accepted")
         harness.HarnessConfig(video=str(tmp_path / "x.mp4"))
+
+
+def test_noise_stream_draws_the_numbers_of_one_call_per_draw():
+    """Devices draw their white noise in blocks (dev.NormalStream): the same numbers, in the
+    same order and scaled the same, as one rng.standard_normal(shape) per sample."""
+    scale = np.array([[0.1], [2.0], [0.5]])
+    s = dev.NormalStream(np.random.default_rng(7), (3, 3), scale, block=16)
+    ref = np.random.default_rng(7)
+    for _ in range(40):  # across block boundaries
+        np.testing.assert_array_equal(s.next(), scale * ref.standard_normal((3, 3)))
