@@ -27,6 +27,25 @@ base origin):
     r_W_k = p_W_k - p_WB            every point (ties a contact point to the base)
     -u_W_k = v_WB                   points in contact only (their world velocity is zero)
 
+The gyro's bias is removed first, estimated against the IMU's own orientation: the
+quaternion is what the position rows use (through R_WB), the rate what the velocity rows use
+(through w_W x r_W_k), and a constant gyro bias b_g makes the two disagree. Left in, it is a
+velocity offset r_W x b_g (|r| = the leg length: 2.6 mm/s for Tello's 4 mrad/s), which the
+filter can only split between a wrong accelerometer bias and a steady drift of p_WB together
+with the contact points (the 12-minute stand: 0.09 mm/s, CoM 8 cm off the feet at the fall).
+The residual angle e_I (3,), rad, IMU frame, is the gyro's integral minus the quaternion's
+rotation (per fresh IMU sample over dt, theta_I = 2 vec(q_prev^-1 q), small angle) not yet
+explained by the bias; per axis a 2-state filter (angle offset a, rate b_g; the axes share
+its 2 x 2 covariance) with
+
+    predict:  e += w_gyro dt - theta_I - b_g dt,   P = F P F^T + diag((s_g dt)^2, walk^2 dt)
+    update:   the quaternion measures a with noise s_q: k = P[:, 0] / (P00 + s_q^2),
+              b_g += k1 e,  e -= k0 e
+
+(F = [[1, dt], [0, 1]]; s_g gyro white noise, s_q orientation noise, walk the bias random walk).
+The slope of a line through many noisy angles converges as s_q / (T sqrt(N)), not as the
+s_q / dt of a single rate sample.
+
 The velocity measurements of the n points in contact share H and their noise, so they are
 fused exactly as one measurement of their mean with variance sigma_v^2 / n (3 rows, not 3 n).
 Contact is the plan's per-point flag (CONTACT_POINTS order); with no point in contact the
@@ -63,6 +82,9 @@ class EstimatorHealth(enum.IntEnum):
     NOT_INITIALIZED = 4
 
 
+_OK = EstimatorHealth.OK
+
+
 @dataclass(frozen=True)
 class EstimatorConfig:
     """Noise model and limits of the estimator (typed: load with bgloco.tools.typed_config)."""
@@ -82,6 +104,10 @@ class EstimatorConfig:
     max_no_contact_s: float = 1.0      # flight longer than this is reported as NO_CONTACT, s
     max_speed: float = 20.0            # a faster estimate is DIVERGED, m/s
     quat_norm_tol: float = 0.01        # |norm(quat) - 1| allowed on the IMU quaternion
+    gyro_bias_init: float = 0.005      # initial gyro-bias std, rad/s (0: no gyro-bias estimate)
+    gyro_bias_walk: float = 1e-5       # gyro-bias random walk, rad/s/sqrt(s)
+    gyro_noise: float = 0.005          # gyro white noise per sample, rad/s
+    quat_noise: float = 0.002          # IMU orientation noise per axis, rad
 
 
 @dataclass(frozen=True)
@@ -98,6 +124,7 @@ class EstimatorOutput:
     accel_bias_I (3,): estimated accelerometer bias, m/s^2, IMU frame.
     cov_diag (6,): position (m^2) and velocity ((m/s)^2) covariance diagonal.
     health: EstimatorHealth.
+    gyro_bias_I (3,): estimated gyro bias, rad/s, IMU frame (already removed from w_B).
     """
 
     t: float
@@ -115,6 +142,7 @@ class EstimatorOutput:
     accel_bias_I: np.ndarray
     cov_diag: np.ndarray
     health: EstimatorHealth
+    gyro_bias_I: np.ndarray | None = None
 
 
 def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -186,10 +214,16 @@ class StateEstimator:
         self._q_rate = np.zeros(nx)            # process-noise rate per state, (unit)^2 / s
         self._r_diag = np.zeros(self.ny)       # measurement variance per row
         self._vel_weights = np.zeros(nc)       # -1/n_contact for contact points, else 0
-        self._diag = np.diag_indices(nx)
-        self._diag_y = np.diag_indices(self.ny)
-        self._i3 = np.arange(3)
+        self._P_diag = self.P.reshape(-1)[::nx + 1]   # view of P's diagonal (P is updated in place)
+        self._F_dt = 0.0                       # the dt in F's p-v block
         self._t_prev: float | None = None
+        # gyro bias against the IMU quaternion (module docstring)
+        self._gb_e = (0.0, 0.0, 0.0)           # residual angle e_I, rad, IMU frame
+        self._gb_P = (0.0, 0.0, 0.0)           # its filter's covariance (P00, P01, P11)
+        self._gb_l = (0.0, 0.0, 0.0)           # the estimate b_g, rad/s, IMU frame (floats)
+        self._gb = np.zeros(3)                 # the same as an array
+        self._gb_quat = (1.0, 0.0, 0.0, 0.0)   # previous fresh IMU quaternion (w, x, y, z)
+        self._gb_t = 0.0                       # its time, s
         self._t_last_contact = 0.0
         self._initialized = False
         self._last: EstimatorOutput | None = None
@@ -262,6 +296,12 @@ class StateEstimator:
         self.P[np.diag_indices(self.nx)] = d
         self._t_prev = float(t)
         self._t_last_contact = float(t)
+        self._gb_e = (0.0, 0.0, 0.0)
+        self._gb_P = (c.quat_noise ** 2, 0.0, c.gyro_bias_init ** 2)
+        self._gb_l = (0.0, 0.0, 0.0)
+        self._gb[:] = 0.0
+        self._gb_quat = tuple(np.asarray(imu_quat, float).tolist())
+        self._gb_t = float(t)
         self._initialized = True
         return self._output(t, R_WB, quat, w_B, q_joints, qd_joints, contact, EstimatorHealth.OK)
 
@@ -278,16 +318,22 @@ class StateEstimator:
         imu_quat = np.asarray(imu_quat, float)
         imu_accel = np.asarray(imu_accel, float)
         imu_gyro = np.asarray(imu_gyro, float)
-        # one finite test for all inputs: a sum is finite iff every term is
-        total = (float(imu_quat.sum()) + float(imu_gyro.sum()) + float(imu_accel.sum())
-                 + float(np.sum(q_joints)) + float(np.sum(qd_joints)))
+        q_joints = np.asarray(q_joints, float)
+        qd_joints = np.asarray(qd_joints, float)
+        # one finite test for all inputs: a sum of squares is finite iff every term is (inputs
+        # beyond 1e154, which would overflow it, are not valid readings either)
         qn = float(imu_quat @ imu_quat)
+        total = (qn + float(imu_gyro @ imu_gyro) + float(imu_accel @ imu_accel)
+                 + float(q_joints @ q_joints) + float(qd_joints @ qd_joints))
         if not math.isfinite(total) or abs(math.sqrt(qn) - 1.0) > c.quat_norm_tol:
             last = self._last
             return EstimatorOutput(**{**last.__dict__, "t": float(t), "health": EstimatorHealth.BAD_INPUT})
         dt = c.dt_nominal if self._t_prev is None else min(max(t - self._t_prev, 0.0), c.dt_max)
         self._t_prev = float(t)
         contact = np.asarray(contact, bool)
+        if c.gyro_bias_init > 0:
+            self._update_gyro_bias(float(t), imu_quat, imu_gyro)
+            imu_gyro = imu_gyro - self._gb
         R_WI, R_WB, quat, w_B = self._attitude(imu_quat, imu_gyro)
         _, _, r_WI = self._leg_kinematics(quat, w_B, q_joints, qd_joints)
         self._set_contact_pattern(contact)
@@ -300,11 +346,13 @@ class StateEstimator:
         a_WB = f_W + G_W - _cross(w_W, wr)
         x[0:3] += dt * x[3:6] + (0.5 * dt * dt) * a_WB
         x[3:6] += dt * a_WB
-        F[self._i3, self._i3 + 3] = dt
+        if dt != self._F_dt:                   # the p-v block: only when the period changes
+            F[0, 3] = F[1, 4] = F[2, 5] = dt
+            self._F_dt = dt
         F[0:3, ib:ib + 3] = (-0.5 * dt * dt) * R_WI
         F[3:6, ib:ib + 3] = -dt * R_WI
         P[:] = F @ P @ F.T
-        P[self._diag] += self._q_rate * dt
+        self._P_diag += self._q_rate * dt      # a strided view of P's diagonal
 
         # --- update from the leg kinematics ---------------------------------------------
         H, y, nc = self._H, self._y, self.nc
@@ -312,7 +360,7 @@ class StateEstimator:
         y[3 * nc:] = self._vel_weights @ self._u_W   # -mean of u_k over the contact points
         PHt = P @ H.T
         S = H @ PHt
-        S[self._diag_y] += self._r_diag
+        S.reshape(-1)[::self.ny + 1] += self._r_diag   # S's diagonal (a strided view)
         innov = y - H @ x
         llt = eigenpy.LLT(S)                  # S = H P H^T + R is symmetric positive definite
         if llt.info() != eigenpy.ComputationInfo.Success:
@@ -326,13 +374,56 @@ class StateEstimator:
         # --- health ---------------------------------------------------------------------
         if self._any_contact:
             self._t_last_contact = float(t)
-        health = EstimatorHealth.OK
+        health = _OK
         if t - self._t_last_contact > c.max_no_contact_s:
             health = EstimatorHealth.NO_CONTACT
         xs = float(x.sum()) + float(P[0, 0] + P[3, 3])
         if not math.isfinite(xs) or float(x[3:6] @ x[3:6]) > c.max_speed ** 2:
             health = EstimatorHealth.DIVERGED
         return self._output(t, R_WB, quat, w_B, q_joints, qd_joints, contact, health)
+
+    def _update_gyro_bias(self, t: float, imu_quat: np.ndarray, imu_gyro: np.ndarray) -> None:
+        """One sample of the gyro-bias estimate against the IMU quaternion (module docstring).
+        A repeated quaternion (a stale IMU message) is skipped; a gap longer than dt_max only
+        moves the reference sample."""
+        quat = tuple(imu_quat.tolist())
+        prev = self._gb_quat
+        if quat == prev:
+            return
+        dt = t - self._gb_t
+        self._gb_quat, self._gb_t = quat, t
+        if dt <= 0.0 or dt > self.config.dt_max:
+            return
+        # q_rel = q_prev^-1 (x) q (Hamilton, w x y z): the rotation over dt in the IMU frame
+        aw, ax, ay, az = prev[0], -prev[1], -prev[2], -prev[3]
+        qw, qx, qy, qz = quat
+        w = aw * qw - ax * qx - ay * qy - az * qz
+        x = aw * qx + ax * qw + ay * qz - az * qy
+        y = aw * qy - ax * qz + ay * qw + az * qx
+        z = aw * qz + ax * qy - ay * qx + az * qw
+        k = 2.0 / math.sqrt(w * w + x * x + y * y + z * z)
+        if w < 0:
+            k = -k
+        c = self.config
+        gx, gy, gz = imu_gyro.tolist()
+        bx, by, bz = self._gb_l
+        # predict: e += (w_gyro - b_g) dt - theta_I;  P = F P F^T + Q   (Python floats: 3-vectors)
+        ex, ey, ez = self._gb_e
+        ex += (gx - bx) * dt - k * x
+        ey += (gy - by) * dt - k * y
+        ez += (gz - bz) * dt - k * z
+        p00, p01, p11 = self._gb_P
+        p00 += dt * (2.0 * p01 + dt * p11) + (c.gyro_noise * dt) ** 2
+        p01 += dt * p11
+        p11 += c.gyro_bias_walk ** 2 * dt
+        # update: the quaternion measures the angle offset (innovation e)
+        s = p00 + c.quat_noise ** 2
+        k0, k1 = p00 / s, p01 / s
+        self._gb_l = (bx + k1 * ex, by + k1 * ey, bz + k1 * ez)
+        self._gb[:] = self._gb_l
+        r = 1.0 - k0
+        self._gb_e = (r * ex, r * ey, r * ez)
+        self._gb_P = (r * p00, r * p01, p11 - k1 * p01)
 
     def _set_contact_pattern(self, contact: np.ndarray) -> None:
         """Process-noise rates, measurement rows and noise for this contact pattern (cached)."""
@@ -377,13 +468,14 @@ class StateEstimator:
         p_WCoM = p_WB + data.com[0]
         v_WCoM = v_WB + data.vcom[0]
         quat_wxyz = np.array([quat_xyzw[3], quat_xyzw[0], quat_xyzw[1], quat_xyzw[2]])
-        cov = np.diag(self.P)[0:6]
+        cov = self.P.diagonal()[0:6]
         out = EstimatorOutput(
             t=float(t), p_WB=_ro(p_WB), R_WB=_ro(R_WB), quat_WB=_ro(quat_wxyz), v_WB=_ro(v_WB),
             w_B=_ro(w_B), p_WCoM=_ro(p_WCoM), v_WCoM=_ro(v_WCoM), q=_ro(q), v=_ro(v),
             contact=_ro_bool(contact),
             p_W_contacts=_ro(x[6:6 + 3 * self.nc].reshape(self.nc, 3)),
             accel_bias_I=_ro(x[self._i_b:self._i_b + 3]), cov_diag=_ro(cov),
-            health=EstimatorHealth(health))
+            health=health if type(health) is EstimatorHealth else EstimatorHealth(health),
+            gyro_bias_I=_ro(self._gb))
         self._last = out
         return out

@@ -53,6 +53,12 @@ Constraints per contact point and knot: friction pyramid |fx|, |fy| <= mu fz
 (world z is the contact normal: the project's terrain is made of horizontal
 patches), f_min <= fz <= f_max in contact, f = 0 out of contact (so flight
 knots predict a ballistic motion).
+Centre of pressure (optional, `MpcSettings.toe_share` = (s_lo, s_hi)): where toe and
+heel of a foot are both in contact, the toe carries a share s = fz_toe / (fz_toe + fz_heel)
+in [s_lo, s_hi] of the foot's load, two rows per foot and knot:
+    (1 - s_hi) fz_toe - s_hi fz_heel <= 0 <= (1 - s_lo) fz_toe - s_lo fz_heel.
+The CoP is then x_heel + s (x_toe - x_heel): a robot whose ankle torque cannot hold the
+CoP at the toe or heel (Digit: 42 N m against its 470 N weight) keeps it within reach.
 
 QP: proxsuite dense, over the forces of the (knot, point) pairs in contact only
 (the others are zero by the schedule and are left out), in units of m g;
@@ -514,6 +520,10 @@ class MpcSettings:
     max_angular_rate: float = 30.0  # rad/s; a faster or upside-down body is refused (ValueError)
     qp_equilibration: bool = False  # proxsuite's Ruiz preconditioner: off, the variables are
                                     # already in units of m g (same iterations, half the QP time)
+    toe_share: tuple[float, float] = (0.0, 1.0)  # bounds of a foot's normal load carried by its toe
+                                    # point when toe and heel are both down: keeps the centre of
+                                    # pressure where the ankle's torque limit can hold it
+                                    # ((0, 1): no constraint; see ConvexMpc docstring)
 
 
 class ConvexMpc:
@@ -555,8 +565,14 @@ class ConvexMpc:
         # 12 N_max one with zero bounds on half of its variables (proxsuite's dense KKT
         # work grows with the variable count whether a variable is pinned or not).
         self._pool: dict[int, tuple] = {}
+        lo_s, hi_s = (float(v) for v in s.toe_share)
+        if not 0.0 <= lo_s < hi_s <= 1.0:
+            raise ValueError(f"toe_share must satisfy 0 <= lo < hi <= 1, got {s.toe_share}")
+        self._cop = (lo_s, hi_s) if (lo_s > 0.0 or hi_s < 1.0) else None
+        # CoP rows: at most one per active pair (two per foot with toe and heel down)
+        n_cop = 1 if self._cop is not None else 0
         for j in range(1, NUM_POINTS * self.n_max + 1):
-            qp = proxqp.dense.QP(3 * j, 0, 4 * j, True)
+            qp = proxqp.dense.QP(3 * j, 0, (4 + n_cop) * j, True)
             qs = qp.settings
             qs.initial_guess = proxqp.InitialGuess.WARM_START  # before init(): proxsuite 0.8 segfaults otherwise
             qs.eps_abs = s.eps_abs
@@ -568,6 +584,10 @@ class ConvexMpc:
             C = np.kron(np.eye(j), self._pyramid)
             lo = np.tile([-_INF, 0.0, -_INF, 0.0], j)
             hi = np.tile([0.0, _INF, 0.0, _INF], j)
+            if n_cop:      # filled per solve; unused rows stay 0 with infinite bounds
+                C = np.vstack([C, np.zeros((j, 3 * j))])
+                lo = np.concatenate([lo, np.full(j, -_INF)])
+                hi = np.concatenate([hi, np.full(j, _INF)])
             self._pool[j] = (qp, C, lo, hi)
         self._prev: MpcPlan | None = None
 
@@ -846,6 +866,8 @@ class ConvexMpc:
         lb = lb.reshape(-1); ub = ub.reshape(-1)
 
         qp, C, lo, hi = self._pool[j]
+        if self._cop is not None:
+            C, lo, hi = self._cop_rows(pts, C, lo, hi)
         u_ws = np.clip(F_nom / sc, lb, ub)
         tic = time.perf_counter()
         qp.init(H, g, None, None, C, lo, hi, lb, ub, s.qp_equilibration)
@@ -872,6 +894,26 @@ class ConvexMpc:
         lin_err = max(np.abs(P[1:] + dX[:, 0:3] - Pn[1:]).max(),
                       np.abs(Rs[1:] @ _exp_batch(dX[:, 3:6]) - Rn[1:]).max())  # m / ~rad
         return f, status, int(info.iter), qp_time, float(lin_err), roll
+
+    def _cop_rows(self, pts: np.ndarray, C: np.ndarray, lo: np.ndarray, hi: np.ndarray):
+        """Constraint matrix and bounds with the toe-share rows (module docstring) of the feet whose
+        toe and heel are both active. pts: (j,) active (knot, point) pairs, 4 k + point, sorted."""
+        C, lo, hi = C.copy(), lo.copy(), hi.copy()
+        j = pts.size
+        s_lo, s_hi = self._cop
+        pos = {int(p): i for i, p in enumerate(pts)}
+        r = 4 * j
+        for i, p in enumerate(pts.tolist()):
+            if p % 2:                       # heels are taken with their toe
+                continue
+            ih = pos.get(p + 1)
+            if ih is None:
+                continue
+            zt, zh = 3 * i + 2, 3 * ih + 2
+            C[r, zt], C[r, zh], hi[r] = 1.0 - s_hi, -s_hi, 0.0
+            C[r + 1, zt], C[r + 1, zh], lo[r + 1] = 1.0 - s_lo, -s_lo, 0.0
+            r += 2
+        return C, lo, hi
 
     # -- solve ------------------------------------------------------------------
     def solve(self, t0: float, state: SrbState, window: ContactWindow, reference: MpcReference) -> MpcPlan:

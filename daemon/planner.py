@@ -7,7 +7,8 @@ action whenever the queued contact sequences no longer cover the MPC horizon, fr
 MPC's prediction at the queue's end (seed paper, "maintain constant prediction horizon");
 `PlannerObs` is that prediction. The BG-policy (ONNX) will be a second `Planner`.
 
-`ScriptedPlanner` (`--planner scripted`): walking only, by simple rules on the height map.
+`ScriptedPlanner` (`--planner scripted`): walking, leaping over gaps and jumping onto / off
+platforms, by simple rules on the height map.
 
 1. Nominal footholds: each foot lands under the CoM's predicted mid-stance position
    (neutral point), left at +0.45 s, right at +0.75 s after the action starts, at the
@@ -34,8 +35,24 @@ MPC's prediction at the queue's end (seed paper, "maintain constant prediction h
    (shorter or longer step), searched within the kinematic reach `max_step` of the stance
    foot; never into a gap. If nothing fits, the foot steps in place (x = its stance x).
 
-Leap and jump rules (gaps too wide to step over, platforms) come with the leap/jump issue:
-they go in `ScriptedPlanner._choose_gait`, which returns WALK for now.
+5. Leap (`_choose_gait`): the patch after the stance patch is a gap that no walking step
+   crosses (the shortest stride over it, from the last fit before it to the first fit after
+   it, exceeds `max_step`). The left foot lands beyond the gap at x_L = far edge + heel +
+   `edge_margin` + `leap_extra`; the leap is taken once x_L is within `leap_reach` of the
+   stance foot (else the walk rules above step on, and a step into the gap is moved back to
+   the edge; the right step that ends within `leap_approach_window` of the edge is moved to
+   the edge, the take-off spot). The right foot lands `leap_right_ahead` further at 0.6 s; v_des carries the CoM
+   to `leap_land_behind` before x_L at the left touch-down (0.4 s): v = (x_L - behind - x_c)
+   / `leap_time_over`, capped by `leap_speed_max` (the rate limit then brings the speed back
+   down over the next actions); the shortened approach step before it runs at
+   `leap_approach_speed` (the kinematic reach needs the CoM well ahead at take-off).
+6. Jump (`_choose_gait`): the patch after the stance patch is solid, long (not a tread) and
+   higher or lower by at least `jump_height_min` (a platform edge): both feet land together on
+   the new level at x = edge + heel + `edge_margin` + `jump_extra`, once that is within
+   `jump_reach` of the stance foot; v = x / 0.6 s. While it is out of reach, walking footholds
+   are kept on the stance patch (no walking step onto or off the platform) and the step
+   speed is lowered to what the shortened steps cover (v = x_R / 0.6 s, at least
+   `approach_speed_min`).
 """
 
 from __future__ import annotations
@@ -95,6 +112,19 @@ class ScriptedPlannerConfig:
     stair_speed_max: float = 0.6  # cap of v_des on stairs, m/s
     landing_extra: float = 0.05  # leaving stairs: land this far past the heel margin on the new level, m
     search_step: float = 0.01    # foothold search resolution, m
+    leap_reach: float = 0.60     # leap: farthest left landing from the stance (right) foot, m
+    leap_extra: float = 0.04     # leap: land this far past the heel margin beyond the gap, m
+    leap_right_ahead: float = 0.10  # leap: the right foot lands this far ahead of the left, m
+    leap_time_over: float = 0.4  # leap: v_des brings the CoM to `leap_land_behind` before the left landing in this time, s
+    leap_land_behind: float = 0.2  # leap: the CoM this far behind the left foot at its touch-down, m
+    leap_approach_speed: float = 0.8  # before a leap: v_des of the (shortened) approach steps, m/s
+    leap_approach_window: float = 0.25  # a right step ending this close before the gap's edge goes to the edge, m
+    leap_speed_max: float = 1.2  # leap: cap of v_des, m/s
+    jump_height_min: float = 0.12  # a level change this high onto / off a long patch is jumped, m
+    jump_reach: float = 0.34     # jump: farthest landing (both feet) from the stance foot, m
+    jump_extra: float = 0.03     # jump: land this far past the heel margin on the new level, m
+    approach_speed_min: float = 0.2  # before a leap / jump: lowest v_des of the shortened steps, m/s
+    lookahead: float = 1.0       # gaps / platform edges this far ahead of the stance foot matter, m
 
 
 @dataclass(frozen=True)
@@ -144,7 +174,7 @@ def patch_at(ps: list[Patch], x: float) -> Patch:
 
 
 class ScriptedPlanner:
-    """Rule-based walking planner (module docstring)."""
+    """Rule-based planner: walk, leap, jump (module docstring)."""
 
     name = "scripted"
 
@@ -155,9 +185,54 @@ class ScriptedPlanner:
         self.config = config
         self.last_reason = ""      # which rule fixed the last action (for logs and tests)
 
-    def _choose_gait(self, obs: PlannerObs, ps: list[Patch] | None) -> Gait:
-        """Walking only in this issue; leap/jump rules (gaps, platforms) belong here."""
-        return Gait.WALK
+    def _obstacle(self, ps: list[Patch]) -> tuple[Gait, Patch, Patch] | None:
+        """The next leap or jump obstacle ahead of the stance patch (rules 5, 6): (gait, the
+        stance patch, the patch to land on), else None."""
+        c = self.config
+        stance = patch_at(ps, 0.0)
+        if not math.isfinite(stance.x1) or stance.x1 > c.lookahead:
+            return None
+        i = ps.index(stance)
+        if i + 1 >= len(ps):
+            return None
+        nxt = ps[i + 1]
+        if nxt.gap:
+            far = ps[i + 2] if i + 2 < len(ps) else None
+            if far is None or far.gap:
+                return None
+            # shortest walking stride over the gap: last fit before it -> first fit after it
+            stride = (far.x0 + self.heel + c.edge_margin) - (nxt.x0 - self.toe - c.edge_margin)
+            return (Gait.LEAP, stance, far) if stride > c.max_step else None
+        long = not (nxt.length < c.tread_max and math.isfinite(nxt.x1))
+        if long and abs(nxt.z - stance.z) >= c.jump_height_min:
+            return Gait.JUMP, stance, nxt
+        return None
+
+    def _choose_gait(self, obs: PlannerObs, ps: list[Patch] | None, x_c: float
+                     ) -> tuple[Gait, float, float, float] | None:
+        """Leap / jump (module docstring, rules 5 and 6): (gait, x_L, x_R, v_des) when the
+        obstacle ahead is within reach of the stance foot now, else None (walk)."""
+        if ps is None:
+            return None
+        c = self.config
+        obstacle = self._obstacle(ps)
+        if obstacle is None:
+            return None
+        gait, _, land = obstacle
+        if gait == Gait.LEAP:
+            x_l = land.x0 + self.heel + c.edge_margin + c.leap_extra
+            if x_l > c.leap_reach or not self._fits(ps, x_l):
+                return None
+            x_r = x_l + c.leap_right_ahead
+            if not self._fits(ps, x_r):
+                x_r = x_l
+            v_x = obs.v_WC[0] * math.cos(obs.yaw) + obs.v_WC[1] * math.sin(obs.yaw)
+            v = min(max((x_l - c.leap_land_behind - x_c) / c.leap_time_over, v_x, 0.0), c.leap_speed_max)
+            return Gait.LEAP, x_l, x_r, v
+        x = land.x0 + self.heel + c.edge_margin + c.jump_extra
+        if x > c.jump_reach or not self._fits(ps, x):
+            return None
+        return Gait.JUMP, x, x, x / GAIT_DURATION
 
     def _fits(self, ps: list[Patch], x: float) -> bool:
         m = self.config.edge_margin
@@ -237,8 +312,31 @@ class ScriptedPlanner:
                     fx = self._nearest_fit(ps, x_r, max(lo, x_l - c.max_step), min(hi, x_l + c.max_step))
                     x_r = 0.0 if fx is None else fx
                     self.last_reason = "moved"
-        gait = self._choose_gait(obs, ps)
-        return BgAction(v_des=v, step_x_left=float(x_l), step_x_right=float(x_r), gait=gait)
+        if ps is not None:
+            choice = self._choose_gait(obs, ps, x_c)
+            if choice is not None:
+                gait, x_l, x_r, v = choice
+                self.last_reason = gait.name.lower()
+                return BgAction(v_des=float(v), step_x_left=float(x_l), step_x_right=float(x_r), gait=gait)
+            obstacle = self._obstacle(ps)
+            if obstacle is not None:
+                # approach: walking steps stay on the stance patch (the nearest-fit rule already
+                # keeps them out of a gap; a platform edge needs the clamp), as short as needed
+                stance = obstacle[1]
+                edge = stance.x1 - self.toe - c.edge_margin
+                if obstacle[0] == Gait.LEAP and edge <= c.max_step and x_r >= edge - c.leap_approach_window:
+                    # the last step before a leap ends at the edge (take off from there)
+                    x_r = edge
+                    x_l = min(x_l, edge)
+                    self.last_reason = "moved"
+                if x_l > edge or x_r > edge:
+                    x_l, x_r = min(x_l, edge), min(x_r, edge)
+                    self.last_reason = "approach"
+                if obstacle[0] == Gait.LEAP and self.last_reason == "moved":
+                    v = max(v, c.leap_approach_speed)    # a leap needs speed: run up
+                elif self.last_reason in ("approach", "moved"):
+                    v = min(v, max(x_r / GAIT_DURATION, c.approach_speed_min))
+        return BgAction(v_des=v, step_x_left=float(x_l), step_x_right=float(x_r), gait=Gait.WALK)
 
 
 PLANNERS = {"scripted": ScriptedPlanner}

@@ -18,11 +18,26 @@ Per tick (all four sole points in contact, the plan's contact = all True):
    solved first without constraints (one Cholesky solve); when that minimiser satisfies the
    constraints it is the QP's solution (convex QP), otherwise proxsuite solves the QP.
 
-4. WBIC with targets: orientation (yaw held from reset, roll = pitch = 0), CoM over the middle
-   of the support points at the nominal CoM height above them (slid there from the pose at
-   reset in `ramp_s`), no swing tasks, hand tasks when the operator's `carry` flag is set
-   (hands held at their nominal position in the BODY frame, i.e. moving with the torso),
-   joint posture = nominal pose.
+4. WBIC with targets: orientation (roll = pitch = 0, yaw held at its offset from the feet's
+   heading at reset), CoM over the middle of the support points at the nominal CoM height
+   above them (slid there from the pose at reset in `ramp_s`), no swing tasks, hand tasks
+   when the operator's `carry` flag is set (hands held at their nominal position in the BODY
+   frame, i.e. moving with the torso), joint posture = nominal pose.
+
+   Every target is anchored to the support points AS ESTIMATED NOW (the filter's contact
+   points p_W_k), not to a world position fixed at reset:
+
+       p_WCoM_des(t) = p_W_feet(t) + (1 - h(t)) d_0 + h(t) d_goal,   p_W_feet = mean_k p_W_k
+       yaw_des(t)    = yaw_feet(t) + (yaw_B0 - yaw_feet0)
+
+   (d_0 = p_WCoM - p_W_feet at reset, d_goal = (0, 0, com_height), h the ramp). The
+   estimator's base position is not observable (the leg kinematics only tie the base to the
+   contact points, which are themselves states): it drifts with the integrated velocity
+   error, and the contact points with it. The CoM and the contact points share that error,
+   so p_WCoM_des - p_WCoM = d - (p_WCoM - p_W_feet) depends on the relative kinematics only;
+   a world-fixed target instead moved the real CoM by minus the drift, off the feet (the fall
+   of the 12-minute soak). yaw_feet is the heading of the sum of the two feet's heel-to-toe
+   vectors (the same argument for an IMU yaw drift).
 5. The joint command: tau_ff plus small-gain position / velocity targets (Wbic.joint_command).
 
 Implements the daemon's `Controller` protocol (bgloco.daemon.controller).
@@ -30,6 +45,7 @@ Implements the daemon's `Controller` protocol (bgloco.daemon.controller).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import eigenpy
@@ -44,6 +60,8 @@ from .tasks import WbcModel, wbc_model_from_robot
 from .wbic import Wbic, WbicConfig, WbicOutput, WbicTargets
 
 G_W = np.array([0.0, 0.0, -9.81])
+_ZERO3 = np.zeros(3)
+_ZERO3.flags.writeable = False
 
 
 @dataclass(frozen=True)
@@ -165,9 +183,15 @@ class StandController:
         self.p_B_hands = {n: oMb.actInv(data.oMf[f].translation)
                           for n, f in zip(self.wbc.hand_names, self.wbc.hand_frame_ids)}
         self._contact = np.ones(self.wbc.num_contacts, bool)
+        self._toe_heel = tuple(self.wbc.foot_points.values())   # (toe, heel) index per foot
         self._t0 = 0.0
-        self._p_com0 = np.zeros(3)
-        self._p_com_goal = np.zeros(3)
+        self._d_com0 = np.zeros(3)       # CoM - feet anchor at reset, m, world axes
+        self._d_com_goal = np.array([0.0, 0.0, self.com_height])   # CoM - feet anchor, goal
+        self._d_com_ramp = np.zeros(3)   # d_goal - d_0, m
+        c = config.wbic
+        self._gains = tuple(np.array(g, float) for g in (c.kp_com, c.kd_com, c.kp_orientation,
+                                                         c.kd_orientation))
+        self._yaw_offset = 0.0           # torso yaw - feet heading at reset, rad
         self._R_des = np.eye(3)
         self.last_estimate: EstimatorOutput | None = None
         self.last_wbic: WbicOutput | None = None
@@ -184,22 +208,42 @@ class StandController:
                                    self._contact)
         self.last_estimate = est
         self._t0 = inputs.t
-        self._p_com0 = np.array(est.p_WCoM)
-        pts = est.p_W_contacts
-        self._p_com_goal = np.array([pts[:, 0].mean(), pts[:, 1].mean(), pts[:, 2].mean() + self.com_height])
+        p_feet, yaw_feet = self.feet_anchor(est)
+        self._d_com0 = np.array(est.p_WCoM) - p_feet
+        self._d_com_ramp = self._d_com_goal - self._d_com0
         R = est.R_WB
         yaw = float(np.arctan2(R[1, 0], R[0, 0]))
+        self._yaw_offset = math.remainder(yaw - yaw_feet, 2.0 * math.pi)
         self._R_des = pin.rpy.rpyToMatrix(0.0, 0.0, yaw)
 
+    def feet_anchor(self, est: EstimatorOutput) -> tuple[np.ndarray, float]:
+        """The support the targets are anchored to: p_W_feet (3,), m, world, the mean of the
+        estimated contact points, and yaw_feet, rad, the heading of the sum of the feet's
+        heel-to-toe vectors (world)."""
+        pts = est.p_W_contacts.tolist()          # Python floats: cheaper than numpy at this size
+        n = len(pts)
+        p = np.array([sum(r[0] for r in pts) / n, sum(r[1] for r in pts) / n, sum(r[2] for r in pts) / n])
+        dx = dy = 0.0
+        for i_toe, i_heel in self._toe_heel:
+            dx += pts[i_toe][0] - pts[i_heel][0]
+            dy += pts[i_toe][1] - pts[i_heel][1]
+        return p, math.atan2(dy, dx)
+
     def targets(self, est: EstimatorOutput, t: float, carry: bool) -> WbicTargets:
-        """WBIC targets at time t (CoM slid from the pose at reset to the goal in ramp_s,
-        smooth-step so that velocity and acceleration targets are continuous at the ends)."""
+        """WBIC targets at time t, anchored to the estimated feet (module docstring, 4.):
+        the CoM offset slid from the pose at reset to the goal in ramp_s, smooth-step so that
+        velocity and acceleration targets are continuous at the ends."""
         T = self.config.ramp_s
         s = 1.0 if T <= 0 else min(1.0, max(0.0, (t - self._t0) / T))
         h = s * s * (3.0 - 2.0 * s)
         dh = 0.0 if T <= 0 or s >= 1.0 else 6.0 * s * (1.0 - s) / T
         ddh = 0.0 if T <= 0 or s >= 1.0 else (6.0 - 12.0 * s) / (T * T)
-        d = self._p_com_goal - self._p_com0
+        d = self._d_com_ramp
+        p_feet, yaw_feet = self.feet_anchor(est)
+        yaw = yaw_feet + self._yaw_offset
+        cy, sy = math.cos(yaw), math.sin(yaw)
+        R_des = self._R_des
+        R_des[0, 0], R_des[0, 1], R_des[1, 0], R_des[1, 1] = cy, -sy, sy, cy
         hands = {}
         if carry:
             R, p = est.R_WB, est.p_WB
@@ -208,21 +252,28 @@ class StandController:
                 r_W = R @ p_B
                 # a point fixed in the base frame: p_W = p_WB + R p_B, v_W = v_WB + w_W x r_W
                 hands[n] = (p + r_W, est.v_WB + np.cross(w_W, r_W), np.zeros(3))
-        return WbicTargets(R_WB_des=self._R_des, p_WCoM_des=self._p_com0 + h * d,
-                           v_WCoM_des=dh * d, a_WCoM_des=ddh * d, hands=hands)
+        # the feet are at rest in stance: the anchor adds no velocity / acceleration target
+        p_feet += self._d_com0
+        if s < 1.0:
+            p_feet += h * d
+            v_des, a_des = dh * d, ddh * d
+        else:
+            p_feet += d
+            v_des = a_des = _ZERO3
+        return WbicTargets(R_WB_des=R_des.copy(), p_WCoM_des=p_feet, v_WCoM_des=v_des,
+                           a_WCoM_des=a_des, hands=hands)
 
     def desired_wrench(self, est: EstimatorOutput, tgt: WbicTargets) -> np.ndarray:
         """(6,) force (N) and torque about the CoM (N m), world: the module docstring's PD laws."""
-        c = self.config.wbic
-        a = (tgt.a_WCoM_des + np.asarray(c.kp_com) * (tgt.p_WCoM_des - est.p_WCoM)
-             + np.asarray(c.kd_com) * (tgt.v_WCoM_des - est.v_WCoM))
-        F = self.mass * (a - G_W)
+        kp_c, kd_c, kp_R, kd_R = self._gains
+        out = np.empty(6)
+        a = tgt.a_WCoM_des + kp_c * (tgt.p_WCoM_des - est.p_WCoM) + kd_c * (tgt.v_WCoM_des - est.v_WCoM)
+        a -= G_W
+        np.multiply(a, self.mass, out=out[0:3])
         R = est.R_WB
-        w_W = R @ est.w_B
-        dw = (np.asarray(c.kp_orientation) * pin.log3(tgt.R_WB_des @ R.T)
-              - np.asarray(c.kd_orientation) * w_W)
-        tau = R @ self.I_C_B @ R.T @ dw
-        return np.concatenate([F, tau])
+        dw = kp_R * pin.log3(tgt.R_WB_des @ R.T) - kd_R * (R @ est.w_B)
+        out[3:6] = R @ (self.I_C_B @ (R.T @ dw))          # I_W dw, I_W = R I_C_B R^T
+        return out
 
     def step(self, inputs: ControllerInputs) -> JointCommand:
         est = self.estimator.step(inputs.t, inputs.q, inputs.qd, inputs.imu_quat, inputs.imu_gyro,

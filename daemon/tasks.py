@@ -245,7 +245,7 @@ class Task:
     @property
     def error_norm(self) -> float:
         """|x_des - x| (m or rad)."""
-        return float(np.sqrt(self.e @ self.e))
+        return math.sqrt(float(self.e @ self.e))
 
 
 class OrientationTask(Task):

@@ -8,7 +8,10 @@ Per tick at time t (the joint state's time):
    foot, so estimator drift does not matter) has touched down early: it is in contact from
    then on; a foot that should be down but is still more than `td_height` above its target
    keeps reaching down along -z at `late_td_speed` for at most `late_td_max` s (a late
-   touch-down) before it is taken as in contact anyway.
+   touch-down) before it is taken as in contact anyway. With `hold_stance_while_late` the
+   other foot does not lift off while one is late (the walk gait has no flight phase); with
+   `mpc_actual_contact` the MPC's first knot uses these flags (an early foot takes load at once)
+   and the MPC is re-solved in the tick the flags change.
 2. State estimate (StateEstimator) with those contact flags.
 3. Keep the contact schedule covered (seed paper, "maintain constant prediction horizon"):
    while the queued sequences do not cover [t, t + horizon], ask the planner for a new
@@ -32,13 +35,15 @@ Per tick at time t (the joint state's time):
 5. Targets read from the newest plan BY TIME (plan.sample(t)): CoM position / velocity and
    orientation / angular velocity of the plan, CoM acceleration from the planned forces
    (a = sum f / m + g), reference forces f_W. Swing feet: Bezier swings (swing.py) from
-   where the foot was at lift-off to its planned foothold, apex `swing_clearance` above the
+   where the foot was at lift-off to its planned foothold, apex `swing_clearance` (+
+   `swing_clearance_flight` in a leap / jump) above the
    highest terrain under the swing.
 6. WBIC: contact > orientation > CoM > swing feet > hands (operator carry) > posture,
    then the joint command (Wbic.joint_command).
 
-Config: `WalkConfig` (typed), from $BGLOCO_WALK_CONFIG (TOML) when the daemon builds the
-controller with the robot facts only; $BGLOCO_WALK_PLANNER / $BGLOCO_WALK_MPC override
+Config: `WalkConfig` (typed). When the daemon builds the controller with the robot facts only:
+the defaults, then the robot's tuning robots/<name>/walk.toml (per-robot gains, weights,
+swing), then $BGLOCO_WALK_CONFIG (TOML); $BGLOCO_WALK_PLANNER / $BGLOCO_WALK_MPC override
 `planner` (the daemon's --planner) and `mpc_worker` ("process" for real time).
 
 No ground truth is read: only ControllerInputs (encoders, IMU, height map, operator).
@@ -84,11 +89,17 @@ class WalkConfig:
     com_height_drop: float = 0.02    # walk this much lower than standing (knee margin), m
     swing_clearance: float = 0.12    # swing apex above the highest terrain under the swing, m
     swing_clearance_step: float = 0.0   # extra clearance for a swing between different heights, m
+    swing_clearance_flight: float = 0.08  # extra clearance for a swing of a gait with flight (leap, jump), m
     swing_td_depth: float = 0.015    # swing ends this far below the foothold (lands on time), m
     early_td_phase: float = 0.6      # a swing past this phase may touch down early
     td_height: float = 0.012         # sole this close to its target height: touched down, m
     late_td_speed: float = 0.3       # late touch-down: keep reaching down at this speed, m/s
     late_td_max: float = 0.08        # ... for at most this long, s
+    hold_stance_while_late: bool = False  # a foot late to touch down keeps the other one down
+    mpc_actual_contact: bool = False  # the MPC's first knot uses this tick's contact flags (and
+                                     # re-solves at once when they change)
+    mpc_estimator_z: bool = False    # MPC height reference and planned points shifted by the
+                                     # estimate's z offset (follow the estimator's z drift)
     max_tilt: float = 0.8            # torso tilt beyond which the walk gives up (damp), rad
     accel_max: float = 0.3           # commanded speed changes at most this fast, m/s^2
     mu: float = 0.6                  # friction coefficient for MPC and WBIC
@@ -107,15 +118,43 @@ class WalkConfig:
     scripted: ScriptedPlannerConfig = field(default_factory=ScriptedPlannerConfig)
 
 
-def walk_config_from_env() -> WalkConfig:
-    """WalkConfig from the TOML file named by $BGLOCO_WALK_CONFIG (unknown keys rejected), plus
-    $BGLOCO_WALK_PLANNER / $BGLOCO_WALK_MPC overriding `planner` / `mpc_worker`; defaults
-    otherwise. (The daemon's --planner flag is to be wired to `planner`.)"""
-    path = os.environ.get("BGLOCO_WALK_CONFIG")
-    cfg = WalkConfig()
-    if path:
-        from bgloco.tools import typed_config
-        cfg = typed_config.load(WalkConfig, path)
+ROBOT_WALK_FILE = "walk.toml"
+"""Per-robot walking tuning: robots/<name>/walk.toml, a partial WalkConfig (same keys)."""
+
+
+def _merge(base: dict, over: dict) -> dict:
+    """`over` on top of `base`, recursing into tables."""
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def walk_config_from_env(robot_dir=None) -> WalkConfig:
+    """WalkConfig in layers, each overriding the one before (unknown keys rejected in each):
+
+    1. the defaults of WalkConfig;
+    2. the robot's tuning, `robot_dir`/walk.toml when there is one (per-robot gains, weights,
+       swing; a partial WalkConfig);
+    3. the TOML file named by $BGLOCO_WALK_CONFIG (keys it sets override the robot's);
+    4. $BGLOCO_WALK_PLANNER / $BGLOCO_WALK_MPC overriding `planner` / `mpc_worker`.
+    (The daemon's --planner flag is to be wired to `planner`.)"""
+    import tomllib
+    from pathlib import Path
+
+    from bgloco.tools import typed_config
+    # a layer's partial table ([wbic], [mpc], ...) overrides only its keys: the rest keep
+    # WalkConfig's own defaults (which differ from WbicConfig's / MpcSettings')
+    data: dict = typed_config.to_dict(WalkConfig())
+    layers = []
+    if robot_dir is not None and (Path(robot_dir) / ROBOT_WALK_FILE).is_file():
+        layers.append(Path(robot_dir) / ROBOT_WALK_FILE)
+    if os.environ.get("BGLOCO_WALK_CONFIG"):
+        layers.append(Path(os.environ["BGLOCO_WALK_CONFIG"]))
+    for path in layers:
+        typed_config.load(WalkConfig, path)        # each layer on its own: unknown keys, types, file errors
+        data = _merge(data, tomllib.loads(path.read_text()))
+    cfg = typed_config.from_dict(WalkConfig, data) if layers else WalkConfig()
     over = {}
     if os.environ.get("BGLOCO_WALK_PLANNER"):
         over["planner"] = os.environ["BGLOCO_WALK_PLANNER"]
@@ -199,14 +238,16 @@ class WalkController:
             robot_model = robots.load(robot.name)
         if tuple(robot_model.joint_names) != tuple(robot.joint_names):
             raise ValueError("walk: the robot model's joint order differs from the daemon's")
-        self.config = c = config if config is not None else walk_config_from_env()
+        self.config = c = config if config is not None else walk_config_from_env(robot_model.dir)
         if c.planner not in PLANNERS:
             raise ValueError(f"walk: unknown planner {c.planner!r}; known: {sorted(PLANNERS)}")
         if c.mpc_worker not in ("sync", "process"):
             raise ValueError(f"walk: mpc_worker must be 'sync' or 'process', got {c.mpc_worker!r}")
         self.robot = robot
         self.wbc: WbcModel = wbc_model_from_robot(robot_model)
-        wcfg = replace(c.wbic, friction_mu=c.mu)
+        # the WBIC's normal-force bound is not below the MPC's (so the MPC's forces are feasible)
+        wcfg = replace(c.wbic, friction_mu=c.mu,
+                       fz_max=max(c.wbic.fz_max, c.f_max_factor * float(robot_model.srbd.mass) * GRAVITY))
         self.wbic = Wbic(self.wbc, wcfg)
         self.estimator = StateEstimator(self.wbc, c.estimator)
         self.mass = self.wbc.mass
@@ -355,16 +396,25 @@ class WalkController:
         terrain = self._terrain_z if self.terrain.newest is not None else (lambda x, y: stance_right.p_W[2])
         out = []
         n_W = np.array([-math.sin(yaw), math.cos(yaw), 0.0])       # heading frame's +y (left)
+        # the knot where a flight phase ends (first contact after a knot without any), or None
+        supported = g.contact.any(axis=1)
+        ends = [k for k in range(1, len(supported)) if supported[k] and not supported[k - 1]]
+        flight_end = ends[0] if ends else None
         for f in range(2):
-            t_ev = t_start + (g.liftoff_knot[f] if c.lateral_at_liftoff else g.touchdown_knot[f]) * KNOT_DT
+            flight = g.touchdown_knot[f] == flight_end     # this foot ends the flight (lands first)
+            at_liftoff = c.lateral_at_liftoff and not flight
+            t_ev = t_start + (g.liftoff_knot[f] if at_liftoff else g.touchdown_knot[f]) * KNOT_DT
             p_c, v_c, _ = self._plan_state_at(t_ev, est)
             # The velocity-reversal gain k_d is deadbeat on the pre-impact lateral velocity; with
             # the nominal offset y0 the periodic walking orbit (H-LIP) has a lateral velocity
             # v_orbit = y0 w tanh(w T / 2) towards the landing foot at touch-down, so the rule
             # p_f = p + y0 + k_d v is applied to the deviation from that orbit (with the raw
             # velocity no periodic orbit with y0 != 0 exists and the stance widens to the clip).
-            sign = (1.0 if f == 0 else -1.0) * (-1.0 if c.lateral_at_liftoff else 1.0)
-            v_rel = np.asarray(v_c) - sign * self._v_orbit * n_W
+            # A foot that lands at the end of a flight phase (leap: the left, jump: both) leaves that
+            # orbit: it is placed from the MPC's predicted pre-impact state with the raw velocity
+            # (the prediction includes the flight, which a lift-off state does not).
+            sign = (1.0 if f == 0 else -1.0) * (-1.0 if at_liftoff else 1.0)
+            v_rel = np.asarray(v_c) - (0.0 if flight else sign * self._v_orbit) * n_W
             fp = plan_footholds(action, stance_right, yaw, np.asarray(p_c), v_rel, terrain,
                                 self.foothold_params)
             fh = fp.left if f == 0 else fp.right
@@ -376,17 +426,35 @@ class WalkController:
     def _window_with_measured_stance(self, window: ContactWindow, t: float, est: EstimatorOutput,
                                      contact_now: np.ndarray) -> ContactWindow:
         """Replace the planned points of feet standing on their current foothold by the
-        estimator's contact points (toe, heel) for every knot where that foothold is used."""
+        estimator's contact points (toe, heel) for every knot where that foothold is used; with
+        `mpc_actual_contact` the first knot's contact flags (and points of the feet down) are
+        this tick's (an early touch-down carries load at once, a late foot none, a held foot
+        its share).
+
+        With `mpc_estimator_z` the other (planned, height-map frame) points and the support
+        height are shifted by the estimate's z offset `_zoff` (as the swing targets are), so that
+        the height reference follows the estimator's z drift; without it the robot walks lower
+        by the drift (the estimate drifts up ~1-2 cm in 10 s), which Tello's tuning relies on."""
         p_now = self.schedule.contact_points_W(t)
         p = np.array(window.p_W)
+        zoff = self._zoff if self.config.mpc_estimator_z else 0.0
+        p[..., 2] += zoff
+        contact = np.array(window.contact)
         for f in range(2):
             i = slice(2 * f, 2 * f + 2)
             if not contact_now[i].all():
                 continue
-            same = np.all(np.abs(p[:, i, :] - p_now[i]) < 1e-9, axis=(1, 2))
+            same = np.all(np.abs(window.p_W[:, i, :] - p_now[i]) < 1e-9, axis=(1, 2))
             p[same, i, :] = est.p_W_contacts[i]
+            if self.config.mpc_actual_contact:
+                p[0, i, :] = est.p_W_contacts[i]
+        if self.config.mpc_actual_contact:
+            contact[0] = contact_now        # first knot: until the next gait-grid boundary
         p.setflags(write=False)
-        return replace(window, p_W=p)
+        contact.setflags(write=False)
+        z = np.asarray(window.support_z) + zoff
+        z.setflags(write=False)
+        return replace(window, p_W=p, support_z=z, contact=contact)
 
     def _solve_mpc(self, t: float, est: EstimatorOutput, op, contact_now: np.ndarray) -> None:
         tk = self.mpc.knot_times(t)
@@ -397,6 +465,7 @@ class WalkController:
         ref_from = SrbState(est.p_WCoM, rotz(self._yaw_des), est.v_WCoM, est.w_B)
         ref = make_reference(tk, ref_from, window.v_des, float(op.yaw_rate), self.com_height, window.support_z)
         self.mpc.submit(MpcRequest(t, state, window, ref))
+        self._solve_contact = np.array(contact_now, bool)
 
     def _swing_target(self, foot: int, t: float, est: EstimatorOutput):
         """(p, v, a) of the sole midpoint of `foot` in planned swing at t, else None."""
@@ -411,6 +480,9 @@ class WalkController:
             clearance = self.config.swing_clearance
             if abs(phase.target.p_W[2] - phase.start.p_W[2]) > 0.02:     # a step up or down
                 clearance += self.config.swing_clearance_step
+            action = self.schedule.action_at(phase.t_liftoff + 1e-6)
+            if action is not None and GAITS[action.gait].has_flight():    # leap / jump: long swings
+                clearance += self.config.swing_clearance_flight
             traj = plan_swing(p0, target, phase.t_liftoff, phase.t_touchdown, clearance,
                               terrain=self._swing_terrain(est))
             d = est.p_W_contacts[2 * foot] - est.p_W_contacts[2 * foot + 1]
@@ -439,6 +511,7 @@ class WalkController:
         self.mpc.reset()
         self.plan = None
         self._next_solve = inputs.t
+        self._solve_contact = np.ones(self.wbc.num_contacts, bool)
         self._swings.clear()
         self._early = [None, None]
         self._landed = [None, None]
@@ -499,6 +572,13 @@ class WalkController:
                     late[f] = True
                 else:
                     self._landed[f] = ph.t_touchdown
+        # while a foot is late, the other one does not lift off (its swing waits): no flight
+        # phase that the walk gait does not have
+        if c.hold_stance_while_late:
+            for f in range(2):
+                g = slice(2 * (1 - f), 2 * (1 - f) + 2)
+                if late[f] and not planned[g].any():
+                    contact[g] = True
         return contact, early, late
 
     def step(self, inputs: ControllerInputs) -> JointCommand:
@@ -534,7 +614,9 @@ class WalkController:
         if new is not None:
             self.plan = new
         self._cover_horizon(t, est, op, replan=new is not None and c.replan)
-        if t >= self._next_solve - 1e-9:
+        # re-solve at once when the contact state changes (touch-down early or late, a held foot)
+        contact_changed = c.mpc_actual_contact and not np.array_equal(contact, self._solve_contact)
+        if t >= self._next_solve - 1e-9 or contact_changed:
             if self.mpc.asynchronous:
                 if not self.mpc.busy:
                     self._solve_mpc(t, est, op, contact)

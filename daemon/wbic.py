@@ -52,6 +52,17 @@ f_r^MPC (world frame, N), in three stages:
    point has its delta_f boxed to 0 and its f_r^MPC replaced by 0, so f_r = 0 there.
    Warm-started from the previous solution.
 
+   Fast path (`qp_fast_path`): without the inequalities it is an equality-constrained
+   least-squares problem with the closed-form minimiser (H = diag(2 Q2, 2 Q1), inactive
+   points' columns dropped: their H^-1 entries set to 0)
+
+       z* = H^-1 A^T (A H^-1 A^T)^-1 b,     A H^-1 A^T = A_ff A_ff^T / (2 Q2) + J_b J_b^T / (2 Q1)
+
+   (6 x 6, positive definite since A_ff is). The QP is convex, so whenever z* satisfies the
+   friction and force limits it IS the QP's solution (the KKT conditions hold with zero
+   inequality multipliers), and proxsuite runs only when a limit is active. Standing that is
+   almost every tick; it removes proxsuite's varying iteration count from the usual tick.
+
 3. Inverse dynamics: tau_full = A qdd + b + g - Jc^T f_r; its joint rows are the torque
    (its base rows vanish by the QP's equality). Forward dynamics with these torques and
    contact forces gives back qdd (tested).
@@ -110,6 +121,7 @@ class WbicConfig:
     dt: float = 0.002                 # tick period used to integrate q_des / qd_des, s
     qp_eps_abs: float = 1e-6          # proxsuite absolute tolerance
     qp_max_iter: int = 200            # proxsuite iteration cap
+    qp_fast_path: bool = True         # closed-form minimiser when no limit is active (module doc, 2.)
 
 
 @dataclass(frozen=True)
@@ -149,7 +161,8 @@ class WbicOutput:
     task_names, task_active (bool), task_errors: per task, highest priority first; error
         norm |x_des - x| in m or rad (0 for inactive tasks).
     delta_fb (6,), delta_f (nc, 3): the QP's slacks.
-    qp_status: QP_STATUS_*; qp_iter: iterations; qp_time, solve_time: QP and whole tick, s.
+    qp_status: QP_STATUS_*; qp_iter: iterations (0: the closed-form fast path); qp_time,
+    solve_time: QP and whole tick, s.
     """
 
     tau: np.ndarray
@@ -257,6 +270,8 @@ class Wbic:
         self._H = np.zeros((n, n))
         self._H[:6, :6] = 2.0 * c.q2_base * np.eye(6)
         self._H[6:, 6:] = 2.0 * c.q1_force * np.eye(3 * nc)
+        self._H_inv_all = np.r_[np.full(6, 0.5 / c.q2_base), np.full(3 * nc, 0.5 / c.q1_force)]
+        self._H_inv = self._H_inv_all.copy()   # H^-1 diagonal, 0 on inactive points (per pattern)
         self._g = np.zeros(n)
         self._A_eq = np.zeros((6, n))
         self._b_eq = np.zeros(6)
@@ -302,6 +317,7 @@ class Wbic:
             self._u_pat = np.where(rows5, self._u_W, self._u_W_off)
             self._l_box[6:] = np.where(self._rows, -np.inf, 0.0)
             self._u_box[6:] = np.where(self._rows, np.inf, 0.0)
+            self._H_inv[6:] = np.where(self._rows, self._H_inv_all[6:], 0.0)
         return self._rows
 
     def set_targets(self, targets: WbicTargets, contact: np.ndarray) -> None:
@@ -395,19 +411,25 @@ class Wbic:
         np.subtract(self._l_pat, Wf, out=self._l_in)
         np.subtract(self._u_pat, Wf, out=self._u_in)
         tq = time.perf_counter()
-        qp = self._qp
-        if not self._qp_initialized:
-            qp.init(self._H, self._g, self._A_eq, self._b_eq, self._C, self._l_in, self._u_in,
-                    self._l_box, self._u_box)
-            self._qp_initialized = True
+        z = self._closed_form() if c.qp_fast_path else None
+        qp_iter = 0
+        if z is not None:
+            ok = True
         else:
-            qp.update(A=self._A_eq, b=self._b_eq, l=self._l_in, u=self._u_in,
-                      l_box=self._l_box, u_box=self._u_box, update_preconditioner=False)
-        qp.solve()
+            qp = self._qp
+            if not self._qp_initialized:
+                qp.init(self._H, self._g, self._A_eq, self._b_eq, self._C, self._l_in, self._u_in,
+                        self._l_box, self._u_box)
+                self._qp_initialized = True
+            else:
+                qp.update(A=self._A_eq, b=self._b_eq, l=self._l_in, u=self._u_in,
+                          l_box=self._l_box, u_box=self._u_box, update_preconditioner=False)
+            qp.solve()
+            res = qp.results
+            z = res.x
+            qp_iter = int(res.info.iter)
+            ok = res.info.status == proxqp.QPSolverOutput.PROXQP_SOLVED and math.isfinite(float(z.sum()))
         qp_time = time.perf_counter() - tq
-        res = qp.results
-        z = res.x
-        ok = res.info.status == proxqp.QPSolverOutput.PROXQP_SOLVED and math.isfinite(float(z.sum()))
         out_qdd = self._qdd
         out_qdd[:] = qdd
         if ok:
@@ -431,7 +453,22 @@ class Wbic:
             contact=contact.copy(), task_names=self.task_names,
             task_active=np.array([t.active for t in self.tasks]), task_errors=errs,
             delta_fb=d_fb, delta_f=d_f.reshape(self.nc, 3), qp_status=status,
-            qp_iter=int(res.info.iter), qp_time=qp_time, solve_time=time.perf_counter() - t0)
+            qp_iter=qp_iter, qp_time=qp_time, solve_time=time.perf_counter() - t0)
+
+    def _closed_form(self) -> np.ndarray | None:
+        """The QP's equality-constrained minimiser z* = H^-1 A^T (A H^-1 A^T)^-1 b (module doc,
+        2., fast path), or None when it violates a friction / force limit (then the QP is needed)
+        or the 6 x 6 system is not positive definite. Reads the buffers `step` filled."""
+        A = self._A_eq
+        AHi = A * self._H_inv                          # A H^-1 (H diagonal)
+        llt = eigenpy.LLT(AHi @ A.T)
+        if llt.info() != eigenpy.ComputationInfo.Success:
+            return None
+        z = AHi.T @ llt.solve(self._b_eq)
+        Wdf = self._C[:, 6:] @ z[6:]
+        if (Wdf >= self._l_in - 1e-9).all() and (Wdf <= self._u_in + 1e-9).all():
+            return z
+        return None
 
     def joint_command(self, out: WbicOutput, q_joints: np.ndarray, qd_joints: np.ndarray) -> JointCommand:
         """The firmware command from a WBIC result and the current joint state.

@@ -202,3 +202,60 @@ def test_health_flags(robot):
     assert out.health == EstimatorHealth.NO_CONTACT
     # in the air it is dead reckoning: zero specific force is free fall at g for 1.2 s
     assert abs(out.v_WB[2] + 9.81 * 1.2) < 0.1
+
+
+def test_gyro_bias_is_removed_and_standing_position_does_not_drift():
+    """Tello standing still for 20 s with the emulated IMU's constant gyro bias (a few
+    mrad/s). The bias, estimated against the IMU's own quaternion, is within 0.5 mrad/s of the
+    truth after 10 s; the velocity has no offset left (|mean error| < 0.5 mm/s over the last
+    10 s; the bias alone gives r x b_g, 1.5 to 2.6 mm/s here over Tello's 0.68 m legs); the
+    base position drifts < 0.04 mm/s (a line fit over the last 10 s; without the bias
+    estimate 0.08 to 0.1 mm/s, the rate the 12-minute closed-loop stand showed)."""
+    robot = robots.load("tello")
+    wbc = wbc_model_from_robot(robot)
+    truth = Truth(wbc, robot.q_pin_nominal, sway=False, rng=np.random.default_rng(0))
+    est, log = run(wbc, truth, np.ones(4, bool), 20.0, seed=5, v0_error=(0.0, 0.0, 0.0))
+    imu_bias = Imu(ImuConfig(), np.random.default_rng(5)).gyro_bias   # what run() drew
+    late = [(t, o, s) for t, o, s in log if t >= 10.0]
+    b_err = max(np.abs(o.gyro_bias_I - imu_bias).max() for _, o, _ in late)
+    assert np.abs(imu_bias).max() > 1e-3, "the drawn bias is too small for the test to mean anything"
+    assert b_err < 5e-4, f"gyro bias error {b_err * 1e3:.2f} mrad/s (bias {imu_bias * 1e3} mrad/s)"
+    v_mean = np.mean([o.v_WB - s["v_WB"] for _, o, s in late], axis=0)
+    assert np.abs(v_mean[:2]).max() < 5e-4, f"velocity offset {v_mean * 1e3} mm/s"
+    t = np.array([t for t, _, _ in late])
+    e = np.array([o.p_WB[:2] - s["p_WB"][:2] for _, o, s in late])
+    rate = np.abs([np.polyfit(t, e[:, i], 1)[0] for i in range(2)]).max()
+    assert rate < 4e-5, f"position drift {rate * 1e3:.3f} mm/s"
+
+
+def test_gyro_bias_estimate_off_keeps_the_raw_rate():
+    """gyro_bias_init = 0 turns the estimate off: w_B is the rotated raw gyro."""
+    robot = robots.load("tello")
+    wbc = wbc_model_from_robot(robot)
+    from bgloco.daemon.estimator import EstimatorConfig
+    est = StateEstimator(wbc, EstimatorConfig(gyro_bias_init=0.0))
+    qj, z = robot.q_nominal, np.zeros(wbc.nj)
+    gyro = np.array([0.01, -0.02, 0.03])
+    est.reset(0.0, qj, z, [1, 0, 0, 0], gyro, np.ones(4, bool))
+    out = est.step(0.002, qj, z, [1, 0, 0, 0], gyro, [0, 0, 9.81], np.ones(4, bool))
+    np.testing.assert_allclose(out.w_B, est.R_BI @ gyro, atol=1e-15)
+    np.testing.assert_array_equal(out.gyro_bias_I, 0.0)
+
+
+def test_gyro_bias_skips_a_repeated_imu_sample():
+    """A tick that reuses the previous IMU message (same quaternion: a stale sample) leaves
+    the gyro-bias estimate untouched; a fresh sample moves it."""
+    robot = robots.load("tello")
+    wbc = wbc_model_from_robot(robot)
+    est = StateEstimator(wbc)
+    qj, z = robot.q_nominal, np.zeros(wbc.nj)
+    gyro = np.array([0.004, -0.003, 0.002])
+    est.reset(0.0, qj, z, [1, 0, 0, 0], gyro, np.ones(4, bool))
+    quat = pin.Quaternion(pin.exp3(np.array([1e-5, 0.0, 0.0])))
+    q1 = [quat.w, quat.x, quat.y, quat.z]
+    b1 = est.step(0.002, qj, z, q1, gyro, [0, 0, 9.81], np.ones(4, bool)).gyro_bias_I
+    assert np.abs(b1).max() > 0
+    b2 = est.step(0.004, qj, z, q1, gyro, [0, 0, 9.81], np.ones(4, bool)).gyro_bias_I
+    np.testing.assert_array_equal(b2, b1)
+    b3 = est.step(0.006, qj, z, [1, 0, 0, 0], gyro, [0, 0, 9.81], np.ones(4, bool)).gyro_bias_I
+    assert np.abs(b3 - b1).max() > 0

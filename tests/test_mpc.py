@@ -319,3 +319,31 @@ def test_a_fallen_state_is_refused_explicitly():
         solve(mpc, sch, 0.0, M.SrbState([0, 0, 0.3], rot([1, 0, 0], 2.0), [0, 0, 0], [0, 0, 0]))
     with pytest.raises(ValueError, match="fallen"):
         solve(mpc, sch, 0.0, M.SrbState([0, 0, 0.6], np.eye(3), [0, 0, 0], [40.0, 0, 0]))
+
+
+def test_toe_share_keeps_the_centre_of_pressure_between_bounds():
+    """MpcSettings.toe_share: where toe and heel of a foot are both down, the toe carries a share of
+    the foot's normal load within the bounds (CoP within an ankle's reach); without the setting the
+    same pitched state puts the load on one point."""
+    sch = walking_schedule(Gait.WALK, v=0.8)
+    state = M.SrbState([0.06, 0.0, H_COM], rot([0.0, 1.0, 0.0], -0.08), [0.8, 0.0, 0.0], [0.0, -0.5, 0.0])
+    free = solve(make_mpc(), sch, 0.0, state)
+    lo, hi = 0.3, 0.6
+    plan = solve(make_mpc(toe_share=(lo, hi)), sch, 0.0, state)
+    assert plan.status == "solved" and free.status == "solved"
+
+    def shares(p):
+        out = []
+        for f in range(2):
+            both = p.contact[:, 2 * f] & p.contact[:, 2 * f + 1]
+            fz = p.f_W[both][:, 2 * f:2 * f + 2, 2]
+            tot = fz.sum(axis=1)
+            out.extend((fz[tot > 1.0, 0] / tot[tot > 1.0]).tolist())
+        return np.array(out)
+
+    s = shares(plan)
+    assert s.size > 5
+    assert np.all(s >= lo - 1e-4) and np.all(s <= hi + 1e-4), s
+    assert np.any((shares(free) < lo - 0.05) | (shares(free) > hi + 0.05))   # the constraint binds
+    with pytest.raises(ValueError):
+        make_mpc(toe_share=(0.7, 0.6))

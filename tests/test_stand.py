@@ -64,10 +64,15 @@ def test_stand_controller_is_a_controller():
     assert ctrl.name == "stand"
 
 
-def run_standing(name, seconds, *, push=None, carry=False, seed=0):
-    """Closed loop at 500 Hz on the Emulator (0.5 ms physics). Returns a dict of logs."""
+def run_standing(name, seconds, *, push=None, pushes=(), carry=False, carry_box_kg=0.0, seed=0):
+    """Closed loop at 500 Hz on the Emulator (0.5 ms physics). Returns a dict of logs.
+
+    push: (t s, force_x N, duration s); pushes: more of them, (t, force_W (3,) N, duration);
+    carry_box_kg > 0 welds a box of that mass between the hands (the harness's --carry-box)."""
     robot, ctrl = _robot_and_controller(name)
-    emu = Emulator(robot, resolve("flat"), seed=seed, take_every=4)
+    emu = Emulator(robot, resolve("flat"), seed=seed, take_every=4, carry_box_kg=carry_box_kg)
+    schedule = {int(round(t / 0.002)): np.r_[f, 0.0, 0.0, 0.0] for t, f, _ in pushes}
+    durations = {int(round(t / 0.002)): d for t, _, d in pushes}
     msg = bglcm.joint_command_t()
     msg.joint_order_hash = joint_order_hash(robot.joint_names)
     msg.num_joints = robot.n_joints
@@ -89,6 +94,8 @@ def run_standing(name, seconds, *, push=None, carry=False, seed=0):
     for k in range(n):
         if push is not None and k == int(round(push[0] / 0.002)):
             emu.push(np.r_[push[1], 0.0, 0.0, 0.0, 0.0, 0.0], push[2])
+        if k in schedule:
+            emu.push(schedule[k], durations[k])
         cmd = ctrl.step(inputs())
         msg.seq, msg.mode = k, int(cmd.mode)
         msg.q_des, msg.qd_des = cmd.q_des.tolist(), cmd.qd_des.tolist()
@@ -139,11 +146,76 @@ def test_tello_recovers_from_a_push():
     _check_standing("tello", log, 3.0, xy_max=0.10, tilt_max=0.15)
 
 
+def test_targets_are_anchored_to_the_estimated_feet():
+    """Shifting the whole estimate (base, CoM, contact points) by a common d, the estimator's
+    unobservable position error, shifts the CoM target by d: the CoM error and the desired
+    wrench are unchanged. Turning the whole estimate about z (an IMU yaw drift) turns the
+    orientation target with it."""
+    import dataclasses
+
+    robot, ctrl = _robot_and_controller("tello")
+    nj = robot.n_joints
+    inp = ControllerInputs(t=0.0, state_seq=0, q=np.array(robot.q_nominal), qd=np.zeros(nj),
+                           tau=np.zeros(nj), imu_quat=np.array([1.0, 0.0, 0.0, 0.0]),
+                           imu_gyro=np.zeros(3), imu_accel=np.array([0.0, 0.0, 9.81]))
+    ctrl.reset(inp)
+    est = ctrl.last_estimate
+    d = np.array([0.31, -0.17, 0.05])
+    shifted = dataclasses.replace(est, p_WB=est.p_WB + d, p_WCoM=est.p_WCoM + d,
+                                  p_W_contacts=est.p_W_contacts + d)
+    for t in (0.4, 5.0):                      # during the ramp and after it
+        a, b = ctrl.targets(est, t, False), ctrl.targets(shifted, t, False)
+        np.testing.assert_allclose(b.p_WCoM_des - a.p_WCoM_des, d, atol=1e-12)
+        np.testing.assert_allclose(b.R_WB_des, a.R_WB_des, atol=1e-12)
+        np.testing.assert_allclose(ctrl.desired_wrench(shifted, b), ctrl.desired_wrench(est, a), atol=1e-9)
+    # after the ramp: CoM over the middle of the contact points at the nominal height above them
+    a = ctrl.targets(est, 5.0, False)
+    np.testing.assert_allclose(a.p_WCoM_des, est.p_W_contacts.mean(axis=0) + [0.0, 0.0, ctrl.com_height],
+                               atol=1e-12)
+    yaw = 0.3
+    Rz = pin.rpy.rpyToMatrix(0.0, 0.0, yaw)
+    turned = dataclasses.replace(est, R_WB=Rz @ est.R_WB, p_W_contacts=est.p_W_contacts @ Rz.T)
+    np.testing.assert_allclose(ctrl.targets(turned, 5.0, False).R_WB_des, Rz @ a.R_WB_des, atol=1e-12)
+
+
+@pytest.mark.slow
+def test_tello_stands_300s_without_drift():
+    """Tello stands 300 s (the 12-minute soak fell at 777 s with the CoM 8 cm off the feet):
+    the torso drifts less than 1 cm horizontally (before the feet-anchored targets and the
+    gyro-bias estimate: 3.3 cm by 300 s, growing 0.1 mm/s)."""
+    log = run_standing("tello", 300.0)
+    _check_standing("tello", log, 300.0, xy_max=0.01)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["mit_humanoid", "digit"])
 def test_other_robots_stand_10s(name):
     log = run_standing(name, 10.0)
     _check_standing(name, log, 10.0)
+
+
+def _four_pushes(robot_name, fraction=0.15, duration=0.1):
+    """Four torso pushes of `fraction` of the body weight for `duration` s: +x, -y, -x, +y."""
+    w = fraction * 9.81 * sum(i.mass for i in robots.load(robot_name).pin_model.inertias)
+    dirs = ((1.0, 0.0, 0.0), (0.0, -1.0, 0.0), (-1.0, 0.0, 0.0), (0.0, 1.0, 0.0))
+    return tuple((1.5 + 2.2 * i, w * np.array(d), duration) for i, d in enumerate(dirs))
+
+
+@pytest.mark.parametrize("name", ["tello", pytest.param("mit_humanoid", marks=pytest.mark.slow),
+                                  pytest.param("digit", marks=pytest.mark.slow)])
+def test_stands_10s_through_four_pushes(name):
+    """10 s with four pushes of 15 % of the body weight for 0.1 s each (+x, -y, -x, +y; the
+    README's `bgloco sim --push` figures):
+    no fall, tilt < 0.15 rad, drift < 10 cm, estimator velocity RMS < 0.03 m/s."""
+    log = run_standing(name, 10.0, pushes=_four_pushes(name))
+    _check_standing(name, log, 10.0, xy_max=0.10, tilt_max=0.15)
+
+
+def test_tello_holds_a_2kg_box():
+    """Tello, carry flag on and a 2 kg box welded between the hands, 10 s: stands (the CoM and
+    force distribution see the box only as a disturbance)."""
+    log = run_standing("tello", 10.0, carry=True, carry_box_kg=2.0)
+    _check_standing("tello", log, 10.0)
 
 
 @pytest.mark.slow

@@ -38,10 +38,11 @@ def _robot(name):
     return _ROBOTS[name]
 
 
-def run_walking(name, seconds, *, course="flat", speed=0.5, yaw_rate=0.0, config=WalkConfig(), seed=0,
+def run_walking(name, seconds, *, course="flat", speed=0.5, yaw_rate=0.0, config=None, seed=0,
                 stop_x=None, operator_at=None):
     """Closed loop at 500 Hz on the Emulator (0.5 ms physics). Returns a dict of logs.
 
+    config: WalkConfig (None: the controller's own, with the robot's walk.toml tuning).
     operator_at: optional callable t -> OperatorRequest (overrides speed / yaw_rate)."""
     robot = _robot(name)
     ctrl = WalkController(robot_facts_from_robot(robot), robot, config)
@@ -159,6 +160,36 @@ def test_walk_config_from_toml_and_env(tmp_path, monkeypatch):
     f.write_text('plannr = "scripted"\n')
     with pytest.raises(Exception):
         walk_config_from_env()
+
+
+def test_walk_config_layers_robot_tuning_under_the_env_file(tmp_path, monkeypatch):
+    """robots/<name>/walk.toml under $BGLOCO_WALK_CONFIG: each layer sets only its keys; a partial
+    table keeps WalkConfig's own defaults (not WbicConfig's / MpcSettings')."""
+    from bgloco.daemon.walk import walk_config_from_env
+    monkeypatch.delenv("BGLOCO_WALK_CONFIG", raising=False)
+    monkeypatch.delenv("BGLOCO_WALK_PLANNER", raising=False)
+    monkeypatch.delenv("BGLOCO_WALK_MPC", raising=False)
+    robot_dir = tmp_path / "robot"
+    robot_dir.mkdir()
+    assert walk_config_from_env(robot_dir) == WalkConfig()          # no walk.toml: the defaults
+    (robot_dir / "walk.toml").write_text('swing_clearance = 0.1\n[mpc]\ntoe_share = [0.2, 0.7]\n'
+                                         '[wbic]\nkp_swing = 300.0\n')
+    cfg = walk_config_from_env(robot_dir)
+    d = WalkConfig()
+    assert cfg.swing_clearance == 0.1 and cfg.mpc.toe_share == (0.2, 0.7) and cfg.wbic.kp_swing == 300.0
+    assert cfg.mpc.q_v == d.mpc.q_v and cfg.wbic.kp_com == d.wbic.kp_com     # WalkConfig's defaults kept
+    env = tmp_path / "env.toml"
+    env.write_text('swing_clearance = 0.2\n[wbic]\nkd_swing = 30.0\n')
+    monkeypatch.setenv("BGLOCO_WALK_CONFIG", str(env))
+    cfg = walk_config_from_env(robot_dir)
+    assert cfg.swing_clearance == 0.2 and cfg.wbic.kd_swing == 30.0 and cfg.wbic.kp_swing == 300.0
+    assert cfg.mpc.toe_share == (0.2, 0.7)
+    (robot_dir / "walk.toml").write_text('swing_clearence = 0.1\n')          # typo: rejected
+    with pytest.raises(Exception):
+        walk_config_from_env(robot_dir)
+    # the committed robot files load
+    for name in robots.names():
+        walk_config_from_env(_robot(name).dir)
 
 
 def _obs(x_c=0.0, v=0.5, vx=0.5):

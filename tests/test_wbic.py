@@ -313,6 +313,39 @@ def test_qp_respects_friction_unilateral_and_max_force(robot):
         np.testing.assert_allclose(res, 0, atol=1e-5 * wbc.mass * 10)
 
 
+@pytest.mark.parametrize("contact", [(True,) * 4, (True, True, False, False), (False,) * 4])
+def test_qp_fast_path_equals_proxsuite(robot, contact):
+    """Reference forces inside the cone: the closed-form minimiser (qp_iter 0) is proxsuite's
+    solution of the same QP (qp_fast_path off) to its tolerance. Forces outside the cone: the
+    fast path declines and proxsuite solves (qp_iter > 0), on both settings alike."""
+    rng = np.random.default_rng(11)
+    wbc = wbc_model_from_robot(robot)
+    fast, slow = Wbic(wbc), Wbic(wbc, WbicConfig(qp_fast_path=False))
+    contact = np.array(contact)
+    w = wbc.mass * 9.81 / max(1, contact.sum())
+    for k in range(4):
+        q, v = random_state(robot, rng)
+        v = contact_consistent(wbc, q, v, contact)
+        f_ref = np.tile([0.0, 0.0, w], (4, 1)) + rng.normal(0, 3, (4, 3))
+        if k == 3:
+            f_ref[0] = [300.0, 0.0, -50.0]   # sliding and pulling: a limit is active
+        tgt_seed = int(rng.integers(1 << 30))
+        outs = []
+        for wb in (fast, slow):
+            prime(wb, q, v)
+            outs.append(wb.step(q, v, contact, f_ref, make_targets(wb, np.random.default_rng(tgt_seed))))
+        a, b = outs
+        assert a.qp_status == b.qp_status == QP_STATUS_SOLVED
+        if k == 3 and contact[0]:
+            assert a.qp_iter > 0
+        else:
+            assert a.qp_iter == 0
+        scale = max(1.0, np.abs(b.f_W).max())
+        np.testing.assert_allclose(a.f_W, b.f_W, atol=1e-5 * scale)
+        np.testing.assert_allclose(a.qdd, b.qdd, atol=1e-5 * max(1.0, np.abs(b.qdd).max()))
+        np.testing.assert_allclose(a.tau, b.tau, atol=1e-4 * max(1.0, np.abs(b.tau).max()))
+
+
 def test_joint_command_integrates_one_tick(robot):
     """q_des / qd_des integrate qdd over dt from the current joint state; small gains; clipped tau."""
     rng = np.random.default_rng(8)

@@ -62,8 +62,10 @@ def _stats(a_s: np.ndarray) -> dict:
 
 def _loop(inputs, est, wbic, dist, ctrl, contact, msg, wall, cpu, pc, tt):
     """The timed ticks (StandController.step, stage by stage, plus the encode); fills wall and
-    cpu (n, 5) in s; returns (ticks whose force distribution needed the QP, last WbicOutput)."""
+    cpu (n, 5) in s; returns (ticks whose force distribution needed the QP, ticks whose WBIC
+    needed proxsuite (not the closed-form fast path), last WbicOutput)."""
     qp_count = 0
+    wbic_qp_count = 0
     out = None
     for k, inp in enumerate(inputs):
         w0, c0 = pc(), tt()
@@ -89,7 +91,8 @@ def _loop(inputs, est, wbic, dist, ctrl, contact, msg, wall, cpu, pc, tt):
         wall[k] = (w1 - w0, w2 - w1, w3 - w2, w4 - w3, w4 - w0)
         cpu[k] = (c1 - c0, c2 - c1, c3 - c2, c4 - c3, c4 - c0)
         qp_count += dist.used_qp
-    return qp_count, out
+        wbic_qp_count += out.qp_iter > 0
+    return qp_count, wbic_qp_count, out
 
 
 def bench_tick(robot: str, n_ticks: int = 30000, json_out: str | Path | None = None, *,
@@ -125,7 +128,7 @@ def bench_tick(robot: str, n_ticks: int = 30000, json_out: str | Path | None = N
         gc.freeze()
         gc.disable()
     try:
-        qp_used, out = _loop(inputs, est, wbic, dist, ctrl, contact, msg, wall, cpu, pc, tt)
+        qp_used, wbic_qp_used, out = _loop(inputs, est, wbic, dist, ctrl, contact, msg, wall, cpu, pc, tt)
     finally:
         if gc_was_enabled:
             gc.enable()
@@ -141,6 +144,7 @@ def bench_tick(robot: str, n_ticks: int = 30000, json_out: str | Path | None = N
                    "met_wall": tick["p99_ms"] <= TARGET_P99_MS and tick["max_ms"] <= TARGET_MAX_MS},
         "overruns_2ms": int(np.sum(wall[:, 4] > 2e-3)),
         "force_qp_ticks": int(qp_used),
+        "wbic_proxsuite_ticks": int(wbic_qp_used),
         "gc_disabled": bool(disable_gc),
         "last_wbic_qp_status": int(out.qp_status),
         "machine": machine(),

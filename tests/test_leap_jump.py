@@ -1,0 +1,129 @@
+"""Leaping and jumping: the scripted planner's leap / jump rules (fast), and the crossings of the
+shipped gap and platform courses in MuJoCo from estimated state (slow, judged by the course judge).
+
+The closed loop is tests/test_walk.py's `run_walking` (lockstep, in-process Emulator: the
+controller gets only what the emulated devices deliver; ground truth is read by the judge)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from bgloco.daemon.footholds import HeightMapLine
+from bgloco.daemon.gait import GAITS, Gait
+from bgloco.daemon.planner import PlannerObs, ScriptedPlanner
+from bgloco.daemon.schedule import Foothold
+from bgloco.sim_harness import judge as judge_mod
+
+from test_walk import run_walking
+
+TOE = HEEL = 0.075        # Tello's half sole (foothold = sole midpoint)
+RES = 0.01
+
+
+def _obs(x_c=-0.05, vx=0.6, v=0.5):
+    return PlannerObs(t=0.0, p_WC=np.array([x_c, 0.0, 0.6]), v_WC=np.array([vx, 0.0, 0.0]), yaw=0.0,
+                      stance_left=Foothold([-0.15, 0.12, 0.0], 0.0),
+                      stance_right=Foothold([0.0, -0.12, 0.0], 0.0), v_nominal=v)
+
+
+def _line(heights):
+    """Height line starting 0.5 m behind the stance foot (x = 0), 1 cm samples."""
+    return HeightMapLine(np.array([-0.5, 0.0]), 0.0, RES, np.array(heights, float), gap_below=-0.25)
+
+
+def _terrain(edges_z, n=250):
+    """Heights from [(x_from, z), ...] in the stance frame (x_from ascending)."""
+    x = -0.5 + RES * np.arange(n)
+    h = np.zeros(n)
+    for x0, z in edges_z:
+        h[x >= x0] = z
+    return h
+
+
+def test_gait_tables_have_the_flight_phases_the_rules_rely_on():
+    assert not GAITS[Gait.WALK].has_flight()
+    assert GAITS[Gait.LEAP].has_flight() and GAITS[Gait.JUMP].has_flight()
+    assert GAITS[Gait.JUMP].touchdown_knot == (8, 8)
+
+
+def test_leap_over_a_wide_gap_lands_beyond_it_with_margin():
+    """A 0.3 m gap 0.15 m past the stance foot's toe margin: no walking stride crosses it
+    (max_step), so the planner leaps; the left foot (toe and heel) lands beyond the far edge with
+    the edge margin, the right further on, and v_des is raised for the flight."""
+    pl = ScriptedPlanner(TOE, HEEL)
+    x_gap, w = 0.11, 0.3
+    line = _line(_terrain([(x_gap, -1.0), (x_gap + w, 0.0)]))
+    a = pl.plan(_obs(), line)
+    assert a.gait == Gait.LEAP, pl.last_reason
+    far = x_gap + w
+    assert a.step_x_left - HEEL - pl.config.edge_margin >= far - RES
+    assert a.step_x_right >= a.step_x_left
+    assert a.v_des > 0.5
+
+
+def test_far_gap_is_approached_with_a_step_to_its_edge():
+    """The gap is out of leap reach: walk, the right foot ends at the edge (toe margin kept) and
+    no foot is placed in the gap."""
+    pl = ScriptedPlanner(TOE, HEEL)
+    x_gap = 0.40
+    line = _line(_terrain([(x_gap, -1.0), (x_gap + 0.3, 0.0)]))
+    a = pl.plan(_obs(), line)
+    assert a.gait == Gait.WALK
+    for x in (a.step_x_left, a.step_x_right):
+        assert x + TOE + pl.config.edge_margin <= x_gap + RES
+    assert a.step_x_right == pytest.approx(x_gap - TOE - pl.config.edge_margin, abs=RES)
+
+
+def test_narrow_gap_is_stepped_over():
+    """A gap a walking stride crosses is not leapt."""
+    pl = ScriptedPlanner(TOE, HEEL)
+    line = _line(_terrain([(0.15, -1.0), (0.22, 0.0)]))
+    a = pl.plan(_obs(), line)
+    assert a.gait == Gait.WALK
+
+
+@pytest.mark.parametrize("dz", [0.15, -0.15])
+def test_platform_edge_is_jumped_with_both_feet_on_the_new_level(dz):
+    pl = ScriptedPlanner(TOE, HEEL)
+    x_edge = 0.12
+    line = _line(_terrain([(x_edge, dz)]))
+    a = pl.plan(_obs(), line)
+    assert a.gait == Gait.JUMP, pl.last_reason
+    assert a.step_x_left == a.step_x_right
+    assert a.step_x_left - HEEL - pl.config.edge_margin >= x_edge - RES
+    # out of reach: walking steps stay on the stance level
+    line = _line(_terrain([(0.45, dz)]))
+    b = pl.plan(_obs(), line)
+    assert b.gait == Gait.WALK
+    assert max(b.step_x_left, b.step_x_right) + TOE + pl.config.edge_margin <= 0.45 + RES
+
+
+def test_stairs_are_not_jumped():
+    """A 0.1 m riser onto a short tread is the stair rule's, not a jump."""
+    pl = ScriptedPlanner(TOE, HEEL)
+    line = _line(_terrain([(0.15, 0.1), (0.45, 0.2), (0.75, 0.3)]))
+    assert pl.plan(_obs(), line).gait == Gait.WALK
+
+
+# ----------------------------------------------------------------------------- slow
+def _crossed(course, seconds):
+    log = run_walking("tello", seconds, course=course, speed=0.5)
+    v = log["verdict"]
+    print(f"tello {course}: verdict {v}, x {log['x'][-1] - log['x'][0]:.2f} m, t {log['t'][-1]:.1f} s")
+    return v
+
+
+@pytest.mark.slow
+def test_tello_leaps_the_gap_scripted():
+    """Scripted planner, lockstep in-process: Tello crosses gap_0.3 (judge: CoM past the end, no
+    fall, no foot in the gap)."""
+    v = _crossed("gap_0.3", 30.0)
+    assert v is not None and v.status == judge_mod.SUCCESS, v
+
+
+@pytest.mark.slow
+def test_tello_jumps_onto_and_off_the_platform_scripted():
+    """Scripted planner, lockstep in-process: Tello crosses platform_0.15 (judge's success)."""
+    v = _crossed("platform_0.15", 30.0)
+    assert v is not None and v.status == judge_mod.SUCCESS, v
