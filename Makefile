@@ -42,10 +42,11 @@ test-slow: $(STAMP) messages
 spy: $(STAMP) messages
 	$(VENV)/bin/bgloco spy
 
-# The main job, headless: Tello standing (estimator + WBIC) on a random course (seed 1) in lockstep; summary + log.
+# The main job, headless: Tello walking across the flat course (estimator + scripted planner + convex MPC
+# + WBIC, from emulated sensors only) in lockstep; summary + log, read back.
 demo: $(STAMP) messages
 	@mkdir -p $(DEMO_OUT)
-	$(VENV)/bin/bgloco sim --robot tello --course random --seed 1 --mode lockstep --duration 5 --controller stand \
+	$(VENV)/bin/bgloco sim --robot tello --course flat --mode lockstep --duration 20 --controller walk --speed 0.5 \
 		--log $(DEMO_OUT)/demo.lcmlog --summary-json $(DEMO_OUT)/summary.json
 	$(VENV)/bin/bgloco log summary $(DEMO_OUT)/demo.lcmlog
 
