@@ -87,11 +87,24 @@ class WalkConfig:
     start_delay: float = 0.3         # double support before the first action, s
     com_height: float = 0.0          # CoM height above the soles, m (0: the robot's nominal)
     com_height_drop: float = 0.02    # walk this much lower than standing (knee margin), m
+    com_height_drop_flight: float = 0.0  # extra drop of the MPC's height reference during an action
+                                     # with a flight phase (leap, jump) and `flight_drop_after` s
+                                     # after it: a crouched take-off keeps the knee off its
+                                     # extension limit, a lower landing absorbs the fall, m
+    flight_drop_after: float = 0.3   # ... kept this long after the flight action ends, s
+    flight_drop_ramp: float = 0.1    # ... faded in / out over this long, s
+    flight_est_release: float = 0.0  # the estimator takes the feet as off the ground this long
+                                     # before a planned flight phase (the push-off foot rolls and
+                                     # slips; the accelerometer alone carries the velocity), s
     swing_clearance: float = 0.12    # swing apex above the highest terrain under the swing, m
     swing_clearance_step: float = 0.0   # extra clearance for a swing between different heights, m
     swing_clearance_flight: float = 0.08  # extra clearance for a swing of a gait with flight (leap, jump), m
     swing_td_depth: float = 0.015    # swing ends this far below the foothold (lands on time), m
+    swing_td_depth_flight: float = 0.0  # extra depth for a swing that ends a flight phase: the foot
+                                     # reaches the ground before the planned touch-down (shorter
+                                     # real flight, the body lands higher), m
     early_td_phase: float = 0.6      # a swing past this phase may touch down early
+    early_td_flight: bool = True     # ... also a swing that ends a flight phase (leap, jump)
     td_height: float = 0.012         # sole this close to its target height: touched down, m
     late_td_speed: float = 0.3       # late touch-down: keep reaching down at this speed, m/s
     late_td_max: float = 0.08        # ... for at most this long, s
@@ -463,9 +476,27 @@ class WalkController:
         # the reference heading starts at the held heading yaw_des (integrated operator yaw rate),
         # not the measured one: otherwise nothing holds the heading and straight walks curve
         ref_from = SrbState(est.p_WCoM, rotz(self._yaw_des), est.v_WCoM, est.w_B)
-        ref = make_reference(tk, ref_from, window.v_des, float(op.yaw_rate), self.com_height, window.support_z)
+        ground = np.asarray(window.support_z, float) - self._flight_drop(tk)
+        ref = make_reference(tk, ref_from, window.v_des, float(op.yaw_rate), self.com_height, ground)
         self.mpc.submit(MpcRequest(t, state, window, ref))
         self._solve_contact = np.array(contact_now, bool)
+
+    def _flight_drop(self, tk: np.ndarray) -> np.ndarray:
+        """(N+1,) lowering of the CoM height reference at the knot boundaries tk, m:
+        `com_height_drop_flight` over each queued action with a flight phase (leap, jump) and
+        `flight_drop_after` s after it, faded in and out linearly over `flight_drop_ramp` s."""
+        c = self.config
+        out = np.zeros(len(tk))
+        if c.com_height_drop_flight <= 0.0:
+            return out
+        ramp = max(c.flight_drop_ramp, 1e-3)
+        for e in self.schedule.entries:
+            if not GAITS[e.action.gait].has_flight():
+                continue
+            t0, t1 = e.t_start, e.t_start + GAIT_DURATION + c.flight_drop_after
+            s = np.clip(np.minimum(tk - t0, t1 - tk) / ramp, 0.0, 1.0)
+            out = np.maximum(out, c.com_height_drop_flight * s)
+        return out
 
     def _swing_target(self, foot: int, t: float, est: EstimatorOutput):
         """(p, v, a) of the sole midpoint of `foot` in planned swing at t, else None."""
@@ -476,7 +507,10 @@ class WalkController:
         if cached is None or cached[0] != phase.t_liftoff:
             p0 = 0.5 * (est.p_W_contacts[2 * foot] + est.p_W_contacts[2 * foot + 1])
             # aim slightly below the foothold so that the foot lands on time (tracking lag)
-            target = phase.target.p_W + np.array([0.0, 0.0, self._z_offset(est) - self.config.swing_td_depth])
+            depth = self.config.swing_td_depth
+            if not self.schedule.contact_at(phase.t_touchdown - 0.5 * KNOT_DT).any():
+                depth += self.config.swing_td_depth_flight      # this swing ends a flight phase
+            target = phase.target.p_W + np.array([0.0, 0.0, self._z_offset(est) - depth])
             clearance = self.config.swing_clearance
             if abs(phase.target.p_W[2] - phase.start.p_W[2]) > 0.02:     # a step up or down
                 clearance += self.config.swing_clearance_step
@@ -553,7 +587,10 @@ class WalkController:
                     continue
                 s = (t - phase.t_liftoff) / max(phase.t_touchdown - phase.t_liftoff, 1e-6)
                 dz = float(pts[:, 2].min()) - (phase.target.p_W[2] + zoff)
-                if s >= c.early_td_phase and dz < c.td_height:
+                # a foot that ends a flight phase lands on time: an early flag there (from a
+                # ballistic estimate) takes a still-moving foot as standing (velocity jumps)
+                lands_flight = not self.schedule.contact_at(phase.t_touchdown - 0.5 * KNOT_DT).any()
+                if s >= c.early_td_phase and dz < c.td_height and not (lands_flight and not c.early_td_flight):
                     self._early[f] = phase.t_touchdown
                     contact[i] = True
                     early[f] = True
@@ -586,15 +623,19 @@ class WalkController:
         t = inputs.t
         op = inputs.operator
         contact, early, late = self._contact_flags(t, self.last_estimate)
+        contact_est = contact
+        if c.flight_est_release > 0.0 and contact.any() and not early[0] and not early[1] \
+                and not self.schedule.contact_at(t + c.flight_est_release).any():
+            contact_est = np.zeros_like(contact)      # push-off before a flight: accelerometer only
         est = self.estimator.step(t, inputs.q, inputs.qd, inputs.imu_quat, inputs.imu_gyro, inputs.imu_accel,
-                                  contact)
+                                  contact_est)
         self.last_estimate = est
         if est.health in (EstimatorHealth.DIVERGED, EstimatorHealth.NOT_INITIALIZED) or self.fault:
             return self._damp(inputs)
         # z offset of the estimate w.r.t. the planned footholds, from feet standing on theirs
         feet = self.schedule.feet_at(t)[1]
         dz = [float(est.p_W_contacts[2 * f:2 * f + 2, 2].mean()) - feet[f].p_W[2]
-              for f in range(2) if contact[2 * f:2 * f + 2].all() and not early[f]]
+              for f in range(2) if contact_est[2 * f:2 * f + 2].all() and not early[f]]
         if dz:
             self._zoff = 0.98 * self._zoff + 0.02 * float(np.mean(dz))
         if est.R_WB[2, 2] < math.cos(c.max_tilt):

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from bgloco.daemon.footholds import HeightMapLine
-from bgloco.daemon.gait import GAITS, Gait
+from bgloco.daemon.gait import GAITS, BgAction, Gait
 from bgloco.daemon.planner import PlannerObs, ScriptedPlanner
 from bgloco.daemon.schedule import Foothold
 from bgloco.sim_harness import judge as judge_mod
@@ -127,3 +127,32 @@ def test_tello_jumps_onto_and_off_the_platform_scripted():
     """Scripted planner, lockstep in-process: Tello crosses platform_0.15 (judge's success)."""
     v = _crossed("platform_0.15", 30.0)
     assert v is not None and v.status == judge_mod.SUCCESS, v
+
+
+def test_flight_drop_lowers_the_height_reference_only_around_flight_actions():
+    """`com_height_drop_flight`: zero over walking actions, the full drop inside a leap (after the
+    fade-in ramp), faded out after it; off (all zero) by default, so walking is unchanged."""
+    from dataclasses import replace as dc_replace
+
+    from bgloco import robots
+    from bgloco.daemon.controller import robot_facts_from_robot
+    from bgloco.daemon.schedule import ContactSchedule
+    from bgloco.daemon.walk import WalkConfig, WalkController
+
+    robot = robots.load("tello")
+    cfg = WalkConfig()
+    ctrl = WalkController(robot_facts_from_robot(robot), robot,
+                          dc_replace(cfg, com_height_drop_flight=0.04, flight_drop_after=0.1, flight_drop_ramp=0.1))
+    try:
+        sch = ContactSchedule(Foothold([0, 0.1, 0], 0.0), Foothold([0, -0.1, 0], 0.0), 0.0)
+        sch.append(BgAction(0.5, 0.2, 0.3, Gait.WALK), Foothold([0.2, 0.1, 0], 0.0), Foothold([0.3, -0.1, 0], 0.0))
+        sch.append(BgAction(0.9, 0.6, 0.7, Gait.LEAP), Foothold([0.9, 0.1, 0], 0.0), Foothold([1.0, -0.1, 0], 0.0))
+        sch.append(BgAction(0.7, 0.2, 0.4, Gait.WALK), Foothold([1.2, 0.1, 0], 0.0), Foothold([1.4, -0.1, 0], 0.0))
+        ctrl.schedule = sch
+        tk = np.array([0.3, 0.6, 0.65, 0.8, 1.0, 1.2, 1.25, 1.3, 1.5])   # leap: [0.6, 1.2)
+        drop = ctrl._flight_drop(tk)
+        np.testing.assert_allclose(drop, [0.0, 0.0, 0.02, 0.04, 0.04, 0.04, 0.02, 0.0, 0.0], atol=1e-12)
+        ctrl.config = cfg                               # default: off
+        assert not ctrl._flight_drop(tk).any()
+    finally:
+        ctrl.close()
