@@ -73,6 +73,7 @@ from .controller import (Controller, ControllerInputs, ControllerMode, HeightMap
                          ModeRequest, OperatorRequest, RobotFacts, make_controller,
                          robot_facts_from_robot)
 from .loop import Clock, FixedRateLoop, MonotonicClock
+from .monitor import MonitorPublisher
 from .realtime import RealtimeConfig
 from .realtime import apply as apply_realtime
 from .safety import Fault, KinematicBox, SafetyChecker, SafetyConfig, fault_names
@@ -88,6 +89,7 @@ class RatesConfig:
 
     tick_hz: float = 500.0      # controller tick rate in real time (lockstep: one tick per joint state), Hz
     status_hz: float = 50.0     # BG_STATUS publish rate, Hz (lockstep: in simulated time)
+    monitor_hz: float = 100.0   # BG_ESTIMATE / BG_WBC publish rate, Hz (lockstep: in simulated time); plans and policy queries go out as they come
 
 
 @dataclass(frozen=True)
@@ -107,8 +109,8 @@ class DaemonConfig:
     debug_stall_s: float = 0.010                           # TEST HOOK: length of that stall, s
 
     def __post_init__(self):
-        if self.rates.tick_hz <= 0 or self.rates.status_hz <= 0:
-            raise ValueError("rates must be > 0")
+        if self.rates.tick_hz <= 0 or self.rates.status_hz <= 0 or self.rates.monitor_hz <= 0:
+            raise ValueError(f"rates must be > 0 (got {self.rates})")
         if self.duration_s < 0:
             raise ValueError(f"duration_s = {self.duration_s}: must be >= 0")
         if self.lockstep_idle_s <= 0 or self.debug_stall_s < 0:
@@ -153,6 +155,8 @@ class DaemonSummary:
     sim_time_s: float                  # time span of the joint states answered (their utime)
     wall_time_s: float
     cpu_time_s: float                  # this process's CPU time during run() (no start-up)
+    monitoring: dict[str, int]         # messages published per monitoring channel (monitor.py)
+    monitoring_errors: int             # monitoring messages that failed to encode (the command went out)
     config: dict                       # effective DaemonConfig
 
     def to_json(self) -> str:
@@ -224,6 +228,7 @@ class Daemon:
         self._status_seq = 0
         self._next_status = -math.inf
         self._status_period = 1.0 / config.rates.status_hz
+        self.monitor = MonitorPublisher(lc, config.rates.monitor_hz)
         # BG_JOINT_COMMAND bytes, packed directly (fingerprint, utime, seq, state_seq,
         # joint_order_hash, mode, num_joints, then the (5, n) rows as big-endian doubles): the
         # bytes of joint_command_t.encode() exactly (tests/test_daemon_loop.py checks it),
@@ -400,6 +405,8 @@ class Daemon:
         if cmd is self.safety.damping:
             self.damping_ticks += 1
         self._publish_command(cmd, seq, utime)
+        if self._controller_running and cmd is not self.safety.damping:   # after the command: lockstep waits on it
+            self.monitor.after_tick(utime * 1e-6 if self.lockstep else now, utime, self.controller)
         self.heartbeat.beat()   # READY=1 after the first tick; WATCHDOG=1 only while ticks happen
         if self.loop.last_overran:
             faults |= Fault.OVERRUN
@@ -568,6 +575,7 @@ class Daemon:
             faults_seen=fault_names(self.faults_seen).split(",") if self.faults_seen else [],
             sim_time_s=span, wall_time_s=time.monotonic() - self._t_start_wall,
             cpu_time_s=time.process_time() - self._cpu_start,
+            monitoring=self.monitor.published, monitoring_errors=self.monitor.errors,
             config=to_dict(self.config))
 
     def close(self) -> None:

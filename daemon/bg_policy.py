@@ -66,9 +66,8 @@ def _read_line(line: HeightMapLine, x_along: np.ndarray) -> np.ndarray:
 class BgPolicyPlanner:
     """`Planner` (planner.py) that asks the ONNX BG-policy for each action.
 
-    pitch and pitch rate come from the PlannerObs when it carries them (fields `pitch`,
-    `pitch_rate`), else 0 (the MPC keeps the body level; the 2D world's pitch stays
-    within a few degrees on every gait).
+    pitch and pitch rate come from the PlannerObs (the walk controller fills them from the
+    MPC's prediction at the action's start).
     """
 
     name = "bg_policy"
@@ -87,7 +86,7 @@ class BgPolicyPlanner:
     def plan(self, obs: PlannerObs, heightmap: HeightMapLine | None) -> BgAction:
         if heightmap is None:
             raise ValueError("BG-policy: no BG_HEIGHTMAP received yet (the policy needs the terrain)")
-        o = policy_observation(obs.p_WC, obs.v_WC, float(getattr(obs, "pitch", 0.0)),
-                               float(getattr(obs, "pitch_rate", 0.0)), obs.stance_right.p_W, heightmap)
+        o = policy_observation(obs.p_WC, obs.v_WC, float(obs.pitch), float(obs.pitch_rate),
+                               obs.stance_right.p_W, heightmap)
         self.last_observation = o
         return decode_action(self.policy.act(o))

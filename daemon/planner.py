@@ -77,6 +77,8 @@ class PlannerObs:
     yaw: heading, rad, about world z (the frame H's x axis).
     stance_left, stance_right: where the feet stand when the action starts.
     v_nominal: the operator's nominal forward speed, m/s.
+    pitch, pitch_rate: predicted body pitch (rad, nose down positive) and its rate (rad/s) about
+        the heading frame's y axis (the BG-policy's observation has them).
     """
 
     t: float
@@ -86,6 +88,8 @@ class PlannerObs:
     stance_left: Foothold
     stance_right: Foothold
     v_nominal: float
+    pitch: float = 0.0
+    pitch_rate: float = 0.0
 
 
 @runtime_checkable

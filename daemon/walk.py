@@ -56,6 +56,7 @@ from __future__ import annotations
 
 import math
 import os
+import time
 from collections import deque
 from dataclasses import dataclass, field, replace
 
@@ -66,9 +67,26 @@ from .controller import (CommandMode, ControllerInputs, ControllerMode, JointCom
 from .estimator import EstimatorConfig, EstimatorHealth, EstimatorOutput, StateEstimator
 from .footholds import FootholdParams, HeightMapLine, plan_footholds
 from .gait import GAIT_DURATION, GAITS, KNOT_DT, BgAction
+from .monitor import PlannerQuery
 from .mpc import GRAVITY, MpcPlan, MpcSettings, SrbState, make_reference, rotz, yaw_of
 from .mpc_worker import MpcModel, MpcRequest, ProcessMpc, SyncMpc
 from .planner import PLANNERS, PlannerObs, ScriptedPlannerConfig
+
+WALK_PLANNERS = (*PLANNERS, "bg_policy")
+"""Planner names the walk controller takes: planner.PLANNERS and the ONNX BG-policy (bg_policy.py,
+imported only when chosen: onnxruntime stays out of a scripted run)."""
+
+
+def make_planner(name: str, toe: float, heel: float, scripted: ScriptedPlannerConfig):
+    """The planner called `name` (WALK_PLANNERS). toe, heel: the foot's extent ahead of / behind its
+    foothold point, m (the scripted planner's rules need them)."""
+    if name == "bg_policy":
+        from .bg_policy import BgPolicyPlanner
+
+        return BgPolicyPlanner(os.environ.get("BGLOCO_POLICY") or None)
+    if name not in PLANNERS:
+        raise ValueError(f"walk: unknown planner {name!r}; known: {list(WALK_PLANNERS)}")
+    return PLANNERS[name](toe, heel, scripted)
 from .schedule import ContactSchedule, ContactWindow, FootGeometry, Foothold
 from .swing import SwingTrajectory, plan_swing
 from .tasks import WbcModel, wbc_model_from_robot
@@ -252,8 +270,8 @@ class WalkController:
         if tuple(robot_model.joint_names) != tuple(robot.joint_names):
             raise ValueError("walk: the robot model's joint order differs from the daemon's")
         self.config = c = config if config is not None else walk_config_from_env(robot_model.dir)
-        if c.planner not in PLANNERS:
-            raise ValueError(f"walk: unknown planner {c.planner!r}; known: {sorted(PLANNERS)}")
+        if c.planner not in WALK_PLANNERS:
+            raise ValueError(f"walk: unknown planner {c.planner!r}; known: {list(WALK_PLANNERS)}")
         if c.mpc_worker not in ("sync", "process"):
             raise ValueError(f"walk: mpc_worker must be 'sync' or 'process', got {c.mpc_worker!r}")
         self.robot = robot
@@ -283,8 +301,8 @@ class WalkController:
                                               max_lateral=0.6 * y0 + 0.05)
         w = math.sqrt(GRAVITY / self.com_height)
         self._v_orbit = y0 * w * math.tanh(0.5 * self.foothold_params.t_swing * w)
-        planner_cls = PLANNERS[c.planner]
-        self.planner = planner_cls(half, half, c.scripted)
+        self.planner = make_planner(c.planner, half, half, c.scripted)
+        self._queries: deque[PlannerQuery] = deque(maxlen=64)   # for BG_POLICY (monitor.py)
         mpc_model = MpcModel(float(srbd.mass), tuple(np.asarray(srbd.I_C_B, float).ravel()), c.mu, 0.0,
                              c.f_max_factor * float(srbd.mass) * GRAVITY, c.mpc)
         self.mpc = ProcessMpc(mpc_model) if c.mpc_worker == "process" else SyncMpc(mpc_model)
@@ -355,6 +373,25 @@ class WalkController:
             return ps.p_WC + dt * ps.v_WC, ps.v_WC, yaw_of(ps.R_WB)
         return est.p_WCoM + max(t - est.t, 0.0) * est.v_WCoM, est.v_WCoM, yaw_of(est.R_WB)
 
+    def _plan_pitch_at(self, t: float) -> tuple[float, float]:
+        """Predicted pitch (rad, nose down positive) and pitch rate (rad/s) about the heading
+        frame's y axis at t, from the newest plan (its end held past its end); 0, 0 without one."""
+        plan = self.plan
+        if plan is None:
+            return 0.0, 0.0
+        ps = plan.sample(min(max(t, float(plan.t_knots[0])), float(plan.t_knots[-1])))
+        R = ps.R_WB
+        yaw = math.atan2(R[1, 0], R[0, 0])
+        w_W = R @ ps.w_B
+        return (math.asin(max(-1.0, min(1.0, -float(R[2, 0])))),
+                float(-math.sin(yaw) * w_W[0] + math.cos(yaw) * w_W[1]))
+
+    def take_planner_queries(self) -> list[PlannerQuery]:
+        """The planner queries since the last call (oldest first; at most the last 64)."""
+        out = list(self._queries)
+        self._queries.clear()
+        return out
+
     def _cover_horizon(self, t: float, est: EstimatorOutput, op, replan: bool = False) -> None:
         """Queue actions until the schedule covers the horizon. replan: first drop the queued
         actions that have not started (re-planned from the newest prediction, as the seed
@@ -373,10 +410,15 @@ class WalkController:
             v_prev = sched.entries[-1].action.v_des if sched.entries else 0.0
             dv = self.config.accel_max * GAIT_DURATION
             v_cmd = float(np.clip(op.nominal_speed, v_prev - dv, v_prev + dv))
+            pitch, pitch_rate = self._plan_pitch_at(t_a)
             obs = PlannerObs(t=t_a, p_WC=np.asarray(p_c), v_WC=np.asarray(v_c), yaw=float(yaw),
-                             stance_left=left, stance_right=right, v_nominal=v_cmd)
+                             stance_left=left, stance_right=right, v_nominal=v_cmd,
+                             pitch=pitch, pitch_rate=pitch_rate)
             line = self.terrain.line_for(right.p_W[0], right.p_W[1], 1.0)
+            tic = time.perf_counter()
             action = self.planner.plan(obs, line)
+            self._queries.append(PlannerQuery(t_a, self.planner.name, getattr(self.planner, "last_observation", None),
+                                              action, time.perf_counter() - tic))
             left_fh, right_fh = self._footholds(action, right, float(yaw), max(t_a, t), est)
             sched.append(action, left_fh, right_fh, t_start=max(t_a, t))
             self.actions.append((max(t_a, t), action))

@@ -104,6 +104,7 @@ def test_export_csv_flattens_arrays_with_index_suffixes(tmp_path):
         events.append((1_000_000 + 1000 * i, "BG_HEIGHTMAP", hm.encode()))
     plan = bglcm.mpc_plan_t()
     plan.num_knots, plan.num_contacts = 2, 2
+    plan.t_knot = [0.0, 0.05]
     plan.p_WCoM = plan.rpy_WB = plan.v_WCoM = plan.w_B = [[0.0] * 3] * 2
     plan.f_W = [[[1.0, 2.0, 3.0], [4.0, 5.0, 6.0]], [[7.0, 8.0, 9.0], [10.0, 11.0, 12.0]]]
     plan.contact = [[True, False], [False, True]]

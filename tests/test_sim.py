@@ -326,3 +326,18 @@ def test_private_url_keeps_a_lockstep_period_in_order():
 
 if __name__ == "__main__":
     sys.exit(fake_harness_main())
+
+
+def test_sim_planner_flag_is_checked():
+    """--planner: an unknown name lists the known ones; a controller without a planner is refused;
+    the flag reaches SimConfig (which hands it to the daemon as $BGLOCO_WALK_PLANNER)."""
+    from bgloco.tools import sim_cmd
+
+    with pytest.raises(ValueError, match="known planners.*bg_policy"):
+        sim_cmd.SimConfig(controller="walk", planner="nope")
+    with pytest.raises(ValueError, match="needs --controller walk"):
+        sim_cmd.SimConfig(controller="stand", planner="bg_policy")
+    p = argparse.ArgumentParser()
+    sim_cmd.add_arguments(p)
+    assert sim_cmd._config(p.parse_args(["--controller", "walk", "--planner", "bg_policy"])).planner == "bg_policy"
+    assert sim_cmd._config(p.parse_args([])).planner == ""

@@ -25,8 +25,6 @@ from collections import Counter
 
 from bgloco.tools.benchmarks import write_json
 
-PLANNER_ENV = "BGLOCO_WALK_PLANNER"
-"""The walk controller's planner override (daemon/walk.py), set for the daemon it starts."""
 
 
 def evaluate(robot: str = "tello", n_courses: int = 30, seed: int = 2024, planner: str = "scripted",
@@ -37,44 +35,36 @@ def evaluate(robot: str = "tello", n_courses: int = 30, seed: int = 2024, planne
     from bgloco.sim_harness.courses import resolve
     from bgloco.tools import sim_cmd
 
-    from bgloco.daemon.planner import PLANNERS
+    from bgloco.daemon.walk import WALK_PLANNERS as PLANNERS
 
     if planner not in PLANNERS:
-        raise ValueError(f"--planner {planner!r}: unknown; known planners: {sorted(PLANNERS)}")
+        raise ValueError(f"--planner {planner!r}: unknown; known planners: {list(PLANNERS)}")
     if n_courses <= 0:
         raise ValueError(f"--courses {n_courses}: must be > 0")
     if speed <= 0 or min_speed <= 0:
         raise ValueError(f"--speed {speed} / --min-speed {min_speed}: must be > 0 m/s")
     runs = []
     t0 = time.monotonic()
-    previous = os.environ.get(PLANNER_ENV)
-    os.environ[PLANNER_ENV] = planner  # inherited by the daemon `bgloco sim` starts
-    try:
-        for i in range(n_courses):
-            s = seed + i
-            course = resolve("random", s)
-            duration = course.length / min_speed + slack
-            log = os.path.join(log_dir, f"{robot}_seed{s}.lcmlog") if log_dir else ""
-            cfg = sim_cmd.SimConfig(robot=robot, course="random", seed=s, mode="lockstep",
-                                    duration_s=duration, controller="walk", speed=speed,
-                                    carry_box_kg=carry_box_kg, goal="cross", log=log, progress=False)
-            r = sim_cmd.run(cfg)
-            row = {"seed": s, "course": course.name,
-                   "obstacles": [o.kind for o in course.obstacles],
-                   "success": bool(r["success"]), "reason": r["reason"],
-                   "distance_m": r.get("distance_m"), "sim_time_s": r.get("sim_time_s"),
-                   "wall_time_s": r.get("wall_time_s"), "error": r.get("error", "")}
-            runs.append(row)
-            done = sum(x["success"] for x in runs)
-            print(f"[{i + 1}/{n_courses}] seed {s} {'+'.join(row['obstacles'])}: "
-                  f"{'SUCCESS' if row['success'] else 'FAILURE'} ({row['reason']}, "
-                  f"{(row['distance_m'] or 0.0):.2f} m) — {done}/{i + 1} so far, "
-                  f"{time.monotonic() - t0:.0f} s", file=out, flush=True)
-    finally:
-        if previous is None:
-            os.environ.pop(PLANNER_ENV, None)
-        else:
-            os.environ[PLANNER_ENV] = previous
+    for i in range(n_courses):
+        s = seed + i
+        course = resolve("random", s)
+        duration = course.length / min_speed + slack
+        log = os.path.join(log_dir, f"{robot}_seed{s}.lcmlog") if log_dir else ""
+        cfg = sim_cmd.SimConfig(robot=robot, course="random", seed=s, mode="lockstep",
+                                duration_s=duration, controller="walk", planner=planner, speed=speed,
+                                carry_box_kg=carry_box_kg, goal="cross", log=log, progress=False)
+        r = sim_cmd.run(cfg)
+        row = {"seed": s, "course": course.name,
+               "obstacles": [o.kind for o in course.obstacles],
+               "success": bool(r["success"]), "reason": r["reason"],
+               "distance_m": r.get("distance_m"), "sim_time_s": r.get("sim_time_s"),
+               "wall_time_s": r.get("wall_time_s"), "error": r.get("error", "")}
+        runs.append(row)
+        done = sum(x["success"] for x in runs)
+        print(f"[{i + 1}/{n_courses}] seed {s} {'+'.join(row['obstacles'])}: "
+              f"{'SUCCESS' if row['success'] else 'FAILURE'} ({row['reason']}, "
+              f"{(row['distance_m'] or 0.0):.2f} m) — {done}/{i + 1} so far, "
+              f"{time.monotonic() - t0:.0f} s", file=out, flush=True)
     n_ok = sum(r["success"] for r in runs)
     result = {
         "benchmark": "eval_courses", "robot": robot, "planner": planner, "courses": n_courses,
@@ -94,7 +84,8 @@ def register(sub) -> None:
     p.add_argument("--courses", type=int, default=30, help="number of courses (default 30)")
     p.add_argument("--seed", type=int, default=2024, help="seed of the first course (default 2024)")
     p.add_argument("--planner", default="scripted",
-                   help="high-level planner of the walk controller (default scripted)")
+                   help="high-level planner of the walk controller: scripted (the rules) or bg_policy "
+                        "(the ONNX BG-policy, $BGLOCO_POLICY or policies/bg_policy.onnx); default scripted")
     p.add_argument("--speed", type=float, default=0.5, help="operator's nominal speed, m/s (default 0.5)")
     p.add_argument("--carry-box", dest="carry_box", type=float, metavar="KG", help="carry a box of KG")
     p.add_argument("--min-speed", type=float, default=0.2,

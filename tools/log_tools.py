@@ -409,7 +409,7 @@ def plot_log(path: str | Path, out_dir: str | Path, prefix: str = "log_", dpi: i
             if plan_ok:   # a few whole horizons
                 step = max(1, len(plan_ok) // 8)
                 for _t, m in plan_ok[::step]:
-                    th = m.utime * 1e-6 + m.dt * np.arange(m.num_knots)
+                    th = m.utime * 1e-6 + np.asarray(m.t_knot)
                     arr = np.array(m.p_WCoM if row == 0 else m.rpy_WB)[:, k]
                     ax.plot(th, arr, color="tab:orange", lw=0.6, alpha=0.5)
             ax.set_ylabel(labels[row][k])

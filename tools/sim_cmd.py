@@ -95,6 +95,7 @@ class SimConfig:
     mode: Literal["lockstep", "realtime"] = "lockstep"   # time mode (docs/sim_protocol.md)
     duration_s: float = 10.0                             # simulated time to run, s
     controller: str = "hold"                             # daemon controller
+    planner: str = ""                                    # walk controller's planner (scripted | bg_policy; "" = its config's)
     log: str = ""                                        # lcm-logger file ("" = no log)
     summary_json: str = ""                               # merged summary JSON ("" = none)
     lcm_url: str = ""                                    # "" = a private random udpm port
@@ -119,6 +120,13 @@ class SimConfig:
     bridge_args: tuple[str, ...] = ()                    # further can-bridge arguments, verbatim
 
     def __post_init__(self):
+        if self.planner:
+            from bgloco.daemon.walk import WALK_PLANNERS
+            if self.planner not in WALK_PLANNERS:
+                raise ValueError(f"--planner {self.planner!r}: unknown; known planners: {list(WALK_PLANNERS)}")
+            if self.controller != "walk":
+                raise ValueError(f"--planner {self.planner!r} needs --controller walk (got --controller "
+                                 f"{self.controller!r}: only the walk controller has a planner)")
         if self.via_can and self.mode != "realtime":
             raise ValueError("--via-can needs --mode realtime: the CAN bridge runs its own 500 Hz timer on the "
                              "wall clock, so there is no lockstep through CAN (lockstep runs drive the joints "
@@ -596,6 +604,8 @@ def run(config: SimConfig, *, stop: threading.Event | None = None, out=sys.stder
     stop = stop or threading.Event()
     url = config.lcm_url or private_url()
     env = dict(os.environ, LCM_DEFAULT_URL=url)
+    if config.planner:
+        env["BGLOCO_WALK_PLANNER"] = config.planner     # daemon/walk.py: walk_config_from_env
     work = Path(tempfile.mkdtemp(prefix="bgloco_sim_"))
     harness_json, daemon_json, bridge_json = work / "harness.json", work / "daemon.json", work / "can_bridge.json"
     names = ("daemon", "harness") + (("bridge",) if config.via_can else ())
@@ -728,7 +738,7 @@ def run(config: SimConfig, *, stop: threading.Event | None = None, out=sys.stder
 def _config(args) -> SimConfig:
     return SimConfig(
         robot=args.robot, course=args.course, seed=args.seed, mode=args.mode,
-        duration_s=args.duration, controller=args.controller, log=args.log or "",
+        duration_s=args.duration, controller=args.controller, planner=args.planner or "", log=args.log or "",
         summary_json=args.summary_json or "", lcm_url=args.lcm_url or "", viewer=args.viewer,
         video=args.video or "", push=tuple(args.push or ()), carry_box_kg=args.carry_box,
         speed=args.speed, yaw_rate=args.yaw_rate, operator=tuple(args.operator or ()), goal=args.goal,
@@ -784,6 +794,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="time mode (default lockstep)")
     p.add_argument("--duration", type=float, default=10.0, help="simulated seconds (default 10)")
     p.add_argument("--controller", default="hold", help="daemon controller (default hold)")
+    p.add_argument("--planner", help="walk controller's high-level planner: scripted (rules) or bg_policy (the "
+                                     "ONNX BG-policy, $BGLOCO_POLICY or policies/bg_policy.onnx); default scripted")
     p.add_argument("--log", help="write an lcm-logger log here")
     p.add_argument("--summary-json", dest="summary_json", help="write the merged summary JSON here")
     p.add_argument("--lcm-url", dest="lcm_url",
