@@ -208,6 +208,42 @@ def _truth_every(config) -> int:
     return TRUTH_EVERY_LOCKSTEP if config.mode == "lockstep" else 1
 
 
+class TorsoStats:
+    """Running torso figures for the summary (height z, tilt from cos tilt = 1 - 2 (qx^2 + qy^2)),
+    in constant memory: a soak of hours adds one sample per control period, so only the
+    extremes and the last second are kept, never the series."""
+
+    def __init__(self, period: float):
+        from collections import deque
+
+        self.n = 0
+        self.z_min, self.z_max = np.inf, -np.inf
+        self.tilt_max = self.tilt_max_settled = -np.inf
+        self.last = (0.0, 0.0, 0.0)
+        self._window = deque(maxlen=int(round(1.0 / period)) + 1)   # (t, z) over the last second
+
+    def add(self, t: float, z: float, cos_tilt: float) -> None:
+        tilt = float(np.arccos(min(max(cos_tilt, -1.0), 1.0)))
+        self.n += 1
+        self.z_min, self.z_max = min(self.z_min, z), max(self.z_max, z)
+        self.tilt_max = max(self.tilt_max, tilt)
+        if t > 0.5:
+            self.tilt_max_settled = max(self.tilt_max_settled, tilt)
+        self.last = (t, z, tilt)
+        self._window.append((t, z))
+
+    def summary(self, z_start: float) -> dict:
+        if not self.n:
+            return {}
+        t_end, z_end, tilt_end = self.last
+        z_last = [z for t, z in self._window if t >= t_end - 1.0]
+        return {"z_start": float(z_start), "z_final": z_end, "z_mean_last_1s": float(np.mean(z_last)),
+                "z_min": float(self.z_min), "z_max": float(self.z_max), "tilt_final": tilt_end,
+                "tilt_max": float(self.tilt_max),
+                "tilt_max_after_0.5s": float(self.tilt_max_settled) if self.tilt_max_settled > -np.inf else 0.0,
+                "samples": int(self.n)}
+
+
 class Harness:
     """One harness run over LCM (use `run(config)`)."""
 
@@ -263,7 +299,7 @@ class Harness:
         self._timeouts_logged = 0
         self.max_lag = 0.0  # realtime: largest lag of sim time behind the wall clock, s
         self.published: dict[str, int] = {}  # channel -> messages sent, re-sends included
-        self._torso: list[tuple[float, float, float]] = []  # per period: (t s, torso z m, cos tilt)
+        self._torso = TorsoStats(self.config.control_period)  # the summary's `torso` figures, in constant memory
         self._torso_z0 = float(self.emu.data.qpos[self.emu._free_qadr + 2])
         # systemd (Type=notify): READY=1 with the first publish, WATCHDOG=1 while publishing; no-op otherwise
         self._beat = sdnotify.heartbeat("bgloco harness publishing")
@@ -316,7 +352,7 @@ class Harness:
             elif c.command == C.COMMAND_RESET:
                 course = Course.from_json(c.course) if c.course else None
                 self.emu.reset(course, c.seed)
-                self._torso.clear()  # the summary's torso figures are those of the run since the reset
+                self._torso = TorsoStats(self.config.control_period)  # the summary's torso figures: since the reset
                 if course is not None:
                     self.course = course
                 self._pushes_due = sorted(self.config.pushes, key=lambda p: p.t)
@@ -441,20 +477,10 @@ class Harness:
         q = self.emu.data.qpos
         a = self.emu._free_qadr
         x, y = q[a + 4], q[a + 5]
-        self._torso.append((self.emu.t, float(q[a + 2]), 1.0 - 2.0 * (x * x + y * y)))
+        self._torso.add(self.emu.t, float(q[a + 2]), 1.0 - 2.0 * (x * x + y * y))
 
     def _torso_summary(self) -> dict:
-        if not self._torso:
-            return {}
-        t, z, c = (np.array(v) for v in zip(*self._torso))
-        tilt = np.arccos(np.clip(c, -1.0, 1.0))
-        last = t >= t[-1] - 1.0
-        settled = t > 0.5
-        return {"z_start": float(self._torso_z0), "z_final": float(z[-1]), "z_mean_last_1s": float(z[last].mean()),
-                "z_min": float(z.min()), "z_max": float(z.max()), "tilt_final": float(tilt[-1]),
-                "tilt_max": float(tilt.max()),
-                "tilt_max_after_0.5s": float(tilt[settled].max()) if settled.any() else 0.0,
-                "samples": int(len(t))}
+        return self._torso.summary(self._torso_z0)
 
     def _judge(self):
         """Judge after a period; raise _Stop on a verdict (if configured) or at the duration."""

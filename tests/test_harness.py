@@ -664,3 +664,27 @@ def test_noise_stream_draws_the_numbers_of_one_call_per_draw():
     ref = np.random.default_rng(7)
     for _ in range(40):  # across block boundaries
         np.testing.assert_array_equal(s.next(), scale * ref.standard_normal((3, 3)))
+
+
+def test_torso_stats_match_the_series_in_constant_memory():
+    """The summary's torso figures, kept as running values (a soak adds one sample per period):
+    the same numbers as computed from the whole series, with only ~1 s of samples held."""
+    from bgloco.sim_harness.harness import TorsoStats
+
+    rng = np.random.default_rng(4)
+    n, dt = 5000, 0.002
+    t = dt * np.arange(1, n + 1)
+    z = 0.6 + 0.05 * rng.standard_normal(n)
+    c = np.cos(0.2 * rng.random(n))
+    st = TorsoStats(dt)
+    for ti, zi, ci in zip(t, z, c):
+        st.add(float(ti), float(zi), float(ci))
+    got = st.summary(0.61)
+    tilt = np.arccos(c)
+    assert got["samples"] == n and got["z_start"] == 0.61
+    assert got["z_final"] == z[-1] and got["z_min"] == z.min() and got["z_max"] == z.max()
+    assert got["z_mean_last_1s"] == pytest.approx(z[t >= t[-1] - 1.0].mean(), abs=1e-12)
+    assert got["tilt_max"] == pytest.approx(tilt.max()) and got["tilt_final"] == pytest.approx(tilt[-1])
+    assert got["tilt_max_after_0.5s"] == pytest.approx(tilt[t > 0.5].max())
+    assert len(st._window) <= int(1.0 / dt) + 1
+    assert TorsoStats(dt).summary(0.6) == {}
