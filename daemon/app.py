@@ -79,6 +79,9 @@ from .realtime import apply as apply_realtime
 from .safety import Fault, KinematicBox, SafetyChecker, SafetyConfig, fault_names
 from .sdnotify import Heartbeat, Notifier
 
+LATE_DRAIN = 16
+"""Real time: most messages a late tick takes before it runs (a burst never delays it further)."""
+
 SUBSCRIBED = (channels.JOINT_STATE, channels.IMU, channels.HEIGHTMAP, channels.OPERATOR)
 """The channels the daemon listens to (exact names; never BG_SIM_TRUTH)."""
 
@@ -478,16 +481,24 @@ class Daemon:
 
     # ------------------------------------------------------------------ run
     def _wait_until(self, deadline: float, stop: threading.Event) -> None:
-        """Real time: handle LCM messages until the clock reaches `deadline`."""
+        """Real time: handle LCM messages until the clock reaches `deadline`. A tick that starts
+        late (after an overrun) still first takes the messages already waiting (at most
+        LATE_DRAIN of them), so it runs on the newest joint state and IMU, not on the previous
+        tick's (three such ticks in a row would count as stale inputs and damp the robot)."""
         fd = self.lc.fileno()
         clock = self.clock
+        late = 0
         while not stop.is_set():
             dt = deadline - clock.now()
             if dt <= 0:
-                return
-            readable, _, _ = select.select([fd], [], [], dt)
+                if late >= LATE_DRAIN:
+                    return
+                late += 1
+            readable, _, _ = select.select([fd], [], [], max(dt, 0.0))
             if readable:
                 self.lc.handle()
+            elif dt <= 0:
+                return
 
     def run(self, stop: threading.Event | None = None) -> DaemonSummary:
         """Run until `stop` is set or the configured duration is over; return the summary."""
