@@ -30,7 +30,16 @@ platforms, by simple rules on the height map.
    and the right foot joins the left on the same tread (one action = one stair, both feet
    on each tread; v_des = tread / 0.6 s, capped by the commanded speed's `stair_speed_max`).
    Leaving the last tread onto a long level (landing, floor), both feet land just past its
-   edge (heel margin + `landing_extra`).
+   edge (heel margin + `landing_extra`). Options (off by default):
+   - `stair_spread`: going up, the left foot lands that far behind the tread's middle and the
+     right that far ahead (each where it fits). Each tread carries the CoM for one action,
+     left stance then right stance; with both feet at the middle the stance foot is up to half
+     a tread (15 cm) from the CoM, with the spread 0.045 m 10.5 cm.
+   - `stair_com_target`: v_des = (x_feet - x_c) / 0.6 s (x_feet: the new feet's mean x, x_c:
+     the predicted CoM at the action's start), so that a CoM that lags behind
+     the feet (climbing slows it) catches up instead of falling further behind each stair.
+   - `merge_tol`: neighbouring solid patches within that height of each other are one patch
+     (height noise cuts flat ground into pieces that would read as treads).
 4. Otherwise a foothold that breaks rule 2 is moved to the nearest position that keeps it
    (shorter or longer step), searched within the kinematic reach `max_step` of the stance
    foot; never into a gap. If nothing fits, the foot steps in place (x = its stance x).
@@ -114,6 +123,12 @@ class ScriptedPlannerConfig:
     max_step: float = 0.45       # reach of a step from the stance foot along the heading, m
     min_step: float = -0.15      # shortest step (backwards) allowed when moving a foothold, m
     stair_speed_max: float = 0.6  # cap of v_des on stairs, m/s
+    stair_spread: float = 0.0    # going up, the left foot lands this far behind a tread's middle and the
+                                 # right this far ahead (each kept where it fits), m
+    stair_com_target: bool = False  # stairs: v_des brings the predicted CoM over the new feet by the
+                                 # action's end, v = (x_feet - x_c) / 0.6 s (else x_feet / 0.6 s)
+    merge_tol: float = 0.0       # neighbouring solid patches whose heights differ by no more than this
+                                 # are one patch (a noise spike is no height step; 0: off), m
     landing_extra: float = 0.05  # leaving stairs: land this far past the heel margin on the new level, m
     search_step: float = 0.01    # foothold search resolution, m
     leap_reach: float = 0.60     # leap: farthest left landing from the stance (right) foot, m
@@ -149,24 +164,45 @@ class Patch:
         return 0.5 * (self.x0 + self.x1)
 
 
-def patches(line: HeightMapLine, z_ref: float, flat_tol: float, gap_depth: float) -> list[Patch]:
+def patches(line: HeightMapLine, z_ref: float, flat_tol: float, gap_depth: float,
+            merge_tol: float = 0.0) -> list[Patch]:
     """Cut the line into flat patches (along-line coordinates; sample i covers
     [(i - 1/2) res, (i + 1/2) res)). The first patch extends to -inf, the last to +inf
-    (the end samples hold). Gap: NaN or below z_ref - gap_depth."""
+    (the end samples hold). Gap: NaN or below z_ref - gap_depth.
+
+    merge_tol > 0: neighbouring solid patches whose (median) heights differ by at most
+    merge_tol are joined again. Height noise (std s) cuts flat ground where two neighbouring
+    samples differ by more than flat_tol (for s = 5 mm and flat_tol = 2 cm: about one pair in
+    200, one scan in 7); the pieces have the same height and are not treads."""
     h = line.heights
     res = line.resolution
-    out: list[Patch] = []
+
+    def height(a: int, b: int) -> float:
+        seg = h[a:b]
+        good = seg[np.isfinite(seg)]
+        return float(np.median(good)) if good.size else math.nan
+
+    def is_gap(z: float) -> bool:
+        return not (z >= z_ref - gap_depth)
+
+    segs: list[tuple[int, int, float]] = []       # (first sample, end sample, height)
     start = 0
     for i in range(1, h.size + 1):
         if i == h.size or not (abs(h[i] - h[i - 1]) <= flat_tol):
-            seg = h[start:i]
-            good = seg[np.isfinite(seg)]
-            z = float(np.median(good)) if good.size else math.nan
-            gap = not (z >= z_ref - gap_depth)
-            x0 = -math.inf if start == 0 else (start - 0.5) * res
-            x1 = math.inf if i == h.size else (i - 0.5) * res
-            out.append(Patch(x0, x1, z, gap))
+            z = height(start, i)
+            if (merge_tol > 0.0 and segs and not is_gap(z) and not is_gap(segs[-1][2])
+                    and abs(z - segs[-1][2]) <= merge_tol):
+                a = segs.pop()[0]
+                z = height(a, i)
+                segs.append((a, i, z))
+            else:
+                segs.append((start, i, z))
             start = i
+    out: list[Patch] = []
+    for a, b, z in segs:
+        x0 = -math.inf if a == 0 else (a - 0.5) * res
+        x1 = math.inf if b == h.size else (b - 0.5) * res
+        out.append(Patch(x0, x1, z, is_gap(z)))
     return out
 
 
@@ -238,6 +274,17 @@ class ScriptedPlanner:
             return None
         return Gait.JUMP, x, x, x / GAIT_DURATION
 
+    def _stair_speed(self, v: float, x_l: float, x_r: float, x_c: float) -> float:
+        """v_des of a stair action (module docstring, rule 3) with new feet at x_l, x_r (H, m),
+        commanded speed v and predicted CoM x_c (H, m) at the action's start."""
+        c = self.config
+        x_feet = 0.5 * (x_l + x_r)
+        if c.stair_com_target:
+            # the CoM over the new feet at the action's end: a CoM that lags (climbing slows it)
+            # is caught up, not left to fall further behind the feet (one stair = one action)
+            return min(max((x_feet - x_c) / GAIT_DURATION, c.approach_speed_min), c.stair_speed_max)
+        return min(max(v, x_feet / GAIT_DURATION), c.stair_speed_max)
+
     def _fits(self, ps: list[Patch], x: float) -> bool:
         m = self.config.edge_margin
         p = patch_at(ps, x)
@@ -272,7 +319,7 @@ class ScriptedPlanner:
         if heightmap is not None:
             # along-line coordinate of H's origin: H x = line s - s0
             s0 = heightmap.along(o[0], o[1])
-            ps = patches(heightmap, float(o[2]), c.flat_tol, c.gap_depth)
+            ps = patches(heightmap, float(o[2]), c.flat_tol, c.gap_depth, c.merge_tol)
             ps = [Patch(p.x0 - s0, p.x1 - s0, p.z, p.gap) for p in ps]
             stance = patch_at(ps, 0.0)
             p_l = patch_at(ps, x_l)
@@ -299,11 +346,18 @@ class ScriptedPlanner:
                     landing = x_land
             if tread is not None and self._fits(ps, tread.middle):
                 x_l = x_r = tread.middle
-                v = min(max(v, (tread.middle - 0.0) / GAIT_DURATION), c.stair_speed_max)
+                if c.stair_spread > 0.0 and tread.z > stance.z:
+                    # up: left behind the middle, right ahead (the stance foot stays nearer the CoM;
+                    # down, the middle: landing behind it the heel came down on the edge above)
+                    lo = tread.x0 + self.heel + c.edge_margin
+                    hi = tread.x1 - self.toe - c.edge_margin
+                    x_l = min(max(tread.middle - c.stair_spread, lo), tread.middle)
+                    x_r = max(min(tread.middle + c.stair_spread, hi), tread.middle)
+                v = self._stair_speed(v, x_l, x_r, x_c)
                 self.last_reason = "stair"
             elif landing is not None:
                 x_l = x_r = landing
-                v = min(max(v, landing / GAIT_DURATION), c.stair_speed_max)
+                v = self._stair_speed(v, x_l, x_r, x_c)
                 self.last_reason = "stair"
             else:
                 lo, hi = c.min_step, c.max_step

@@ -105,6 +105,11 @@ class WalkConfig:
     start_delay: float = 0.3         # double support before the first action, s
     com_height: float = 0.0          # CoM height above the soles, m (0: the robot's nominal)
     com_height_drop: float = 0.02    # walk this much lower than standing (knee margin), m
+    com_height_window: float = 0.0   # the MPC's ground height under the CoM: the planned support
+                                     # height averaged over this long, centred (0: not averaged;
+                                     # stairs: a ramp instead of a whole rise at each touch-down), s
+    com_height_drop_step: float = 0.0  # ... and lower by this where the support height in that window
+                                     # rises by a step (> 5 cm; faded in from 3 cm): going up, m
     com_height_drop_flight: float = 0.0  # extra drop of the MPC's height reference during an action
                                      # with a flight phase (leap, jump) and `flight_drop_after` s
                                      # after it: a crouched take-off keeps the knee off its
@@ -121,9 +126,31 @@ class WalkConfig:
     swing_td_depth_flight: float = 0.0  # extra depth for a swing that ends a flight phase: the foot
                                      # reaches the ground before the planned touch-down (shorter
                                      # real flight, the body lands higher), m
+    landing_f_max: float = 0.0       # MPC normal-force bound per contact point over the landing of a
+                                     # flight phase (leap, jump), x m g (0: off; the knee's torque limit
+                                     # holds only so much: the deceleration is spread over the stance)
+    landing_mu: float = 0.0          # ... and friction coefficient of the MPC's pyramid there (0: mu; a
+                                     # braking force at the foot loads hip and knee through the leg)
+    landing_f_max_time: float = 0.25  # ... from the flight's start to this long after its planned touch-down, s
+    landing_reach: float = 0.0       # a swing that ends a flight phase keeps its sole target within this of
+                                     # the hip (WbicTargets.swing_reach; 0: off): it lands on a bent knee,
+                                     # not on a stretched one whose joint stop takes the impact, m
+    landing_flat: bool = False       # ... and levels its sole (WbicTargets.swing_flat): toe and heel land
+                                     # together (a heel strike rolled the foot while taken as standing)
+    mpc_early_landing: bool = False  # a foot that touches down early at the end of a flight phase (see
+                                     # early_td_flight) is in contact in the MPC's window from then on
+                                     # (not at the planned touch-down: the body fell unsupported till then),
+                                     # and the MPC re-solves at once
+    flight_zoff_gain: float = 0.0    # during a leap / jump the estimate's z offset follows the feet down with
+                                     # this gain per tick (0: 0.02), early landings included: the estimate
+                                     # jumps 5-10 cm up at the first contact after a flight, and the slow
+                                     # filter lowered the MPC's height reference by that for ~0.2 s
     early_td_phase: float = 0.6      # a swing past this phase may touch down early
     early_td_flight: bool = True     # ... also a swing that ends a flight phase (leap, jump)
     td_height: float = 0.012         # sole this close to its target height: touched down, m
+    td_height_flight: float = -1.0   # ... for an early touch-down that ends a flight phase (< 0: td_height;
+                                     # a flag above the ground takes a foot moving with the body as
+                                     # standing: the estimate's velocity goes to ~0), m
     late_td_speed: float = 0.3       # late touch-down: keep reaching down at this speed, m/s
     late_td_max: float = 0.08        # ... for at most this long, s
     hold_stance_while_late: bool = False  # a foot late to touch down keeps the other one down
@@ -503,6 +530,15 @@ class WalkController:
             p[same, i, :] = est.p_W_contacts[i]
             if self.config.mpc_actual_contact:
                 p[0, i, :] = est.p_W_contacts[i]
+        if self.config.mpc_early_landing:
+            tm = 0.5 * (np.asarray(window.t_knots)[:-1] + np.asarray(window.t_knots)[1:])
+            for f in range(2):
+                ph = self._early_landing(f, t, contact_now)
+                if ph is not None:
+                    i = slice(2 * f, 2 * f + 2)
+                    before = tm < ph.t_touchdown
+                    contact[before, i] = True
+                    p[before, i, :] = est.p_W_contacts[i]
         if self.config.mpc_actual_contact:
             contact[0] = contact_now        # first knot: until the next gait-grid boundary
         p.setflags(write=False)
@@ -511,6 +547,17 @@ class WalkController:
         z.setflags(write=False)
         return replace(window, p_W=p, support_z=z, contact=contact)
 
+    def _early_landing(self, f: int, t: float, contact_now: np.ndarray):
+        """The swing phase of `foot` when it is down (contact_now) before its planned touch-down
+        and that touch-down ends a flight phase (leap, jump); else None."""
+        i = slice(2 * f, 2 * f + 2)
+        if not contact_now[i].all() or self.schedule.contact_at(t)[i].any():
+            return None
+        ph = self.schedule.swing_phase(f, t)
+        if ph is None or self.schedule.contact_at(ph.t_touchdown - 0.5 * KNOT_DT).any():
+            return None
+        return ph
+
     def _solve_mpc(self, t: float, est: EstimatorOutput, op, contact_now: np.ndarray) -> None:
         tk = self.mpc.knot_times(t)
         window = self._window_with_measured_stance(self.schedule.window(tk), t, est, contact_now)
@@ -518,10 +565,77 @@ class WalkController:
         # the reference heading starts at the held heading yaw_des (integrated operator yaw rate),
         # not the measured one: otherwise nothing holds the heading and straight walks curve
         ref_from = SrbState(est.p_WCoM, rotz(self._yaw_des), est.v_WCoM, est.w_B)
-        ground = np.asarray(window.support_z, float) - self._flight_drop(tk)
-        ref = make_reference(tk, ref_from, window.v_des, float(op.yaw_rate), self.com_height, ground)
+        ground = self._ground_ref(tk, window) - self._flight_drop(tk)
+        ref = make_reference(tk, ref_from, window.v_des, float(op.yaw_rate), self.com_height, ground,
+                             *self._landing_limits(tk))
         self.mpc.submit(MpcRequest(t, state, window, ref))
         self._solve_contact = np.array(contact_now, bool)
+
+    def _ground_ref(self, tk: np.ndarray, window) -> np.ndarray:
+        """(N+1,) ground height under the CoM reference at the knot boundaries tk, m: the window's
+        support height (mean z of the planned contact points), or with `com_height_window` w > 0
+        its mean over [t - w/2, t + w/2] (past and queued contacts; held beyond the queue) where
+        the support height in that window varies by more than 3 cm. On
+        stairs the support height rises by a whole step at each touch-down on a new tread; the
+        MPC then lifted the CoM early (the trailing knee straightened to its limit) and finished
+        late (over a bent, torque-saturated leading knee). Averaged over one action (two steps)
+        it is a ramp along the flight; level ground keeps today's reference. Where the support
+        rises by a step within the window, also `com_height_drop_step` lower (see below)."""
+        z = np.asarray(window.support_z, float)
+        w = self.config.com_height_window
+        if w <= 0.0:
+            return z
+        sched = self.schedule
+        d = 0.5 * KNOT_DT
+        ts = np.arange(tk[0] - 0.5 * w + 0.5 * d, tk[-1] + 0.5 * w, d)
+        zs = np.full(ts.size, np.nan)
+        for i, t_s in enumerate(ts):
+            c = sched.contact_at(t_s)
+            if c.any():
+                zs[i] = float(sched.contact_points_W(t_s)[c, 2].mean())
+        ok = np.isfinite(zs)
+        if not ok.any():
+            return z
+        zoff = self._zoff if self.config.mpc_estimator_z else 0.0
+        out = z - zoff
+        for k, t in enumerate(tk):
+            near = zs[ok & (np.abs(ts - t) <= 0.5 * w)]
+            # level ground (the footholds' height-map noise is 5 mm): the support height itself
+            if near.size and float(near.max() - near.min()) > 0.03:
+                # going up stairs the trailing leg spans half a tread and half a rise from the hip
+                # (its knee reached full extension): lower the CoM. Not going down: the trailing
+                # foot must rise off the higher tread (its swing knee reached its limit)
+                step = min(max((float(near[-1] - near[0]) - 0.03) / 0.02, 0.0), 1.0)
+                out[k] = float(near.mean()) - self.config.com_height_drop_step * step
+        return out + zoff
+
+    def _landing_limits(self, tk: np.ndarray) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """(N,) per-knot normal-force bound per contact point (N) and friction coefficient for the
+        MPC (inf: none) over [flight start, touch-down + `landing_f_max_time`) of each queued flight
+        phase (knot midpoints; the flight's knots matter only for an early touch-down with
+        `mpc_early_landing`): `landing_f_max` x m g and `landing_mu`; None for one that is off or
+        with no landing in the horizon."""
+        c = self.config
+        if c.landing_f_max <= 0.0 and c.landing_mu <= 0.0:
+            return None, None
+        tm = 0.5 * (tk[:-1] + tk[1:])
+        land = np.zeros(tm.size, bool)
+        for e in self.schedule.entries:
+            g = GAITS[e.action.gait]
+            if not g.has_flight():
+                continue
+            sup = g.contact.any(axis=1)
+            ends = [k for k in range(1, len(sup)) if sup[k] and not sup[k - 1]]
+            if not ends:
+                continue
+            t_td = e.t_start + ends[0] * KNOT_DT
+            t_fl = e.t_start + int(np.flatnonzero(~sup)[0]) * KNOT_DT      # the flight's start
+            land |= (tm >= t_fl - 1e-9) & (tm < t_td + c.landing_f_max_time)
+        if not land.any():
+            return None, None
+        f_max = np.where(land, c.landing_f_max * self.mass * GRAVITY, np.inf) if c.landing_f_max > 0.0 else None
+        mu = np.where(land, c.landing_mu, np.inf) if c.landing_mu > 0.0 else None
+        return f_max, mu
 
     def _flight_drop(self, tk: np.ndarray) -> np.ndarray:
         """(N+1,) lowering of the CoM height reference at the knot boundaries tk, m:
@@ -632,7 +746,8 @@ class WalkController:
                 # a foot that ends a flight phase lands on time: an early flag there (from a
                 # ballistic estimate) takes a still-moving foot as standing (velocity jumps)
                 lands_flight = not self.schedule.contact_at(phase.t_touchdown - 0.5 * KNOT_DT).any()
-                if s >= c.early_td_phase and dz < c.td_height and not (lands_flight and not c.early_td_flight):
+                td_h = c.td_height_flight if lands_flight and c.td_height_flight >= 0.0 else c.td_height
+                if s >= c.early_td_phase and dz < td_h and not (lands_flight and not c.early_td_flight):
                     self._early[f] = phase.t_touchdown
                     contact[i] = True
                     early[f] = True
@@ -652,8 +767,10 @@ class WalkController:
                 else:
                     self._landed[f] = ph.t_touchdown
         # while a foot is late, the other one does not lift off (its swing waits): no flight
-        # phase that the walk gait does not have
-        if c.hold_stance_while_late:
+        # phase that the walk gait does not have (not in a leap / jump: there the other foot may be
+        # in the air, and holding it "down" put the landing's forces on a swinging foot)
+        act = self.schedule.action_at(t) if c.hold_stance_while_late else None
+        if c.hold_stance_while_late and not (act is not None and GAITS[act.gait].has_flight()):
             for f in range(2):
                 g = slice(2 * (1 - f), 2 * (1 - f) + 2)
                 if late[f] and not planned[g].any():
@@ -666,6 +783,7 @@ class WalkController:
         op = inputs.operator
         contact, early, late = self._contact_flags(t, self.last_estimate)
         contact_est = contact
+
         if c.flight_est_release > 0.0 and contact.any() and not early[0] and not early[1] \
                 and not self.schedule.contact_at(t + c.flight_est_release).any():
             contact_est = np.zeros_like(contact)      # push-off before a flight: accelerometer only
@@ -676,10 +794,13 @@ class WalkController:
             return self._damp(inputs)
         # z offset of the estimate w.r.t. the planned footholds, from feet standing on theirs
         feet = self.schedule.feet_at(t)[1]
+        act = self.schedule.action_at(t) if c.flight_zoff_gain > 0.0 else None
+        fl = act is not None and GAITS[act.gait].has_flight()    # leap / jump: early landings count too
         dz = [float(est.p_W_contacts[2 * f:2 * f + 2, 2].mean()) - feet[f].p_W[2]
-              for f in range(2) if contact_est[2 * f:2 * f + 2].all() and not early[f]]
+              for f in range(2) if contact_est[2 * f:2 * f + 2].all() and (fl or not early[f])]
         if dz:
-            self._zoff = 0.98 * self._zoff + 0.02 * float(np.mean(dz))
+            gain = c.flight_zoff_gain if fl else 0.02
+            self._zoff = (1.0 - gain) * self._zoff + gain * float(np.mean(dz))
         if est.R_WB[2, 2] < math.cos(c.max_tilt):
             self.fault = f"tilt {math.degrees(math.acos(min(1.0, est.R_WB[2, 2]))):.0f} deg: fallen"
             return self._damp(inputs)
@@ -699,6 +820,8 @@ class WalkController:
         self._cover_horizon(t, est, op, replan=new is not None and c.replan)
         # re-solve at once when the contact state changes (touch-down early or late, a held foot)
         contact_changed = c.mpc_actual_contact and not np.array_equal(contact, self._solve_contact)
+        if c.mpc_early_landing and not contact_changed and not np.array_equal(contact, self._solve_contact):
+            contact_changed = any(self._early_landing(f, t, contact) is not None for f in range(2))
         if t >= self._next_solve - 1e-9 or contact_changed:
             if self.mpc.asynchronous:
                 if not self.mpc.busy:
@@ -722,7 +845,7 @@ class WalkController:
         # --- targets -----------------------------------------------------------------
         f_ref = ps.f_W
         a_com = f_ref.sum(axis=0) / self.mass + G_W
-        swing = {}
+        swing, reach, flat = {}, {}, []
         for f, foot in enumerate(self.wbc.foot_points):
             i = slice(2 * f, 2 * f + 2)
             if contact[i].any():
@@ -735,6 +858,11 @@ class WalkController:
                 yaw0 = self._swings[f][2]        # measured heading at lift-off
                 yaw_f = yaw0 + s_ph * math.remainder(phase.target.yaw - yaw0, 2 * math.pi)
                 swing[foot] = (smp.p_W, smp.v_W, smp.a_W, yaw_f)
+                if not self.schedule.contact_at(phase.t_touchdown - 0.5 * KNOT_DT).any():   # ends a flight
+                    if c.landing_reach > 0.0:
+                        reach[foot] = c.landing_reach
+                    if c.landing_flat:
+                        flat.append(foot)
             elif late[f]:
                 ph = [p for p in self.schedule.swing_phases(f) if p.t_touchdown <= t + 1e-9][-1]
                 tgt = ph.target.p_W + np.array([0.0, 0.0, self._zoff - c.late_td_speed * (t - ph.t_touchdown)])
@@ -747,7 +875,8 @@ class WalkController:
                 r_W = R @ p_B
                 hands[n] = (p + r_W, est.v_WB + np.cross(w_W, r_W), np.zeros(3))
         tgt = WbicTargets(R_WB_des=ps.R_WB, w_W_des=ps.R_WB @ ps.w_B, p_WCoM_des=ps.p_WC, v_WCoM_des=ps.v_WC,
-                          a_WCoM_des=a_com, swing=swing, hands=hands)
+                          a_WCoM_des=a_com, swing=swing, hands=hands, swing_reach=reach,
+                          swing_flat=tuple(flat))
         out = self.wbic.step(est.q, est.v, contact, f_ref, tgt)
         self.last_wbic = out
         self.last_debug = WalkDebug(t, contact, tuple(early), tuple(late), self.plan.t0,

@@ -81,6 +81,7 @@ from dataclasses import dataclass, field
 
 import eigenpy
 import numpy as np
+import pinocchio as pin
 from proxsuite import proxqp
 
 from .controller import CommandMode, JointCommand
@@ -122,6 +123,9 @@ class WbicConfig:
     qp_eps_abs: float = 1e-6          # proxsuite absolute tolerance
     qp_max_iter: int = 200            # proxsuite iteration cap
     qp_fast_path: bool = True         # closed-form minimiser when no limit is active (module doc, 2.)
+    reach_joint: str = "{foot}_hip_pitch"  # joint whose origin a swing foot's reach (WbicTargets.swing_reach)
+                                      # is measured from ({foot}: the foot's name)
+    flat_joint: str = "{foot}_ankle_pitch"  # joint that levels a swing foot's sole (WbicTargets.swing_flat)
 
 
 @dataclass(frozen=True)
@@ -135,6 +139,13 @@ class WbicTargets:
         points are all out of contact (others are ignored).
     hands: hand name -> (p_W (3,), v_W (3,), a_W (3,)); absent hands have no task.
     q_joints_des: (nj,) joint posture target, rad, config order (None: nominal pose).
+    swing_reach: foot name -> max distance, m, from the leg's `WbicConfig.reach_joint` origin to the
+        swing target (sole midpoint): a target farther away is pulled in along the line to that joint
+        (its velocity relative to that joint's without the outward part), so the leg keeps a bent knee (a foot that
+        lands a flight phase: a stretched knee takes the impact on its joint stop). Absent: no limit.
+    swing_flat: foot names whose sole is levelled in swing: the joint posture target of the foot's
+        `WbicConfig.flat_joint` is its angle that makes toe and heel equally high (toe and heel touch
+        down together: no heel strike that rolls the foot while the estimator takes it as standing).
     """
 
     R_WB_des: np.ndarray
@@ -146,6 +157,8 @@ class WbicTargets:
     swing: dict = field(default_factory=dict)
     hands: dict = field(default_factory=dict)
     q_joints_des: np.ndarray | None = None
+    swing_reach: dict = field(default_factory=dict)
+    swing_flat: tuple = ()
 
 
 @dataclass(frozen=True)
@@ -252,6 +265,9 @@ class Wbic:
             name: PointTask(model, fid, c.kp_hand, c.kd_hand, name=f"hand_{name}")
             for name, fid in zip(wbc.hand_names, wbc.hand_frame_ids)}
         self.posture = JointPostureTask(wbc, c.kp_joint, c.kd_joint)
+        self._reach_joint: dict[str, int] = {}
+        self._flat_joint: dict[str, int] = {}
+        self._q = np.zeros(model.nq)
         self.tasks: list[Task] = ([self.orientation, self.com] + list(self.swing.values())
                                   + list(self.hands.values()) + [self.posture])
         self.task_names = tuple(t.name for t in self.tasks)
@@ -320,6 +336,59 @@ class Wbic:
             self._H_inv[6:] = np.where(self._rows, self._H_inv_all[6:], 0.0)
         return self._rows
 
+    def _within_reach(self, foot: str, p, v, a, reach: float):
+        """Swing target (p, v, a) pulled within `reach` of the foot's reach joint (WbicTargets.swing_reach);
+        needs this tick's kinematics."""
+        jid = self._reach_joint.get(foot)
+        if jid is None:
+            jid = self.model.getJointId(self.config.reach_joint.format(foot=foot))
+            if jid >= self.model.njoints:
+                raise ValueError(f"wbic: no joint {self.config.reach_joint.format(foot=foot)!r} for swing_reach")
+            self._reach_joint[foot] = jid
+        h = self.data.oMi[jid].translation
+        d = np.asarray(p, float) - h
+        r = float(np.linalg.norm(d))
+        if r <= reach or r < 1e-9:
+            return p, v, a
+        u = d / r
+        # relative to the joint: the outward part of the target's velocity is dropped (the target
+        # moves with the joint, e.g. falls with the body in flight)
+        v_h = self.data.oMi[jid].rotation @ self.data.v[jid].linear
+        dv = np.asarray(v, float) - v_h
+        a = np.asarray(a, float)
+        return h + reach * u, v_h + dv - max(float(dv @ u), 0.0) * u, a - max(float(a @ u), 0.0) * u
+
+    def _levelled(self, feet, contact, q_des: np.ndarray) -> np.ndarray:
+        """q_des with the flat joint of each swing foot in `feet` at the angle that levels its sole
+        (toe and heel frames at one height; first order in the joint, from this tick's kinematics)."""
+        for foot in feet:
+            i_toe, i_heel = self.wbc.foot_points[foot]
+            if contact[i_toe] or contact[i_heel]:
+                continue
+            j = self._flat_joint.get(foot)
+            if j is None:
+                name = self.config.flat_joint.format(foot=foot)
+                if name not in self.wbc.joint_names:
+                    raise ValueError(f"wbic: no joint {name!r} for swing_flat")
+                j = self._flat_joint[foot] = self.wbc.joint_names.index(name)
+            jid = self.model.getJointId(self.wbc.joint_names[j])
+            pt = self.data.oMf[self.wbc.contact_frame_ids[i_toe]].translation
+            ph = self.data.oMf[self.wbc.contact_frame_ids[i_heel]].translation
+            d = pt - ph
+            # rate of the sole's pitch (toe up) with the joint: the joint axis' component along
+            # the sole's horizontal normal (d x z)
+            axis = pin.getJointJacobian(self.model, self.data, jid, pin.LOCAL_WORLD_ALIGNED)[
+                3:, self.model.joints[jid].idx_v]                  # the joint's axis, world
+            n = np.cross(np.array([0.0, 0.0, 1.0]), d)
+            nn = float(np.linalg.norm(n))
+            rate = -float(axis @ n) / nn if nn > 1e-9 else 0.0
+            if abs(rate) < 0.3:
+                continue
+            pitch_up = math.atan2(float(d[2]), float(np.linalg.norm(d[:2])))
+            q_now = float(self._q[self.wbc.q_index[j]])
+            q_des[j] = q_now - pitch_up / rate
+        return q_des
+
     def set_targets(self, targets: WbicTargets, contact: np.ndarray) -> None:
         """Write the targets into the tasks and switch swing / hand tasks on or off."""
         self.orientation.set_target(targets.R_WB_des, targets.w_W_des, targets.dw_W_des)
@@ -330,14 +399,19 @@ class Wbic:
             tgt = targets.swing.get(foot)
             task.active = bool(in_swing and tgt is not None)
             if task.active:
-                task.set_target(*tgt[:3], yaw_des=tgt[3] if len(tgt) > 3 else None)
+                p, v, a = tgt[:3]
+                if foot in targets.swing_reach:
+                    p, v, a = self._within_reach(foot, p, v, a, float(targets.swing_reach[foot]))
+                task.set_target(p, v, a, yaw_des=tgt[3] if len(tgt) > 3 else None)
         for name, task in self.hands.items():
             tgt = targets.hands.get(name)
             task.active = tgt is not None
             if task.active:
                 task.set_target(*tgt)
-        self.posture.set_target(self.wbc.q_nominal if targets.q_joints_des is None
-                                else targets.q_joints_des)
+        q_des = self.wbc.q_nominal if targets.q_joints_des is None else targets.q_joints_des
+        if targets.swing_flat:
+            q_des = self._levelled(targets.swing_flat, contact, np.array(q_des, float))
+        self.posture.set_target(q_des)
 
     def step(self, q: np.ndarray, v: np.ndarray, contact, f_W_ref, targets: WbicTargets) -> WbicOutput:
         """One WBIC tick.
@@ -351,6 +425,7 @@ class Wbic:
         model, data, c = self.model, self.data, self.config
         contact = np.asarray(contact, dtype=bool)
         update_kinematics(model, data, q, v, self._a_zero)
+        self._q = q
         self.contacts.update(data)
         self.set_targets(targets, contact)
         for task in self.tasks:

@@ -156,3 +156,37 @@ def test_flight_drop_lowers_the_height_reference_only_around_flight_actions():
         assert not ctrl._flight_drop(tk).any()
     finally:
         ctrl.close()
+
+
+def test_landing_limits_bound_the_mpc_only_around_a_flight_landing():
+    """`landing_f_max` / `landing_mu`: per-knot MPC bounds from the flight's start to
+    `landing_f_max_time` after its planned touch-down (leap at 0.6 s: flight 0.8-1.0 s), none on
+    walking knots; off by default (None)."""
+    from dataclasses import replace as dc_replace
+
+    from bgloco import robots
+    from bgloco.daemon.controller import robot_facts_from_robot
+    from bgloco.daemon.schedule import ContactSchedule
+    from bgloco.daemon.walk import WalkConfig, WalkController
+
+    robot = robots.load("tello")
+    cfg = WalkConfig()
+    ctrl = WalkController(robot_facts_from_robot(robot), robot, cfg)
+    try:
+        sch = ContactSchedule(Foothold([0, 0.1, 0], 0.0), Foothold([0, -0.1, 0], 0.0), 0.0)
+        sch.append(BgAction(0.5, 0.2, 0.3, Gait.WALK), Foothold([0.2, 0.1, 0], 0.0), Foothold([0.3, -0.1, 0], 0.0))
+        sch.append(BgAction(0.9, 0.6, 0.7, Gait.LEAP), Foothold([0.9, 0.1, 0], 0.0), Foothold([1.0, -0.1, 0], 0.0))
+        sch.append(BgAction(0.7, 0.2, 0.4, Gait.WALK), Foothold([1.2, 0.1, 0], 0.0), Foothold([1.4, -0.1, 0], 0.0))
+        ctrl.schedule = sch
+        tk = np.arange(0.5, 1.51, 0.05)                 # knot midpoints 0.525 ... 1.475
+        assert ctrl._landing_limits(tk) == (None, None)
+        ctrl.config = dc_replace(cfg, landing_f_max=0.9, landing_mu=0.2, landing_f_max_time=0.2)
+        f_max, mu = ctrl._landing_limits(tk)
+        tm = 0.5 * (tk[:-1] + tk[1:])
+        on = (tm > 0.8) & (tm < 1.2)
+        np.testing.assert_allclose(f_max[on], 0.9 * ctrl.mass * 9.81)
+        np.testing.assert_allclose(mu[on], 0.2)
+        assert np.all(np.isinf(f_max[~on])) and np.all(np.isinf(mu[~on]))
+        assert ctrl._landing_limits(np.arange(1.5, 2.01, 0.05)) == (None, None)   # walking only
+    finally:
+        ctrl.close()

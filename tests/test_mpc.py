@@ -347,3 +347,35 @@ def test_toe_share_keeps_the_centre_of_pressure_between_bounds():
     assert np.any((shares(free) < lo - 0.05) | (shares(free) > hi + 0.05))   # the constraint binds
     with pytest.raises(ValueError):
         make_mpc(toe_share=(0.7, 0.6))
+
+
+def test_reference_lowers_force_bound_and_friction_per_knot():
+    """MpcReference.f_max / .mu (a landing after a flight phase): on the marked knots each point's
+    normal force stays under the lower bound and |fx|, |fy| <= mu fz with the lower mu; the other
+    knots keep the MPC's own bounds. A body falling onto its feet asks for more than the bound."""
+    mpc = make_mpc()
+    sch = ContactSchedule(Foothold([0.0, 0.1, 0.0], 0.0), Foothold([0.0, -0.1, 0.0], 0.0), 10.0)
+    state = M.SrbState([0.0, 0.0, H_COM], np.eye(3), [0.8, 0.0, -1.0], [0, 0, 0])
+    tk = mpc.knot_times(0.0)
+    w = sch.window(tk)
+    n = len(tk) - 1
+    free = mpc.solve(0.0, state, w, M.make_reference(tk, state, 0.0, 0.0, H_COM, w.support_z))
+    assert free.f_W[0, :, 2].max() > 0.9 * MASS * 9.81                  # unbounded: a force spike
+    f_max = np.full(n, np.inf)
+    f_max[:4] = 0.6 * MASS * 9.81
+    mu = np.full(n, np.inf)
+    mu[:4] = 0.1
+    mpc.reset()
+    plan = mpc.solve(0.0, state, w, M.make_reference(tk, state, 0.0, 0.0, H_COM, w.support_z, f_max, mu))
+    assert plan.status == "solved"
+    f = plan.f_W
+    tol = 1e-6
+    assert np.all(f[:4, :, 2] <= 0.6 * MASS * 9.81 + tol)
+    assert np.all(np.abs(f[:4, :, :2]) <= 0.1 * f[:4, :, 2:3] + tol)
+    assert np.all(f[4:, :, 2] <= F_MAX + tol) and np.all(np.abs(f[4:, :, :2]) <= MU * f[4:, :, 2:3] + tol)
+    assert f[4:, :, 2].max() > 0.6 * MASS * 9.81 + 1.0                 # the later knots are not bounded
+    assert np.abs(f[:4, :, 0]).max() > 0.05 * f[:4, :, 2].max()         # braking at the lower mu (binds)
+    with pytest.raises(ValueError):
+        M.make_reference(tk, state, 0.0, 0.0, H_COM, w.support_z, np.zeros(n))
+    with pytest.raises(ValueError):
+        M.make_reference(tk, state, 0.0, 0.0, H_COM, w.support_z, None, -np.ones(n))

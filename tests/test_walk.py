@@ -255,6 +255,86 @@ def test_scripted_planner_one_step_per_stair():
     assert edge + 0.06 + 0.03 <= c.step_x_left <= edge + 0.06 + 0.03 + 0.06
 
 
+def _stairs_line(up=True):
+    """Treads of 0.3 m from x = 0.3 m (0.1 m rise, up or down), on a 0.05 m line."""
+    xs = np.arange(60) * 0.05
+    k = np.where(xs < 0.275, 0.0, np.minimum(np.floor((xs - 0.275) / 0.3) + 1, 5))
+    return _line((0.1 if up else -0.1) * k)
+
+
+def test_scripted_planner_stair_spread_and_com_target():
+    """Tello's stairs options: going up the left foot lands at the back of the tread and the right at
+    its front (both fit with the edge margin); going down both at the middle; v_des brings the CoM
+    over the new feet by the action's end, capped."""
+    from bgloco.daemon.planner import ScriptedPlannerConfig
+    cfg = ScriptedPlannerConfig(stair_spread=0.045, stair_com_target=True, stair_speed_max=0.7)
+    pl = ScriptedPlanner(0.075, 0.075, cfg)
+    x0, x1 = 0.275, 0.575                      # first tread
+    a = pl.plan(_obs(x_c=0.05), _stairs_line(up=True))
+    assert pl.last_reason == "stair" and a.gait == Gait.WALK
+    assert a.step_x_left == pytest.approx(x0 + 0.075 + 0.03)          # back: heel + margin
+    assert a.step_x_right == pytest.approx(x1 - 0.075 - 0.03)         # front: toe + margin
+    assert a.v_des == pytest.approx((0.5 * (x0 + x1) - 0.05) / 0.6)
+    b = pl.plan(_obs(x_c=0.05), _stairs_line(up=False))
+    assert pl.last_reason == "stair"
+    assert b.step_x_left == b.step_x_right == pytest.approx(0.5 * (x0 + x1), abs=0.03)
+    assert b.v_des == pytest.approx((b.step_x_left - 0.05) / 0.6)
+    # standing on tread 1 with the CoM 0.3 m behind: the next tread, v_des capped
+    mid1 = 0.5 * (x0 + x1)
+    obs = replace(_obs(x_c=mid1 - 0.3), stance_right=Foothold([mid1, -0.1, 0.1], 0.0),
+                  stance_left=Foothold([mid1, 0.1, 0.1], 0.0))
+    c = pl.plan(obs, _stairs_line(up=True))
+    assert pl.last_reason == "stair" and c.step_x_left == pytest.approx(0.3 - 0.045, abs=0.03)
+    assert c.v_des == pytest.approx(0.7)
+    # the defaults keep the old rule (both feet at the middle, v = x / 0.6 s)
+    d = ScriptedPlanner(0.075, 0.075).plan(_obs(x_c=0.05), _stairs_line(up=True))
+    assert d.step_x_left == d.step_x_right == pytest.approx(0.5 * (x0 + x1), abs=0.03)
+    assert d.v_des == pytest.approx(min(d.step_x_left / 0.6, 0.6))
+
+
+def test_patches_merge_noise_cuts_of_flat_ground():
+    """A noise spike between two samples cuts flat ground into patches (a short one reads as a tread);
+    with merge_tol the pieces of one level are one patch again, real steps stay cut."""
+    h = np.zeros(40)
+    h[9], h[10] = -0.011, 0.011       # two noisy samples: |dh| > flat_tol between them
+    line = _line(h)
+    assert len(patches(line, 0.0, 0.02, 0.25)) == 2
+    ps = patches(line, 0.0, 0.02, 0.25, merge_tol=0.02)
+    assert len(ps) == 1 and ps[0].x0 == -math.inf and ps[0].x1 == math.inf and ps[0].z == 0.0
+    st = patches(_stairs_line(), 0.0, 0.02, 0.25, merge_tol=0.02)
+    assert [round(p.z, 3) for p in st] == [0.0, 0.1, 0.2, 0.3, 0.4, 0.5]
+    gap = np.zeros(40)
+    gap[8:12] = -1.0                  # a gap is never merged
+    assert [p.gap for p in patches(_line(gap), 0.0, 0.02, 0.25, merge_tol=0.02)] == [False, True, False]
+
+
+def test_com_height_window_ramps_the_ground_reference_over_stairs():
+    """WalkConfig.com_height_window: the MPC's ground height is the planned support height averaged
+    over the window: a ramp through a step-up (between the old and new level, rising), the support
+    height itself on level ground or with the window off."""
+    from types import SimpleNamespace
+
+    from bgloco.daemon.schedule import ContactSchedule
+    sch = ContactSchedule(Foothold([0, 0.1, 0], 0.0), Foothold([0, -0.1, 0], 0.0), 0.0)
+    a = BgAction(0.5, 0.3, 0.3, Gait.WALK)
+    for k in range(3):                # one stair per action: both feet 0.1 m higher each time
+        z = 0.1 * (k + 1)
+        sch.append(a, Foothold([0.3 * (k + 1), 0.1, z], 0.0), Foothold([0.3 * (k + 1), -0.1, z], 0.0))
+    tk = np.linspace(0.6, 1.1, 11)
+    win = sch.window(tk)
+    fake = SimpleNamespace(config=WalkConfig(com_height_window=0.6), schedule=sch, _zoff=0.0)
+    g = WalkController._ground_ref(fake, tk, win)
+    assert np.all(np.diff(g) >= -1e-9) and g[-1] > g[0]
+    assert np.all(g <= np.max(win.support_z) + 1e-9) and np.all(g >= 0.0)
+    assert np.max(np.abs(g - win.support_z)) > 0.02             # smoother than the steps
+    off = SimpleNamespace(config=WalkConfig(), schedule=sch, _zoff=0.0)
+    np.testing.assert_array_equal(WalkController._ground_ref(off, tk, win), win.support_z)
+    flat = ContactSchedule(Foothold([0, 0.1, 0], 0.0), Foothold([0, -0.1, 0], 0.0), 0.0)
+    flat.append(a, Foothold([0.3, 0.1, 0], 0.0), Foothold([0.3, -0.1, 0], 0.0))
+    fake_flat = SimpleNamespace(config=WalkConfig(com_height_window=0.6), schedule=flat, _zoff=0.0)
+    np.testing.assert_allclose(WalkController._ground_ref(fake_flat, tk, flat.window(tk)), 0.0, atol=1e-12)
+
+
 def test_schedule_drop_after_and_retarget_last():
     """Re-planning support: actions not started yet can be dropped, the last one's foot re-placed."""
     from bgloco.daemon.schedule import ContactSchedule

@@ -428,3 +428,48 @@ def test_recursion_equals_the_papers_literal_form(robot, contact):
         out = wbic.step(q, v, contact, np.zeros((4, 3)), make_targets(wbic, rng))
         ref = _paper_recursion(wbic, contact)
         np.testing.assert_allclose(out.qdd_cmd, ref, atol=1e-6 * max(1.0, np.abs(ref).max()))
+
+
+def _tello_wbic_at(q_changes):
+    """Tello's WBIC with its kinematics at the nominal pose changed by {joint: angle}."""
+    robot = robots.load("tello")
+    wbc = wbc_model_from_robot(robot)
+    wbic = Wbic(wbc, WbicConfig())
+    q = np.array(robot.q_pin_nominal, float)
+    for name, angle in q_changes.items():
+        q[wbc.model.joints[wbc.model.getJointId(name)].idx_q] = angle
+    update_kinematics(wbc.model, wbic.data, q, np.zeros(wbc.model.nv), np.zeros(wbc.model.nv))
+    wbic._q = q
+    return wbc, wbic
+
+
+def test_swing_reach_pulls_the_target_towards_the_hip():
+    """WbicTargets.swing_reach: a swing target farther than the reach from the foot's hip joint is
+    put on the line to the hip at that distance, without its outward velocity; a nearer one is kept."""
+    wbc, wbic = _tello_wbic_at({})
+    h = wbic.data.oMi[wbc.model.getJointId("left_hip_pitch")].translation.copy()
+    far = h + np.array([0.1, 0.0, -0.6])
+    p, v, a = wbic._within_reach("left", far, np.array([0.0, 0.0, -1.0]), np.array([0.0, 0.0, -9.0]), 0.485)
+    assert np.linalg.norm(p - h) == pytest.approx(0.485)
+    u = (far - h) / np.linalg.norm(far - h)
+    assert np.allclose(np.cross(p - h, u), 0.0, atol=1e-12)          # along the line to the hip
+    assert float(v @ u) <= 1e-12 and float(a @ u) <= 1e-12              # no outward motion
+    near = h + np.array([0.0, 0.0, -0.4])
+    p2, v2, a2 = wbic._within_reach("left", near, np.ones(3), np.ones(3), 0.485)
+    assert np.array_equal(p2, near) and np.array_equal(v2, np.ones(3))
+
+
+def test_swing_flat_levels_the_swing_sole():
+    """WbicTargets.swing_flat: the posture target of the swing foot's ankle is the angle at which its
+    toe and heel are level (the nominal ankle for the nominal leg, whatever the ankle is now); a foot
+    in contact keeps its target."""
+    wbc, wbic = _tello_wbic_at({"left_ankle_pitch": -0.2, "right_ankle_pitch": -0.9})
+    j_l, j_r = wbc.joint_names.index("left_ankle_pitch"), wbc.joint_names.index("right_ankle_pitch")
+    q_des = np.array(wbc.q_nominal, float) + 0.1
+    out = wbic._levelled(("left", "right"), np.array([False, False, True, True]), q_des.copy())
+    assert out[j_l] == pytest.approx(wbc.q_nominal[j_l], abs=2e-3)    # nominal pose: flat sole
+    assert out[j_r] == q_des[j_r]                                      # right foot is down
+    # the same after bending the knee: ankle compensates the knee (same pitch axis)
+    wbc, wbic = _tello_wbic_at({"left_knee": 0.6})
+    out = wbic._levelled(("left",), np.zeros(4, bool), np.array(wbc.q_nominal, float))
+    assert out[j_l] == pytest.approx(wbc.q_nominal[j_l] + (1.1437463 - 0.6), abs=2e-2)
