@@ -64,11 +64,12 @@ def test_monitor_publishes_the_controllers_values_at_their_rates(tello):
     lc = FakeLcm()
     mon = MonitorPublisher(lc, rate_hz=100.0)
     try:
-        plans, n_ticks = set(), 56                        # ticks 0..55 at 500 Hz: 12 estimates at 100 Hz, the last on tick 55
+        plans, n_ticks = [], 56                        # ticks 0..55 at 500 Hz: 12 estimates at 100 Hz, the last on tick 55
         for k in range(n_ticks):
             t = t0 + 0.002 * k
             ctrl.step(inputs(t))
-            plans.add(id(ctrl.plan))
+            if not plans or ctrl.plan is not plans[-1]:   # (objects, not ids: a freed plan's id is reused)
+                plans.append(ctrl.plan)
             mon.after_tick(t, int(round(t * 1e6)), ctrl)
     finally:
         ctrl.close()
