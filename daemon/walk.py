@@ -547,6 +547,16 @@ class WalkController:
         z.setflags(write=False)
         return replace(window, p_W=p, support_z=z, contact=contact)
 
+    def _ends_flight(self, phase) -> bool:
+        """Whether the swing `phase` lands at the end of a flight phase (no contact just before
+        its touch-down: the landing of a leap or jump)."""
+        return not self.schedule.contact_at(phase.t_touchdown - 0.5 * KNOT_DT).any()
+
+    def _flight_action_at(self, t: float) -> bool:
+        """Whether the action running at t has a flight phase (leap, jump)."""
+        act = self.schedule.action_at(t)
+        return act is not None and GAITS[act.gait].has_flight()
+
     def _early_landing(self, f: int, t: float, contact_now: np.ndarray):
         """The swing phase of `foot` when it is down (contact_now) before its planned touch-down
         and that touch-down ends a flight phase (leap, jump); else None."""
@@ -554,7 +564,7 @@ class WalkController:
         if not contact_now[i].all() or self.schedule.contact_at(t)[i].any():
             return None
         ph = self.schedule.swing_phase(f, t)
-        if ph is None or self.schedule.contact_at(ph.t_touchdown - 0.5 * KNOT_DT).any():
+        if ph is None or not self._ends_flight(ph):
             return None
         return ph
 
@@ -664,14 +674,13 @@ class WalkController:
             p0 = 0.5 * (est.p_W_contacts[2 * foot] + est.p_W_contacts[2 * foot + 1])
             # aim slightly below the foothold so that the foot lands on time (tracking lag)
             depth = self.config.swing_td_depth
-            if not self.schedule.contact_at(phase.t_touchdown - 0.5 * KNOT_DT).any():
-                depth += self.config.swing_td_depth_flight      # this swing ends a flight phase
+            if self._ends_flight(phase):
+                depth += self.config.swing_td_depth_flight
             target = phase.target.p_W + np.array([0.0, 0.0, self._z_offset(est) - depth])
             clearance = self.config.swing_clearance
             if abs(phase.target.p_W[2] - phase.start.p_W[2]) > 0.02:     # a step up or down
                 clearance += self.config.swing_clearance_step
-            action = self.schedule.action_at(phase.t_liftoff + 1e-6)
-            if action is not None and GAITS[action.gait].has_flight():    # leap / jump: long swings
+            if self._flight_action_at(phase.t_liftoff + 1e-6):    # leap / jump: long swings
                 clearance += self.config.swing_clearance_flight
             traj = plan_swing(p0, target, phase.t_liftoff, phase.t_touchdown, clearance,
                               terrain=self._swing_terrain(est))
@@ -745,7 +754,7 @@ class WalkController:
                 dz = float(pts[:, 2].min()) - (phase.target.p_W[2] + zoff)
                 # a foot that ends a flight phase lands on time: an early flag there (from a
                 # ballistic estimate) takes a still-moving foot as standing (velocity jumps)
-                lands_flight = not self.schedule.contact_at(phase.t_touchdown - 0.5 * KNOT_DT).any()
+                lands_flight = self._ends_flight(phase)
                 td_h = c.td_height_flight if lands_flight and c.td_height_flight >= 0.0 else c.td_height
                 if s >= c.early_td_phase and dz < td_h and not (lands_flight and not c.early_td_flight):
                     self._early[f] = phase.t_touchdown
@@ -769,8 +778,7 @@ class WalkController:
         # while a foot is late, the other one does not lift off (its swing waits): no flight
         # phase that the walk gait does not have (not in a leap / jump: there the other foot may be
         # in the air, and holding it "down" put the landing's forces on a swinging foot)
-        act = self.schedule.action_at(t) if c.hold_stance_while_late else None
-        if c.hold_stance_while_late and not (act is not None and GAITS[act.gait].has_flight()):
+        if c.hold_stance_while_late and not self._flight_action_at(t):
             for f in range(2):
                 g = slice(2 * (1 - f), 2 * (1 - f) + 2)
                 if late[f] and not planned[g].any():
@@ -783,7 +791,6 @@ class WalkController:
         op = inputs.operator
         contact, early, late = self._contact_flags(t, self.last_estimate)
         contact_est = contact
-
         if c.flight_est_release > 0.0 and contact.any() and not early[0] and not early[1] \
                 and not self.schedule.contact_at(t + c.flight_est_release).any():
             contact_est = np.zeros_like(contact)      # push-off before a flight: accelerometer only
@@ -794,8 +801,7 @@ class WalkController:
             return self._damp(inputs)
         # z offset of the estimate w.r.t. the planned footholds, from feet standing on theirs
         feet = self.schedule.feet_at(t)[1]
-        act = self.schedule.action_at(t) if c.flight_zoff_gain > 0.0 else None
-        fl = act is not None and GAITS[act.gait].has_flight()    # leap / jump: early landings count too
+        fl = c.flight_zoff_gain > 0.0 and self._flight_action_at(t)    # leap / jump: early landings count too
         dz = [float(est.p_W_contacts[2 * f:2 * f + 2, 2].mean()) - feet[f].p_W[2]
               for f in range(2) if contact_est[2 * f:2 * f + 2].all() and (fl or not early[f])]
         if dz:
@@ -858,7 +864,7 @@ class WalkController:
                 yaw0 = self._swings[f][2]        # measured heading at lift-off
                 yaw_f = yaw0 + s_ph * math.remainder(phase.target.yaw - yaw0, 2 * math.pi)
                 swing[foot] = (smp.p_W, smp.v_W, smp.a_W, yaw_f)
-                if not self.schedule.contact_at(phase.t_touchdown - 0.5 * KNOT_DT).any():   # ends a flight
+                if self._ends_flight(phase):
                     if c.landing_reach > 0.0:
                         reach[foot] = c.landing_reach
                     if c.landing_flat:

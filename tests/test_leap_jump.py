@@ -6,6 +6,8 @@ controller gets only what the emulated devices deliver; ground truth is read by 
 
 from __future__ import annotations
 
+from dataclasses import replace as dc_replace
+
 import numpy as np
 import pytest
 
@@ -13,6 +15,7 @@ from bgloco.daemon.footholds import HeightMapLine
 from bgloco.daemon.gait import GAITS, BgAction, Gait
 from bgloco.daemon.planner import PlannerObs, ScriptedPlanner
 from bgloco.daemon.schedule import Foothold
+from bgloco.daemon.walk import WalkConfig
 from bgloco.sim_harness import judge as judge_mod
 
 from test_walk import run_walking
@@ -129,26 +132,30 @@ def test_tello_jumps_onto_and_off_the_platform_scripted():
     assert v is not None and v.status == judge_mod.SUCCESS, v
 
 
-def test_flight_drop_lowers_the_height_reference_only_around_flight_actions():
-    """`com_height_drop_flight`: zero over walking actions, the full drop inside a leap (after the
-    fade-in ramp), faded out after it; off (all zero) by default, so walking is unchanged."""
-    from dataclasses import replace as dc_replace
-
+def _walk_leap_walk(cfg):
+    """A Tello walk controller (config `cfg`) whose schedule is walk [0, 0.6), leap [0.6, 1.2)
+    (flight 0.8-1.0 s), walk [1.2, 1.8)."""
     from bgloco import robots
     from bgloco.daemon.controller import robot_facts_from_robot
     from bgloco.daemon.schedule import ContactSchedule
-    from bgloco.daemon.walk import WalkConfig, WalkController
+    from bgloco.daemon.walk import WalkController
 
     robot = robots.load("tello")
+    ctrl = WalkController(robot_facts_from_robot(robot), robot, cfg)
+    sch = ContactSchedule(Foothold([0, 0.1, 0], 0.0), Foothold([0, -0.1, 0], 0.0), 0.0)
+    sch.append(BgAction(0.5, 0.2, 0.3, Gait.WALK), Foothold([0.2, 0.1, 0], 0.0), Foothold([0.3, -0.1, 0], 0.0))
+    sch.append(BgAction(0.9, 0.6, 0.7, Gait.LEAP), Foothold([0.9, 0.1, 0], 0.0), Foothold([1.0, -0.1, 0], 0.0))
+    sch.append(BgAction(0.7, 0.2, 0.4, Gait.WALK), Foothold([1.2, 0.1, 0], 0.0), Foothold([1.4, -0.1, 0], 0.0))
+    ctrl.schedule = sch
+    return ctrl
+
+
+def test_flight_drop_lowers_the_height_reference_only_around_flight_actions():
+    """`com_height_drop_flight`: zero over walking actions, the full drop inside a leap (after the
+    fade-in ramp), faded out after it; off (all zero) by default, so walking is unchanged."""
     cfg = WalkConfig()
-    ctrl = WalkController(robot_facts_from_robot(robot), robot,
-                          dc_replace(cfg, com_height_drop_flight=0.04, flight_drop_after=0.1, flight_drop_ramp=0.1))
+    ctrl = _walk_leap_walk(dc_replace(cfg, com_height_drop_flight=0.04, flight_drop_after=0.1, flight_drop_ramp=0.1))
     try:
-        sch = ContactSchedule(Foothold([0, 0.1, 0], 0.0), Foothold([0, -0.1, 0], 0.0), 0.0)
-        sch.append(BgAction(0.5, 0.2, 0.3, Gait.WALK), Foothold([0.2, 0.1, 0], 0.0), Foothold([0.3, -0.1, 0], 0.0))
-        sch.append(BgAction(0.9, 0.6, 0.7, Gait.LEAP), Foothold([0.9, 0.1, 0], 0.0), Foothold([1.0, -0.1, 0], 0.0))
-        sch.append(BgAction(0.7, 0.2, 0.4, Gait.WALK), Foothold([1.2, 0.1, 0], 0.0), Foothold([1.4, -0.1, 0], 0.0))
-        ctrl.schedule = sch
         tk = np.array([0.3, 0.6, 0.65, 0.8, 1.0, 1.2, 1.25, 1.3, 1.5])   # leap: [0.6, 1.2)
         drop = ctrl._flight_drop(tk)
         np.testing.assert_allclose(drop, [0.0, 0.0, 0.02, 0.04, 0.04, 0.04, 0.02, 0.0, 0.0], atol=1e-12)
@@ -162,22 +169,9 @@ def test_landing_limits_bound_the_mpc_only_around_a_flight_landing():
     """`landing_f_max` / `landing_mu`: per-knot MPC bounds from the flight's start to
     `landing_f_max_time` after its planned touch-down (leap at 0.6 s: flight 0.8-1.0 s), none on
     walking knots; off by default (None)."""
-    from dataclasses import replace as dc_replace
-
-    from bgloco import robots
-    from bgloco.daemon.controller import robot_facts_from_robot
-    from bgloco.daemon.schedule import ContactSchedule
-    from bgloco.daemon.walk import WalkConfig, WalkController
-
-    robot = robots.load("tello")
     cfg = WalkConfig()
-    ctrl = WalkController(robot_facts_from_robot(robot), robot, cfg)
+    ctrl = _walk_leap_walk(cfg)
     try:
-        sch = ContactSchedule(Foothold([0, 0.1, 0], 0.0), Foothold([0, -0.1, 0], 0.0), 0.0)
-        sch.append(BgAction(0.5, 0.2, 0.3, Gait.WALK), Foothold([0.2, 0.1, 0], 0.0), Foothold([0.3, -0.1, 0], 0.0))
-        sch.append(BgAction(0.9, 0.6, 0.7, Gait.LEAP), Foothold([0.9, 0.1, 0], 0.0), Foothold([1.0, -0.1, 0], 0.0))
-        sch.append(BgAction(0.7, 0.2, 0.4, Gait.WALK), Foothold([1.2, 0.1, 0], 0.0), Foothold([1.4, -0.1, 0], 0.0))
-        ctrl.schedule = sch
         tk = np.arange(0.5, 1.51, 0.05)                 # knot midpoints 0.525 ... 1.475
         assert ctrl._landing_limits(tk) == (None, None)
         ctrl.config = dc_replace(cfg, landing_f_max=0.9, landing_mu=0.2, landing_f_max_time=0.2)
