@@ -51,6 +51,7 @@ The daemon never subscribes to BG_SIM_TRUTH.
 from __future__ import annotations
 
 import dataclasses
+import gc
 import json
 import math
 import select
@@ -506,6 +507,13 @@ class Daemon:
         self._t_start_wall = time.monotonic()
         self._cpu_start = time.process_time()
         self.apply_realtime()
+        # What is built by now (robot models, controllers, buffers) lives for the whole run: out of
+        # the cyclic collector's generations (gc.freeze), a full collection during a tick scans only
+        # the objects made since, not the start-up heap (~12 ms for Tello's, a certain overrun).
+        # Safe: frozen objects are merely never scanned (cyclic garbage among them, if any, stays);
+        # the collector itself stays on, as the loop's handlers (LCM, monitor, logs) are not known
+        # to be free of reference cycles. Undone on return (several daemons in one process: tests).
+        gc.freeze()
         duration = self.config.duration_s
         self._t_loop0 = self.clock.now()
         self.publish_status(0 if self.lockstep else int(self.clock.now() * 1e6))  # "I am up"
@@ -536,6 +544,7 @@ class Daemon:
 
             self.loop.run_realtime(self.tick, should_stop,
                                    lambda t: self._wait_until(min(t, t_end), stop))
+        gc.unfreeze()
         return self.summary()
 
     def _lockstep_idle(self, idle_for: float) -> None:

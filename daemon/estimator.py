@@ -145,13 +145,20 @@ class EstimatorOutput:
     gyro_bias_I: np.ndarray | None = None
 
 
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """a x b for (3,) arrays (np.cross costs ~15 us of Python overhead)."""
-    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+def _cross(a, b) -> list:
+    """a x b for 3-sequences of Python floats (np.cross costs ~15 us of Python overhead, and
+    numpy scalars from indexing an array ~10x a float's arithmetic)."""
+    return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
 
 
 def _ro(a: np.ndarray) -> np.ndarray:
     a = np.array(a, dtype=float)
+    a.flags.writeable = False
+    return a
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    """`a` itself made read-only: for arrays made this tick and referenced nowhere else (no copy)."""
     a.flags.writeable = False
     return a
 
@@ -205,8 +212,16 @@ class StateEstimator:
         self._y = np.zeros(self.ny)
         self._q = np.zeros(model.nq)
         self._v = np.zeros(model.nv)
-        self._qk = np.zeros(model.nq)                     # kinematics at the base origin
+        # kinematics at the base origin: qk[0:3] and vk[0:3] (base position, linear velocity) stay 0
+        self._qk = np.zeros(model.nq)
         self._vk = np.zeros(model.nv)
+        # Views of this Data's buffers, taken once (eigenpy returns views of the Eigen members,
+        # and the Data's vectors are sized at creation, so they never move): reading them costs
+        # no pinocchio call per tick.
+        d = self.data
+        self._p_contacts = tuple(d.oMf[f].translation for f in wbc.contact_frame_ids)
+        self._p_imu = d.oMf[wbc.imu_frame_id].translation
+        self._com, self._vcom = d.com[0], d.vcom[0]
         self._r_W = np.zeros((nc, 3))
         self._u_W = np.zeros((nc, 3))
         self._pattern: tuple | None = None
@@ -230,9 +245,9 @@ class StateEstimator:
 
     # ------------------------------------------------------------------ kinematics
     def _attitude(self, imu_quat_wxyz, imu_gyro_I):
-        """R_WB, quat (pin, x y z w), w_B from the IMU reading."""
+        """R_WI, R_WB, quat (pin, x y z w; a list of floats), w_B from the IMU reading."""
         # q_WB = q_WI (x) q_IB (Hamilton product, w x y z), q_IB the conjugate of q_BI
-        aw, ax, ay, az = (float(v) for v in imu_quat_wxyz)
+        aw, ax, ay, az = imu_quat_wxyz.tolist()
         bw, bx, by, bz = self._q_IB
         w = aw * bw - ax * bx - ay * by - az * bz
         x = aw * bx + ax * bw + ay * bz - az * by
@@ -248,7 +263,7 @@ class StateEstimator:
             [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
         R_WI = R_WB @ self.R_BI
         w_B = self.R_BI @ imu_gyro_I
-        return R_WI, R_WB, np.array([x, y, z, w]), w_B
+        return R_WI, R_WB, [x, y, z, w], w_B
 
     def _leg_kinematics(self, quat_xyzw, w_B, q_joints, qd_joints):
         """Kinematics with the base at the world origin (zero linear velocity): contact points'
@@ -256,19 +271,18 @@ class StateEstimator:
         origin); CoM position / velocity relative to the base origin; IMU lever arm r_W_I."""
         wbc, model, data = self.wbc, self.model, self.data
         qk, vk = self._qk, self._vk
-        qk[0:3] = 0.0
         qk[3:7] = quat_xyzw
         qk[wbc.q_index] = q_joints
-        vk[0:6] = 0.0
         vk[3:6] = w_B
         vk[wbc.v_index] = qd_joints
         pin.forwardKinematics(model, data, qk, vk)
         pin.updateFramePlacements(model, data)
+        r_W, u_W = self._r_W, self._u_W
         for k, f in enumerate(wbc.contact_frame_ids):
-            self._r_W[k] = data.oMf[f].translation
-            self._u_W[k] = pin.getFrameVelocity(model, data, f, LWA).linear
+            r_W[k] = self._p_contacts[k]
+            u_W[k] = pin.getFrameVelocity(model, data, f, LWA).linear
         pin.centerOfMass(model, data, pin.KinematicLevel.VELOCITY, False)
-        return data.com[0], data.vcom[0], data.oMf[wbc.imu_frame_id].translation
+        return self._com, self._vcom, self._p_imu
 
     # ------------------------------------------------------------------ API
     def reset(self, t: float, q_joints, qd_joints, imu_quat, imu_gyro, contact, *,
@@ -340,10 +354,10 @@ class StateEstimator:
 
         # --- predict -------------------------------------------------------------------
         x, P, F, ib = self.x, self.P, self._F, self._i_b
-        w_W = R_WB @ w_B
+        w_W = (R_WB @ w_B).tolist()
         f_W = R_WI @ (imu_accel - x[ib:ib + 3])
-        wr = _cross(w_W, r_WI)
-        a_WB = f_W + G_W - _cross(w_W, wr)
+        a_WB = f_W + G_W
+        a_WB -= _cross(w_W, _cross(w_W, r_WI.tolist()))
         x[0:3] += dt * x[3:6] + (0.5 * dt * dt) * a_WB
         x[3:6] += dt * a_WB
         if dt != self._F_dt:                   # the p-v block: only when the period changes
@@ -351,7 +365,7 @@ class StateEstimator:
             self._F_dt = dt
         F[0:3, ib:ib + 3] = (-0.5 * dt * dt) * R_WI
         F[3:6, ib:ib + 3] = -dt * R_WI
-        P[:] = F @ P @ F.T
+        np.matmul(F @ P, F.T, out=P)
         self._P_diag += self._q_rate * dt      # a strided view of P's diagonal
 
         # --- update from the leg kinematics ---------------------------------------------
@@ -367,8 +381,8 @@ class StateEstimator:
             return self._output(t, R_WB, quat, w_B, q_joints, qd_joints, contact, EstimatorHealth.DIVERGED)
         K = llt.solve(PHt.T).T                # K = P H^T S^-1
         x += K @ innov
-        P -= K @ PHt.T
-        P += P.T
+        P_new = P - K @ PHt.T
+        np.add(P_new, P_new.T, out=P)          # symmetrised (into P: no overlap, no temporary copy)
         P *= 0.5
 
         # --- health ---------------------------------------------------------------------
@@ -427,7 +441,7 @@ class StateEstimator:
 
     def _set_contact_pattern(self, contact: np.ndarray) -> None:
         """Process-noise rates, measurement rows and noise for this contact pattern (cached)."""
-        key = tuple(bool(b) for b in contact)
+        key = tuple(contact.tolist())          # Python bools (contact is a bool array)
         if key == self._pattern:
             return
         self._pattern = key
@@ -455,7 +469,12 @@ class StateEstimator:
 
     def _output(self, t, R_WB, quat_xyzw, w_B, q_joints, qd_joints, contact, health) -> EstimatorOutput:
         x, wbc = self.x, self.wbc
-        p_WB, v_WB = x[0:3], x[3:6]
+        # One read-only copy of the state for p_WB, v_WB, the contact points and the bias (views
+        # of it), instead of a copy each; R_WB and w_B (from `_attitude`) and the arrays made
+        # below are new this tick and referenced nowhere else, so they are frozen, not copied.
+        xs = x.copy()
+        xs.flags.writeable = False
+        p_WB, v_WB = xs[0:3], xs[3:6]
         q, v = self._q, self._v
         q[0:3] = p_WB
         q[3:7] = quat_xyzw
@@ -463,18 +482,16 @@ class StateEstimator:
         v[0:3] = R_WB.T @ v_WB
         v[3:6] = w_B
         v[wbc.v_index] = qd_joints
-        data = self.data
         # CoM from the kinematics at the base origin (linear in the base translation/velocity)
-        p_WCoM = p_WB + data.com[0]
-        v_WCoM = v_WB + data.vcom[0]
-        quat_wxyz = np.array([quat_xyzw[3], quat_xyzw[0], quat_xyzw[1], quat_xyzw[2]])
-        cov = self.P.diagonal()[0:6]
+        p_WCoM = p_WB + self._com
+        v_WCoM = v_WB + self._vcom
+        qx, qy, qz, qw = quat_xyzw
         out = EstimatorOutput(
-            t=float(t), p_WB=_ro(p_WB), R_WB=_ro(R_WB), quat_WB=_ro(quat_wxyz), v_WB=_ro(v_WB),
-            w_B=_ro(w_B), p_WCoM=_ro(p_WCoM), v_WCoM=_ro(v_WCoM), q=_ro(q), v=_ro(v),
-            contact=_ro_bool(contact),
-            p_W_contacts=_ro(x[6:6 + 3 * self.nc].reshape(self.nc, 3)),
-            accel_bias_I=_ro(x[self._i_b:self._i_b + 3]), cov_diag=_ro(cov),
+            t=float(t), p_WB=p_WB, R_WB=_frozen(R_WB), quat_WB=_frozen(np.array([qw, qx, qy, qz])),
+            v_WB=v_WB, w_B=_frozen(w_B), p_WCoM=_frozen(p_WCoM), v_WCoM=_frozen(v_WCoM), q=_ro(q),
+            v=_ro(v), contact=_ro_bool(contact),
+            p_W_contacts=xs[6:6 + 3 * self.nc].reshape(self.nc, 3),
+            accel_bias_I=xs[self._i_b:self._i_b + 3], cov_diag=_ro(self._P_diag[0:6]),
             health=health if type(health) is EstimatorHealth else EstimatorHealth(health),
             gyro_bias_I=_ro(self._gb))
         self._last = out

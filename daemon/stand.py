@@ -84,11 +84,21 @@ class ForceDistribution:
     def __init__(self, nc: int, wbic_config: WbicConfig, w_force: float, w_torque: float, eps: float):
         self.nc = nc
         n = 3 * nc
-        self._s = np.array([w_force] * 3 + [w_torque] * 3)   # diagonal of S
-        self._eps_eye = eps * np.eye(n)
+        # 2 S (diagonal) and 2 eps I: the QP's H = 2 (G^T S G + eps I) and g = -2 G^T S w are
+        # formed with the factor 2 inside (exact: scaling by 2 is, in floating point)
+        self._s2 = 2.0 * np.array([w_force] * 3 + [w_torque] * 3)
+        self._eps2_eye = 2.0 * eps * np.eye(n)
         self._G = np.zeros((6, n))
         for k in range(nc):
             self._G[0:3, 3 * k:3 * k + 3] = np.eye(3)
+        # The torque rows' entries of [r_k]x, r_k = p_k - p_C, as one indexed assignment per solve:
+        # rows 3, 4, 5 of point k's columns (3k, 3k+1, 3k+2) hold (0, -z, y), (z, 0, -x), (-y, x, 0).
+        # _skew_at: (rows, columns) of the six nonzeros per point; _skew_src / _skew_sign: which
+        # entry of r (flattened (nc, 3)) and its sign.
+        self._skew_at = (np.tile([3, 3, 4, 4, 5, 5], nc),
+                         np.concatenate([3 * k + np.array([1, 2, 0, 2, 0, 1]) for k in range(nc)]))
+        self._skew_src = np.concatenate([3 * k + np.array([2, 1, 2, 0, 1, 0]) for k in range(nc)])
+        self._skew_sign = np.tile([-1.0, 1.0, 1.0, -1.0, -1.0, 1.0], nc)
         mu = wbic_config.friction_mu / np.sqrt(2.0)
         W = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, -mu], [-1.0, 0.0, -mu],
                       [0.0, 1.0, -mu], [0.0, -1.0, -mu]])
@@ -97,6 +107,10 @@ class ForceDistribution:
             self._C[5 * k:5 * k + 5, 3 * k:3 * k + 3] = W
         self._l = np.tile([wbic_config.fz_min, -np.inf, -np.inf, -np.inf, -np.inf], nc)
         self._u = np.tile([wbic_config.fz_max, 0.0, 0.0, 0.0, 0.0], nc)
+        # the fast path's feasibility test l - 1e-9 <= C f <= u + 1e-9, one-sided in one product:
+        # [C; -C] f >= [l - 1e-9; -(u + 1e-9)]
+        self._C2 = np.vstack((self._C, -self._C))
+        self._lu_tol = np.concatenate((self._l - 1e-9, -(self._u + 1e-9)))
         self._qp = proxqp.dense.QP(n, 0, 5 * nc, False)
         self._qp.settings.eps_abs = 1e-6
         self._qp.settings.verbose = False
@@ -110,26 +124,20 @@ class ForceDistribution:
         """(nc, 3) forces, N, world. p_W_points (nc, 3), p_WC (3,): m, world; wrench_W (6,):
         force (N) and torque about the CoM (N m), world."""
         G = self._G
-        for k in range(self.nc):
-            x, y, z = p_W_points[k] - p_WC          # torque rows: [r]x, r = p_k - p_C
-            j = 3 * k
-            G[3, j + 1], G[3, j + 2] = -z, y
-            G[4, j], G[4, j + 2] = z, -x
-            G[5, j], G[5, j + 1] = -y, x
-        GtS = G.T * self._s                          # G^T S, S diagonal
-        H = GtS @ G
-        H += self._eps_eye
-        H *= 2.0
-        g = -2.0 * (GtS @ wrench_W)
+        G[self._skew_at] = (p_W_points - p_WC).take(self._skew_src) * self._skew_sign   # [r_k]x blocks
+        GtS2 = G.T * self._s2                        # 2 G^T S, S diagonal
+        H = GtS2 @ G
+        H += self._eps2_eye                          # H = 2 (G^T S G + eps I)
+        minus_g = GtS2 @ wrench_W                    # -g = 2 G^T S w
         # Fast path: the unconstrained minimiser is the QP's solution whenever it is feasible
         # (convex QP), which is the usual case when standing.
-        f_free = eigenpy.LLT(H).solve(-g)       # H = 2 (G^T S G + eps I) is PD
-        Cf = self._C @ f_free
-        if (Cf >= self._l - 1e-9).all() and (Cf <= self._u + 1e-9).all():
+        f_free = eigenpy.LLT(H).solve(minus_g)       # H is PD
+        if (self._C2 @ f_free >= self._lu_tol).all():
             self.status_ok = True
             self.used_qp = False
             return f_free.reshape(self.nc, 3)
         self.used_qp = True
+        g = -minus_g
         qp = self._qp
         if not self._init:
             qp.init(H, g, None, None, self._C, self._l, self._u)
@@ -222,7 +230,10 @@ class StandController:
         heel-to-toe vectors (world)."""
         pts = est.p_W_contacts.tolist()          # Python floats: cheaper than numpy at this size
         n = len(pts)
-        p = np.array([sum(r[0] for r in pts) / n, sum(r[1] for r in pts) / n, sum(r[2] for r in pts) / n])
+        sx = sy = sz = 0
+        for x, y, z in pts:
+            sx, sy, sz = sx + x, sy + y, sz + z
+        p = np.array([sx / n, sy / n, sz / n])
         dx = dy = 0.0
         for i_toe, i_heel in self._toe_heel:
             dx += pts[i_toe][0] - pts[i_heel][0]

@@ -234,18 +234,18 @@ class Task:
 
     def set_velocity_targets(self, xd_des=None, xdd_des=None) -> None:
         if xd_des is None:
-            self.xd_des[:] = 0.0
+            self.xd_des.fill(0.0)
         else:
             self.xd_des[:] = xd_des
         if xdd_des is None:
-            self.xdd_des[:] = 0.0
+            self.xdd_des.fill(0.0)
         else:
             self.xdd_des[:] = xdd_des
 
     @property
     def error_norm(self) -> float:
         """|x_des - x| (m or rad)."""
-        return math.sqrt(float(self.e @ self.e))
+        return math.sqrt(self.e.dot(self.e))
 
 
 class OrientationTask(Task):
@@ -259,6 +259,7 @@ class OrientationTask(Task):
         self.model = model
         self.frame_id = frame_id
         self.R_des = np.eye(3)
+        self._views = DataViews(lambda d: d.oMf[frame_id].rotation)
 
     def set_target(self, R_WF_des, w_W_des=None, dw_W_des=None) -> None:
         self.R_des[:] = R_WF_des
@@ -269,8 +270,7 @@ class OrientationTask(Task):
         self.J[:] = J6[3:6]
         self.Jdv[:] = pin.getFrameClassicalAcceleration(self.model, data, self.frame_id, LWA).angular
         self.xd[:] = pin.getFrameVelocity(self.model, data, self.frame_id, LWA).angular
-        R = data.oMf[self.frame_id].rotation
-        self.e[:] = pin.log3(self.R_des @ R.T)
+        self.e[:] = pin.log3(self.R_des @ self._views.of(data).T)
 
 
 class ComTask(Task):
@@ -279,16 +279,18 @@ class ComTask(Task):
     def __init__(self, model: pin.Model, kp, kd, name: str = "com_position"):
         super().__init__(name, 3, model.nv, kp, kd)
         self.p_des = np.zeros(3)
+        self._views = DataViews(lambda d: (d.Jcom, d.acom[0], d.vcom[0], d.com[0]))
 
     def set_target(self, p_WCoM_des, v_WCoM_des=None, a_WCoM_des=None) -> None:
         self.p_des[:] = p_WCoM_des
         self.set_velocity_targets(v_WCoM_des, a_WCoM_des)
 
     def _fill(self, data, q, v):
-        self.J[:] = data.Jcom
-        self.Jdv[:] = data.acom[0]
-        self.xd[:] = data.vcom[0]
-        np.subtract(self.p_des, data.com[0], out=self.e)
+        Jcom, acom, vcom, com = self._views.of(data)
+        self.J[:] = Jcom
+        self.Jdv[:] = acom
+        self.xd[:] = vcom
+        np.subtract(self.p_des, com, out=self.e)
 
 
 class PointTask(Task):
@@ -300,6 +302,7 @@ class PointTask(Task):
         self.model = model
         self.frame_id = frame_id
         self.p_des = np.zeros(3)
+        self._views = DataViews(lambda d: d.oMf[frame_id].translation)
 
     def set_target(self, p_W_des, v_W_des=None, a_W_des=None) -> None:
         self.p_des[:] = p_W_des
@@ -309,7 +312,7 @@ class PointTask(Task):
         self.J[:] = pin.getFrameJacobian(self.model, data, self.frame_id, LWA)[0:3]
         self.Jdv[:] = pin.getFrameClassicalAcceleration(self.model, data, self.frame_id, LWA).linear
         self.xd[:] = pin.getFrameVelocity(self.model, data, self.frame_id, LWA).linear
-        np.subtract(self.p_des, data.oMf[self.frame_id].translation, out=self.e)
+        np.subtract(self.p_des, self._views.of(data), out=self.e)
 
 
 class SwingFootTask(Task):
@@ -340,6 +343,7 @@ class SwingFootTask(Task):
         self.control_yaw = control_yaw
         self.x_des = np.zeros(self.dim)
         self._yaw_des: float | None = None
+        self._views = DataViews(lambda d: (d.oMf[toe_frame_id].translation, d.oMf[heel_frame_id].translation))
 
     def set_target(self, p_W_mid_des, v_W_mid_des=None, a_W_mid_des=None, dz_des: float = 0.0,
                    yaw_des: float | None = None) -> None:
@@ -361,8 +365,7 @@ class SwingFootTask(Task):
         JH = pin.getFrameJacobian(m, data, H, LWA)
         aT = pin.getFrameClassicalAcceleration(m, data, T, LWA).linear
         aH = pin.getFrameClassicalAcceleration(m, data, H, LWA).linear
-        pT = data.oMf[T].translation
-        pH = data.oMf[H].translation
+        pT, pH = self._views.of(data)
         self.J[0:3] = 0.5 * (JT[0:3] + JH[0:3])
         self.J[3] = JT[2] - JH[2]
         self.Jdv[0:3] = 0.5 * (aT + aH)
@@ -423,51 +426,79 @@ class ContactSet:
         parent = [model.frames[f].parentJoint for f in self.frame_ids]
         self.pairs = tuple((a, b) for a, b in pairs if parent[a] == parent[b])
         self._paired = {i for ab in self.pairs for i in ab}
-        self._J_red = np.zeros((3 * nc, model.nv))
-        self._Jdv_red = np.zeros(3 * nc)
+        self._unpaired = tuple(i for i in range(nc) if i not in self._paired)
+        self._rows: dict[tuple, np.ndarray] = {}   # row selections of `reduced`, by key (cached)
+        self._views = DataViews(lambda d: tuple(d.oMf[f].translation for f in self.frame_ids))
 
     def update(self, data: pin.Data) -> None:
-        for i, f in enumerate(self.frame_ids):
-            self.J_all[3 * i:3 * i + 3] = pin.getFrameJacobian(self.model, data, f, LWA)[0:3]
-            self.Jdv_all[3 * i:3 * i + 3] = pin.getFrameClassicalAcceleration(self.model, data, f, LWA).linear
-            self.p_W[i] = data.oMf[f].translation
+        model, J, Jdv, p_W = self.model, self.J_all, self.Jdv_all, self.p_W
+        for i, (f, p) in enumerate(zip(self.frame_ids, self._views.of(data))):
+            J[3 * i:3 * i + 3] = pin.getFrameJacobian(model, data, f, LWA)[0:3]
+            Jdv[3 * i:3 * i + 3] = pin.getFrameClassicalAcceleration(model, data, f, LWA).linear
+            p_W[i] = p
 
     def reduced(self, contact) -> tuple[np.ndarray, np.ndarray]:
         """Independent contact rows of the active points: (r, nv) Jacobian and (r,) drift
-        (views of internal buffers, valid until the next call).
+        (new arrays: rows of `J_all`, `Jdv_all`).
 
         A rigid pair (toe T, heel H) both in contact gives T's 3 rows and 2 of H's: the
         combination d^T (v_T - v_H) = 0, d = p_T - p_H, holds for any motion of a rigid body,
-        so one of H's rows (the world axis along which d is largest) is dependent and dropped."""
-        J, Jdv, Jr, dr = self.J_all, self.Jdv_all, self._J_red, self._Jdv_red
-        r = 0
+        so one of H's rows (the world axis along which d is largest) is dependent and dropped.
+        The selected row indices depend only on the contact flags and those axes: they are
+        built once per combination, and each call takes the rows in one indexing per buffer."""
+        contact = tuple(np.asarray(contact, bool).tolist())
+        p = self.p_W.tolist()
+        drop = []
         for a, b in self.pairs:
             if contact[a] and contact[b]:
-                Jr[r:r + 3] = J[3 * a:3 * a + 3]
-                dr[r:r + 3] = Jdv[3 * a:3 * a + 3]
                 # drop H's row along the world axis j where |d_j| is largest (|d_j| >= 1/sqrt(3)):
                 # with d_j != 0 that row follows from the others through d^T (v_T - v_H) = 0.
-                d = self.p_W[a] - self.p_W[b]
-                ad = np.abs(d)
-                j = 0 if ad[0] >= ad[1] and ad[0] >= ad[2] else (1 if ad[1] >= ad[2] else 2)
-                k1, k2 = (1, 2) if j == 0 else ((0, 2) if j == 1 else (0, 1))
-                Jr[r + 3] = J[3 * b + k1]
-                Jr[r + 4] = J[3 * b + k2]
-                dr[r + 3] = Jdv[3 * b + k1]
-                dr[r + 4] = Jdv[3 * b + k2]
-                r += 5
+                (xa, ya, za), (xb, yb, zb) = p[a], p[b]
+                dx, dy, dz = abs(xa - xb), abs(ya - yb), abs(za - zb)
+                drop.append(0 if dx >= dy and dx >= dz else (1 if dy >= dz else 2))
+        key = (contact, tuple(drop))
+        rows = self._rows.get(key)
+        if rows is None:
+            rows = self._rows[key] = self._select(contact, drop)
+        return self.J_all[rows], self.Jdv_all[rows]
+
+    def _select(self, contact, drop) -> np.ndarray:
+        """Row indices into J_all of `reduced` for contact flags and, per pair in contact, the
+        world axis of the heel row dropped."""
+        rows, drop = [], iter(drop)
+        for a, b in self.pairs:
+            if contact[a] and contact[b]:
+                j = next(drop)
+                rows += [3 * a, 3 * a + 1, 3 * a + 2] + [3 * b + k for k in range(3) if k != j]
             else:
                 for i in (a, b):
                     if contact[i]:
-                        Jr[r:r + 3] = J[3 * i:3 * i + 3]
-                        dr[r:r + 3] = Jdv[3 * i:3 * i + 3]
-                        r += 3
-        for i in range(self.nc):
-            if contact[i] and i not in self._paired:
-                Jr[r:r + 3] = J[3 * i:3 * i + 3]
-                dr[r:r + 3] = Jdv[3 * i:3 * i + 3]
-                r += 3
-        return Jr[:r], dr[:r]
+                        rows += [3 * i, 3 * i + 1, 3 * i + 2]
+        for i in self._unpaired:
+            if contact[i]:
+                rows += [3 * i, 3 * i + 1, 3 * i + 2]
+        return np.array(rows, dtype=np.intp)
+
+
+class DataViews:
+    """Views of a pinocchio Data's buffers that a consumer reads every tick, taken once per Data.
+
+    eigenpy returns the Eigen members of a Data (data.oMf[f].translation, data.com[0],
+    data.Jcom, ...) as numpy views, not copies, and a Data's vectors are sized at creation
+    and never move, so a view stays valid (and current) for the Data's life: reading it
+    costs no pinocchio call per tick. `take(data)` makes the views; the Data is held while
+    they are."""
+
+    def __init__(self, take):
+        self._take = take
+        self._data = None
+        self._views = None
+
+    def of(self, data: pin.Data):
+        if data is not self._data:
+            self._views = self._take(data)
+            self._data = data
+        return self._views
 
 
 def wbc_model_from_robot(robot) -> WbcModel:

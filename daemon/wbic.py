@@ -195,6 +195,7 @@ class WbicOutput:
 
 
 _EYES = {}
+_LLT_OK = eigenpy.ComputationInfo.Success
 
 
 def _eye(m: int) -> np.ndarray:
@@ -219,9 +220,9 @@ def _gram_pinv(L: np.ndarray, rtol: float) -> np.ndarray:
     if m == 0:
         return np.zeros((0, 0))
     llt = eigenpy.LLT(L)
-    if llt.info() == eigenpy.ComputationInfo.Success:
+    if llt.info() == _LLT_OK:
         Linv = llt.solve(_eye(m))
-        if np.sqrt(np.vdot(L, L) * np.vdot(Linv, Linv)) * rtol < 1.0:
+        if math.sqrt(np.vdot(L, L) * np.vdot(Linv, Linv)) * rtol < 1.0:
             return Linv
     w, U = np.linalg.eigh(L)
     keep = w > max(rtol * w[-1], 1e-12)
@@ -275,10 +276,7 @@ class Wbic:
 
         # --- buffers (allocated once) -----------------------------------------------
         self._a_zero = np.zeros(nv)
-        self._eye = np.eye(nv)
         self._f_ref = np.zeros(3 * nc)
-        self._qdd_cmd = np.zeros(nv)
-        self._qdd = np.zeros(nv)
 
         # --- the QP, sized for all contact points (constant dimensions) ---------------
         n = 6 + 3 * nc
@@ -304,6 +302,7 @@ class Wbic:
         self._u_W_off = np.tile(np.array([np.inf] * 5), nc)
         for i in range(nc):
             self._C[5 * i:5 * i + 5, 6 + 3 * i:9 + 3 * i] = W
+        self._C_f = self._C[:, 6:]               # W per point on the force slacks (view)
         self._l_in = np.zeros(5 * nc)
         self._u_in = np.zeros(5 * nc)
         self._l_box = np.full(n, -np.inf)
@@ -317,6 +316,11 @@ class Wbic:
         self._qp_initialized = False
         self._pattern: tuple | None = None
         self._rows = np.zeros(3 * nc, bool)
+        self._off = np.ones(3 * nc, bool)        # ~_rows
+        self._in_swing: dict[str, bool] = {}     # per foot: no point of it in contact (per pattern)
+        self._kp = np.full(wbc.nj, c.joint_kp)   # joint_command's constant gains (JointCommand copies)
+        self._kd = np.full(wbc.nj, c.joint_kd)
+        self._tau_min = -np.asarray(wbc.tau_max)
         self._l_pat = self._l_W_off.copy()
         self._u_pat = self._u_W_off.copy()
 
@@ -324,10 +328,13 @@ class Wbic:
     def _contact_pattern(self, contact: np.ndarray) -> np.ndarray:
         """(3 nc,) bool force rows of the active points; sets the QP's per-pattern bounds
         (friction rows of inactive points unbounded, their slack boxed to 0). Cached."""
-        key = tuple(bool(b) for b in contact)
+        key = tuple(contact.tolist())
         if key != self._pattern:
             self._pattern = key
             self._rows = np.repeat(contact, 3)
+            self._off = ~self._rows
+            self._in_swing = {foot: not (key[i_toe] or key[i_heel])
+                              for foot, (i_toe, i_heel) in self.wbc.foot_points.items()}
             rows5 = np.repeat(contact, 5)
             self._l_pat = np.where(rows5, self._l_W, self._l_W_off)
             self._u_pat = np.where(rows5, self._u_W, self._u_W_off)
@@ -391,13 +398,13 @@ class Wbic:
 
     def set_targets(self, targets: WbicTargets, contact: np.ndarray) -> None:
         """Write the targets into the tasks and switch swing / hand tasks on or off."""
+        self._contact_pattern(np.asarray(contact, dtype=bool))      # (cached per pattern)
         self.orientation.set_target(targets.R_WB_des, targets.w_W_des, targets.dw_W_des)
         self.com.set_target(targets.p_WCoM_des, targets.v_WCoM_des, targets.a_WCoM_des)
+        in_swing = self._in_swing
         for foot, task in self.swing.items():
-            i_toe, i_heel = self.wbc.foot_points[foot]
-            in_swing = not (contact[i_toe] or contact[i_heel])
             tgt = targets.swing.get(foot)
-            task.active = bool(in_swing and tgt is not None)
+            task.active = in_swing[foot] and tgt is not None
             if task.active:
                 p, v, a = tgt[:3]
                 if foot in targets.swing_reach:
@@ -427,13 +434,12 @@ class Wbic:
         update_kinematics(model, data, q, v, self._a_zero)
         self._q = q
         self.contacts.update(data)
+        self._contact_pattern(contact)
         self.set_targets(targets, contact)
-        for task in self.tasks:
-            if task.active:
-                task.update(data, q, v)
+        active = [t for t in self.tasks if t.active]
+        for task in active:
+            task.update(data, q, v)
         Ainv = data.Minv
-        qdd = self._qdd_cmd
-        rows = self._contact_pattern(contact)
         # --- 1. task recursion (paper eqs. qddot_cmd, contact) ----------------------------
         # Carried in the form Phi_i = N_i A^-1 (symmetric): with the dynamically consistent
         # projectors A^-1 N^T = N A^-1 and N^2 = N,
@@ -441,17 +447,17 @@ class Wbic:
         #   L = J_{i|pre} A^-1 J_{i|pre}^T = J_i Phi_{i-1} J_i^T,
         #   Phi_i = N_{i-1} (I - J_bar J_{i|pre}) A^-1 = Phi_{i-1} - (Phi_{i-1} J_i^T) L^+ (Phi_{i-1} J_i^T)^T
         # which is the paper's recursion with one (nv, m) product per task instead of (nv, nv) ones.
+        # qdd (the command) is a new array each tick: WbicOutput.qdd_cmd, not a copy.
         Jc, Jcdv = self.contacts.reduced(contact)                         # line feet: 5 rows per foot
         if Jc.shape[0]:
             X = Ainv @ Jc.T
             Lp = _gram_pinv(Jc @ X, c.pinv_rtol)
             XL = X @ Lp                                                  # Jc_bar
-            np.dot(XL, -Jcdv, out=qdd)                                    # qdd_0 = Jc_bar (-Jcd v)
+            qdd = XL @ -Jcdv                                              # qdd_0 = Jc_bar (-Jcd v)
             Phi = Ainv - XL @ X.T                                         # N_0 A^-1
         else:
-            qdd[:] = 0.0
+            qdd = np.zeros(self.nv)
             Phi = Ainv
-        active = [t for t in self.tasks if t.active]
         last = len(active) - 1
         for k, task in enumerate(active):
             J = task.J
@@ -460,8 +466,9 @@ class Wbic:
             if k == last and c.last_task_damping > 0:
                 # Lowest task: damped least squares. Its update X (L + l^2 I)^-1 (...) still lies
                 # in range(N_{i-1}), so no higher task is disturbed; no N_i is needed after it.
-                lam2 = c.last_task_damping * max(float(np.trace(L)) / L.shape[0], 1e-12)
-                L[np.diag_indices(L.shape[0])] += lam2
+                m = L.shape[0]
+                lam2 = c.last_task_damping * max(float(L.trace()) / m, 1e-12)
+                L.reshape(-1)[::m + 1] += lam2                            # diagonal (L: new, contiguous)
                 XL = eigenpy.LLT(L).solve(X.T).T                          # L + l^2 I is PD
             else:
                 XL = X @ _gram_pinv(L, c.pinv_rtol)                       # J_bar_{i|pre}
@@ -472,17 +479,19 @@ class Wbic:
         # --- 2. QP over the slacks (paper eq. qp_cost) -----------------------------------
         f_ref = self._f_ref
         f_ref[:] = np.asarray(f_W_ref, dtype=float).reshape(-1)
-        f_ref[~rows] = 0.0
+        off = self._off
+        f_ref[off] = 0.0
         M, nle = data.M, data.nle
         Jc_all = self.contacts.J_all
         JcT_base = Jc_all[:, :6].T                                      # S_f Jc^T, (6, 3nc)
         # S_f(A (qdd_cmd + [dfb; 0]) + b + g) = S_f Jc^T (f_ref + df)
         #   =>  A_ff dfb - S_f Jc^T df = S_f Jc^T f_ref - S_f (A qdd_cmd + b + g)
-        self._A_eq[:, :6] = M[:6, :6]
-        self._A_eq[:, 6:] = -JcT_base
+        A_eq = self._A_eq
+        A_eq[:, :6] = M[:6, :6]
+        np.negative(JcT_base, out=A_eq[:, 6:])
         self._b_eq[:] = JcT_base @ f_ref - (M[:6] @ qdd + nle[:6])
         # W (f_ref + df) within [l, u]  =>  l - W f_ref <= W df <= u - W f_ref
-        Wf = (self._C[:, 6:] @ f_ref)
+        Wf = self._C_f @ f_ref
         np.subtract(self._l_pat, Wf, out=self._l_in)
         np.subtract(self._u_pat, Wf, out=self._u_in)
         tq = time.perf_counter()
@@ -501,32 +510,34 @@ class Wbic:
                           l_box=self._l_box, u_box=self._u_box, update_preconditioner=False)
             qp.solve()
             res = qp.results
-            z = res.x
+            z = res.x.copy()                       # (proxsuite's buffer; the closed form's z is new)
             qp_iter = int(res.info.iter)
             ok = res.info.status == proxqp.QPSolverOutput.PROXQP_SOLVED and math.isfinite(float(z.sum()))
         qp_time = time.perf_counter() - tq
-        out_qdd = self._qdd
-        out_qdd[:] = qdd
         if ok:
             status = QP_STATUS_SOLVED
-            d_fb = z[:6].copy()
-            d_f = z[6:].copy()
+            d_fb = z[:6]
+            d_f = z[6:]
         else:
             # Fallback: keep the reference forces and satisfy the base rows exactly.
             status = QP_STATUS_FAILED
             d_f = np.zeros(3 * self.nc)
             d_fb = np.linalg.solve(M[:6, :6], self._b_eq)
+        out_qdd = qdd.copy()
         out_qdd[:6] += d_fb
         f_r = f_ref + d_f
-        f_r[~rows] = 0.0
+        f_r[off] = 0.0
         # --- 3. inverse dynamics: tau_full = A qdd + b + g - Jc^T f_r ----------------------
         tau_full = M @ out_qdd + nle - Jc_all.T @ f_r
         tau = tau_full[self.wbc.v_index]
-        errs = np.array([t.error_norm if t.active else 0.0 for t in self.tasks])
+        act, errs = [], []
+        for t in self.tasks:
+            act.append(t.active)
+            errs.append(t.error_norm if t.active else 0.0)
         return WbicOutput(
-            tau=tau, qdd=out_qdd.copy(), qdd_cmd=qdd.copy(), f_W=f_r.reshape(self.nc, 3),
+            tau=tau, qdd=out_qdd, qdd_cmd=qdd, f_W=f_r.reshape(self.nc, 3),
             contact=contact.copy(), task_names=self.task_names,
-            task_active=np.array([t.active for t in self.tasks]), task_errors=errs,
+            task_active=np.array(act), task_errors=np.array(errs),
             delta_fb=d_fb, delta_f=d_f.reshape(self.nc, 3), qp_status=status,
             qp_iter=qp_iter, qp_time=qp_time, solve_time=time.perf_counter() - t0)
 
@@ -537,11 +548,13 @@ class Wbic:
         A = self._A_eq
         AHi = A * self._H_inv                          # A H^-1 (H diagonal)
         llt = eigenpy.LLT(AHi @ A.T)
-        if llt.info() != eigenpy.ComputationInfo.Success:
+        if llt.info() != _LLT_OK:
             return None
         z = AHi.T @ llt.solve(self._b_eq)
-        Wdf = self._C[:, 6:] @ z[6:]
-        if (Wdf >= self._l_in - 1e-9).all() and (Wdf <= self._u_in + 1e-9).all():
+        Wdf = self._C_f @ z[6:]
+        # l_in - 1e-9 <= W df <= u_in + 1e-9, as the smallest margin to either bound (one
+        # reduction, numpy's costly call at this size, instead of two; a NaN propagates and fails)
+        if np.minimum(Wdf - self._l_in, self._u_in - Wdf).min() >= -1e-9:
             return z
         return None
 
@@ -552,11 +565,11 @@ class Wbic:
         (dt): qd_des = qd + qdd dt, q_des = q + qd dt + qdd dt^2/2; gains joint_kp/joint_kd;
         tau_ff = tau clipped to +-tau_max.
         """
-        c, dt = self.config, self.config.dt
+        dt = self.config.dt
         qdd_j = out.qdd[self.wbc.v_index]
         qd_des = qd_joints + qdd_j * dt
         q_des = q_joints + qd_joints * dt + 0.5 * dt * dt * qdd_j
-        tau_ff = np.clip(out.tau, -self.wbc.tau_max, self.wbc.tau_max)
-        nj = self.wbc.nj
-        return JointCommand(q_des=q_des, qd_des=qd_des, kp=np.full(nj, c.joint_kp),
-                            kd=np.full(nj, c.joint_kd), tau_ff=tau_ff, mode=CommandMode.ACTIVE)
+        # np.clip's Python wrapper costs twice the two ufuncs it amounts to
+        tau_ff = np.minimum(np.maximum(out.tau, self._tau_min), self.wbc.tau_max)
+        return JointCommand(q_des=q_des, qd_des=qd_des, kp=self._kp, kd=self._kd, tau_ff=tau_ff,
+                            mode=CommandMode.ACTIVE)
