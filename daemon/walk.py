@@ -119,6 +119,9 @@ class WalkConfig:
     flight_est_release: float = 0.0  # the estimator takes the feet as off the ground this long
                                      # before a planned flight phase (the push-off foot rolls and
                                      # slips; the accelerometer alone carries the velocity), s
+    mpc_q_f_flight: float = 0.0      # the MPC's force weight (mpc.q_f) over each action with a flight
+                                     # phase and `flight_drop_after` s after it (0: mpc.q_f there too)
+    mpc_q_f_flight_before: float = 0.0  # ... and from this long before such an action (the run-up), s
     swing_clearance: float = 0.12    # swing apex above the highest terrain under the swing, m
     swing_clearance_step: float = 0.0   # extra clearance for a swing between different heights, m
     swing_clearance_flight: float = 0.08  # extra clearance for a swing of a gait with flight (leap, jump), m
@@ -172,7 +175,10 @@ class WalkConfig:
         kp_com=(60.0, 60.0, 100.0), kd_com=(15.0, 15.0, 20.0), kp_swing=500.0, kd_swing=45.0,
         swing_yaw=False))
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
-    mpc: MpcSettings = field(default_factory=lambda: MpcSettings(q_v=(20.0, 20.0, 10.0)))
+    # q_f 0.1 (MpcSettings: 0.02): smoother forces. Flat, 10 m at 0.5 m/s, device seeds 0-3: Tello walked
+    # 4 of 4 (0.02: 3 of 4, seed 2 fell in a growing vertical bounce, the stance force dipping to 5-20 N),
+    # Digit 2 of 2 (both), MIT Humanoid 1 of 3 (both: seeds 0 / 1 pass with 0.1 / 0.02).
+    mpc: MpcSettings = field(default_factory=lambda: MpcSettings(q_v=(20.0, 20.0, 10.0), q_f=0.1))
     scripted: ScriptedPlannerConfig = field(default_factory=ScriptedPlannerConfig)
 
 
@@ -577,7 +583,7 @@ class WalkController:
         ref_from = SrbState(est.p_WCoM, rotz(self._yaw_des), est.v_WCoM, est.w_B)
         ground = self._ground_ref(tk, window) - self._flight_drop(tk)
         ref = make_reference(tk, ref_from, window.v_des, float(op.yaw_rate), self.com_height, ground,
-                             *self._landing_limits(tk))
+                             *self._landing_limits(tk), q_f=self._flight_force_weight(tk))
         self.mpc.submit(MpcRequest(t, state, window, ref))
         self._solve_contact = np.array(contact_now, bool)
 
@@ -646,6 +652,24 @@ class WalkController:
         f_max = np.where(land, c.landing_f_max * self.mass * GRAVITY, np.inf) if c.landing_f_max > 0.0 else None
         mu = np.where(land, c.landing_mu, np.inf) if c.landing_mu > 0.0 else None
         return f_max, mu
+
+    def _flight_force_weight(self, tk: np.ndarray) -> np.ndarray | None:
+        """(N,) MPC force weight per knot: `mpc_q_f_flight` at the knots (midpoints) of each queued
+        action with a flight phase, `mpc_q_f_flight_before` s before it and `flight_drop_after` s
+        after it, the MPC's q_f elsewhere;
+        None when the option is off or no such knot is in the horizon."""
+        c = self.config
+        if c.mpc_q_f_flight <= 0.0:
+            return None
+        tm = 0.5 * (tk[:-1] + tk[1:])
+        fl = np.zeros(tm.size, bool)
+        for e in self.schedule.entries:
+            if GAITS[e.action.gait].has_flight():
+                fl |= (tm >= e.t_start - c.mpc_q_f_flight_before - 1e-9) & (
+                    tm < e.t_start + GAIT_DURATION + c.flight_drop_after)
+        if not fl.any():
+            return None
+        return np.where(fl, c.mpc_q_f_flight, c.mpc.q_f)
 
     def _flight_drop(self, tk: np.ndarray) -> np.ndarray:
         """(N+1,) lowering of the CoM height reference at the knot boundaries tk, m:

@@ -184,3 +184,23 @@ def test_landing_limits_bound_the_mpc_only_around_a_flight_landing():
         assert ctrl._landing_limits(np.arange(1.5, 2.01, 0.05)) == (None, None)   # walking only
     finally:
         ctrl.close()
+
+
+def test_flight_force_weight_applies_only_around_flight_actions():
+    """`mpc_q_f_flight`: the MPC's force weight over a leap ([0.6, 1.2)) and `flight_drop_after`
+    s after it, the walking weight (mpc.q_f) elsewhere; None when off or with no flight action
+    in the horizon (the MPC then uses its own q_f: walking is unchanged)."""
+    cfg = WalkConfig()
+    ctrl = _walk_leap_walk(dc_replace(cfg, mpc_q_f_flight=0.02, flight_drop_after=0.1))
+    try:
+        tk = np.arange(0.4, 1.61, 0.05)                 # knot midpoints 0.425 ... 1.575
+        tm = 0.5 * (tk[:-1] + tk[1:])
+        w = ctrl._flight_force_weight(tk)
+        on = (tm > 0.6) & (tm < 1.3)
+        np.testing.assert_allclose(w[on], 0.02)
+        np.testing.assert_allclose(w[~on], cfg.mpc.q_f)
+        assert ctrl._flight_force_weight(np.arange(1.5, 2.01, 0.05)) is None   # walking only
+        ctrl.config = cfg                               # default: off
+        assert ctrl._flight_force_weight(tk) is None
+    finally:
+        ctrl.close()

@@ -379,3 +379,30 @@ def test_reference_lowers_force_bound_and_friction_per_knot():
         M.make_reference(tk, state, 0.0, 0.0, H_COM, w.support_z, np.zeros(n))
     with pytest.raises(ValueError):
         M.make_reference(tk, state, 0.0, 0.0, H_COM, w.support_z, None, -np.ones(n))
+
+
+def test_reference_force_weight_per_knot():
+    """MpcReference.q_f: an array equal to MpcSettings.q_f gives the plan of None; a heavier weight
+    on the first knots makes their forces smaller (a falling body: the later knots brake more)."""
+    mpc = make_mpc()
+    sch = ContactSchedule(Foothold([0.0, 0.1, 0.0], 0.0), Foothold([0.0, -0.1, 0.0], 0.0), 10.0)
+    state = M.SrbState([0.0, 0.0, H_COM], np.eye(3), [0.3, 0.0, -0.6], [0, 0, 0])
+    tk = mpc.knot_times(0.0)
+    w = sch.window(tk)
+    n = len(tk) - 1
+    base = mpc.solve(0.0, state, w, M.make_reference(tk, state, 0.0, 0.0, H_COM, w.support_z))
+    mpc.reset()
+    same = mpc.solve(0.0, state, w, M.make_reference(tk, state, 0.0, 0.0, H_COM, w.support_z,
+                                                     q_f=np.full(n, mpc.settings.q_f)))
+    np.testing.assert_allclose(same.f_W, base.f_W, atol=1e-9)
+    heavy = np.full(n, mpc.settings.q_f)
+    heavy[:3] *= 100.0
+    mpc.reset()
+    plan = mpc.solve(0.0, state, w, M.make_reference(tk, state, 0.0, 0.0, H_COM, w.support_z, q_f=heavy))
+    assert plan.status == "solved"
+    early = lambda f: float(np.sum(f[:3] ** 2))
+    assert early(plan.f_W) < 0.9 * early(base.f_W)
+    assert plan.f_W[3:, :, 2].sum() > base.f_W[3:, :, 2].sum()
+    for bad in (np.zeros(n), np.full(n, np.nan)):
+        with pytest.raises(ValueError):
+            M.make_reference(tk, state, 0.0, 0.0, H_COM, w.support_z, q_f=bad)
