@@ -157,6 +157,9 @@ class WalkConfig:
     late_td_speed: float = 0.3       # late touch-down: keep reaching down at this speed, m/s
     late_td_max: float = 0.08        # ... for at most this long, s
     hold_stance_while_late: bool = False  # a foot late to touch down keeps the other one down
+    carry_planned_force: bool = False  # the WBIC's force reference: the plan's force on points not in
+                                     # contact this tick is shared by the points that are (MIT Humanoid:
+                                     # 50 ms of zero reference force while a foot was late)
     mpc_actual_contact: bool = False  # the MPC's first knot uses this tick's contact flags (and
                                      # re-solves at once when they change)
     mpc_estimator_z: bool = False    # MPC height reference and planned points shifted by the
@@ -225,6 +228,20 @@ def walk_config_from_env(robot_dir=None) -> WalkConfig:
     if os.environ.get("BGLOCO_WALK_MPC"):
         over["mpc_worker"] = os.environ["BGLOCO_WALK_MPC"]
     return replace(cfg, **over) if over else cfg
+
+
+def carry_planned_force(f_W: np.ndarray, contact: np.ndarray) -> np.ndarray:
+    """The plan's reaction forces (npts, 3) on the points in `contact` only: the force planned on
+    points not down this tick (a late foot; a foot held down while the plan lifts it) is shared
+    equally by the points that are, so the total (the CoM's planned acceleration) stays; the
+    points not down get zero. `f_W` itself when nothing moves (no point down, or none planned off)."""
+    off = ~contact
+    if not contact.any() or not off.any() or not np.any(f_W[off] != 0.0):
+        return f_W
+    out = f_W.copy()
+    out[contact] += f_W[off].sum(axis=0) / int(contact.sum())
+    out[off] = 0.0
+    return out
 
 
 class TerrainMemory:
@@ -875,6 +892,8 @@ class WalkController:
         # --- targets -----------------------------------------------------------------
         f_ref = ps.f_W
         a_com = f_ref.sum(axis=0) / self.mass + G_W
+        if c.carry_planned_force:
+            f_ref = carry_planned_force(f_ref, contact)
         swing, reach, flat = {}, {}, []
         for f, foot in enumerate(self.wbc.foot_points):
             i = slice(2 * f, 2 * f + 2)

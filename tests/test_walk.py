@@ -469,3 +469,19 @@ def test_tello_climbs_and_descends_stairs_scripted():
     v = log["verdict"]
     print(f"tello stairs: verdict {v}, x {log['x'][-1]:.2f} m, t {log['t'][-1]:.1f} s")
     assert v is not None and v.status == judge_mod.SUCCESS, v
+
+
+def test_carry_planned_force_keeps_the_total_on_the_points_down():
+    """The plan's force on a point not in contact (a late foot) goes to the points in contact, shared
+    equally: the total is the plan's, the points not down carry none; unchanged when every loaded
+    point is down or none is."""
+    from bgloco.daemon.walk import carry_planned_force
+    f = np.array([[5.0, 1.0, 60.0], [0.0, 0.0, 40.0], [2.0, -1.0, 30.0], [0.0, 0.0, 0.0]])
+    contact = np.array([True, True, False, False])
+    out = carry_planned_force(f, contact)
+    np.testing.assert_allclose(out.sum(axis=0), f.sum(axis=0))
+    np.testing.assert_allclose(out[2:], 0.0)
+    np.testing.assert_allclose(out[0] - f[0], out[1] - f[1])
+    assert carry_planned_force(f, np.array([True, True, True, False])) is f    # the 4th carries nothing
+    assert carry_planned_force(f, np.zeros(4, bool)) is f
+    assert f[2, 2] == 30.0                                                       # input not modified
