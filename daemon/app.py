@@ -512,8 +512,17 @@ class Daemon:
         # the objects made since, not the start-up heap (~12 ms for Tello's, a certain overrun).
         # Safe: frozen objects are merely never scanned (cyclic garbage among them, if any, stays);
         # the collector itself stays on, as the loop's handlers (LCM, monitor, logs) are not known
-        # to be free of reference cycles. Undone on return (several daemons in one process: tests).
+        # to be free of reference cycles. Undone when the loop ends, however (several daemons in one
+        # process: tests).
         gc.freeze()
+        try:
+            self._run_loop(stop)
+        finally:
+            gc.unfreeze()
+        return self.summary()
+
+    def _run_loop(self, stop: threading.Event) -> None:
+        """The lockstep or real-time loop of `run` (until `stop` or the configured duration)."""
         duration = self.config.duration_s
         self._t_loop0 = self.clock.now()
         self.publish_status(0 if self.lockstep else int(self.clock.now() * 1e6))  # "I am up"
@@ -544,8 +553,6 @@ class Daemon:
 
             self.loop.run_realtime(self.tick, should_stop,
                                    lambda t: self._wait_until(min(t, t_end), stop))
-        gc.unfreeze()
-        return self.summary()
 
     def _lockstep_idle(self, idle_for: float) -> None:
         """Lockstep, no joint state for lockstep_idle_s: the harness is gone (or not there yet).

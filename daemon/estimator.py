@@ -157,7 +157,7 @@ def _ro(a: np.ndarray) -> np.ndarray:
     return a
 
 
-def _frozen(a: np.ndarray) -> np.ndarray:
+def _freeze_in_place(a: np.ndarray) -> np.ndarray:
     """`a` itself made read-only: for arrays made this tick and referenced nowhere else (no copy)."""
     a.flags.writeable = False
     return a
@@ -487,8 +487,9 @@ class StateEstimator:
         v_WCoM = v_WB + self._vcom
         qx, qy, qz, qw = quat_xyzw
         out = EstimatorOutput(
-            t=float(t), p_WB=p_WB, R_WB=_frozen(R_WB), quat_WB=_frozen(np.array([qw, qx, qy, qz])),
-            v_WB=v_WB, w_B=_frozen(w_B), p_WCoM=_frozen(p_WCoM), v_WCoM=_frozen(v_WCoM), q=_ro(q),
+            t=float(t), p_WB=p_WB, R_WB=_freeze_in_place(R_WB),
+            quat_WB=_freeze_in_place(np.array([qw, qx, qy, qz])), v_WB=v_WB, w_B=_freeze_in_place(w_B),
+            p_WCoM=_freeze_in_place(p_WCoM), v_WCoM=_freeze_in_place(v_WCoM), q=_ro(q),
             v=_ro(v), contact=_ro_bool(contact),
             p_W_contacts=xs[6:6 + 3 * self.nc].reshape(self.nc, 3),
             accel_bias_I=xs[self._i_b:self._i_b + 3], cov_diag=_ro(self._P_diag[0:6]),

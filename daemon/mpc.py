@@ -390,6 +390,17 @@ class MpcReference:
     q_f: np.ndarray | None = None
 
 
+def _per_knot(value, n: int, name: str, valid, rule: str) -> np.ndarray | None:
+    """An optional per-knot reference value as a read-only (n,) array (a scalar is broadcast);
+    ValueError naming `name` and `rule` where `valid` (elementwise; NaN fails) does not hold."""
+    if value is None:
+        return None
+    a = np.broadcast_to(np.asarray(value, dtype=float), (n,))
+    if not np.all(valid(a)):
+        raise ValueError(f"make_reference: {name} must be {rule}, got {a}")
+    return _frozen(a)
+
+
 def make_reference(t_knots: np.ndarray, state: SrbState, v_des: np.ndarray | float, yaw_rate: float,
                    com_height: float, ground_z: np.ndarray, f_max: np.ndarray | None = None,
                    mu: np.ndarray | None = None, q_f: np.ndarray | None = None) -> MpcReference:
@@ -430,21 +441,9 @@ def make_reference(t_knots: np.ndarray, state: SrbState, v_des: np.ndarray | flo
     v[0] = v[1] if n else 0.0
     p[:, 2] = np.asarray(ground_z, dtype=float) + com_height
     w = np.tile(w_des, (n + 1, 1))
-    if f_max is not None:
-        f_max = np.broadcast_to(np.asarray(f_max, dtype=float), (n,)).copy()
-        if np.any(~(f_max > 0.0)):
-            raise ValueError(f"make_reference: f_max must be > 0 (inf: no bound), got {f_max}")
-        f_max = _frozen(f_max)
-    if mu is not None:
-        mu = np.broadcast_to(np.asarray(mu, dtype=float), (n,)).copy()
-        if np.any(~(mu >= 0.0)):
-            raise ValueError(f"make_reference: mu must be >= 0 (inf: the MPC's), got {mu}")
-        mu = _frozen(mu)
-    if q_f is not None:
-        q_f = np.broadcast_to(np.asarray(q_f, dtype=float), (n,)).copy()
-        if np.any(~(q_f > 0.0)) or not np.all(np.isfinite(q_f)):
-            raise ValueError(f"make_reference: q_f must be finite and > 0, got {q_f}")
-        q_f = _frozen(q_f)
+    f_max = _per_knot(f_max, n, "f_max", lambda a: a > 0.0, "> 0 (inf: no bound)")
+    mu = _per_knot(mu, n, "mu", lambda a: a >= 0.0, ">= 0 (inf: the MPC's)")
+    q_f = _per_knot(q_f, n, "q_f", lambda a: (a > 0.0) & np.isfinite(a), "finite and > 0")
     return MpcReference(_frozen(p), _frozen(R), _frozen(v), _frozen(w), f_max, mu, q_f)
 
 

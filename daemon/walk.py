@@ -575,6 +575,19 @@ class WalkController:
         its touch-down: the landing of a leap or jump)."""
         return not self.schedule.contact_at(phase.t_touchdown - 0.5 * KNOT_DT).any()
 
+    def _flight_actions(self):
+        """(entry, GaitSequence) of each queued action with a flight phase (leap, jump)."""
+        for e in self.schedule.entries:
+            g = GAITS[e.action.gait]
+            if g.has_flight():
+                yield e, g
+
+    def _flight_spans(self, before: float = 0.0) -> list[tuple[float, float]]:
+        """[start - before, end + `flight_drop_after`) of each queued action with a flight phase, s:
+        where the flight settings (height drop, force weight) act."""
+        after = self.config.flight_drop_after
+        return [(e.t_start - before, e.t_start + GAIT_DURATION + after) for e, _ in self._flight_actions()]
+
     def _flight_action_at(self, t: float) -> bool:
         """Whether the action running at t has a flight phase (leap, jump)."""
         act = self.schedule.action_at(t)
@@ -653,10 +666,7 @@ class WalkController:
             return None, None
         tm = 0.5 * (tk[:-1] + tk[1:])
         land = np.zeros(tm.size, bool)
-        for e in self.schedule.entries:
-            g = GAITS[e.action.gait]
-            if not g.has_flight():
-                continue
+        for e, g in self._flight_actions():
             sup = g.contact.any(axis=1)
             ends = [k for k in range(1, len(sup)) if sup[k] and not sup[k - 1]]
             if not ends:
@@ -680,10 +690,8 @@ class WalkController:
             return None
         tm = 0.5 * (tk[:-1] + tk[1:])
         fl = np.zeros(tm.size, bool)
-        for e in self.schedule.entries:
-            if GAITS[e.action.gait].has_flight():
-                fl |= (tm >= e.t_start - c.mpc_q_f_flight_before - 1e-9) & (
-                    tm < e.t_start + GAIT_DURATION + c.flight_drop_after)
+        for t0, t1 in self._flight_spans(before=c.mpc_q_f_flight_before):
+            fl |= (tm >= t0 - 1e-9) & (tm < t1)
         if not fl.any():
             return None
         return np.where(fl, c.mpc_q_f_flight, c.mpc.q_f)
@@ -697,10 +705,7 @@ class WalkController:
         if c.com_height_drop_flight <= 0.0:
             return out
         ramp = max(c.flight_drop_ramp, 1e-3)
-        for e in self.schedule.entries:
-            if not GAITS[e.action.gait].has_flight():
-                continue
-            t0, t1 = e.t_start, e.t_start + GAIT_DURATION + c.flight_drop_after
+        for t0, t1 in self._flight_spans():
             s = np.clip(np.minimum(tk - t0, t1 - tk) / ramp, 0.0, 1.0)
             out = np.maximum(out, c.com_height_drop_flight * s)
         return out

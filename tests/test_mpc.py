@@ -349,16 +349,21 @@ def test_toe_share_keeps_the_centre_of_pressure_between_bounds():
         make_mpc(toe_share=(0.7, 0.6))
 
 
+def _falling_onto_feet(v_WC):
+    """An MPC, a double-support schedule (both feet at the origin's sides for 10 s), a level body at
+    H_COM moving at v_WC, its knot times, contact window and knot count."""
+    mpc = make_mpc()
+    sch = ContactSchedule(Foothold([0.0, 0.1, 0.0], 0.0), Foothold([0.0, -0.1, 0.0], 0.0), 10.0)
+    state = M.SrbState([0.0, 0.0, H_COM], np.eye(3), v_WC, [0, 0, 0])
+    tk = mpc.knot_times(0.0)
+    return mpc, state, tk, sch.window(tk), len(tk) - 1
+
+
 def test_reference_lowers_force_bound_and_friction_per_knot():
     """MpcReference.f_max / .mu (a landing after a flight phase): on the marked knots each point's
     normal force stays under the lower bound and |fx|, |fy| <= mu fz with the lower mu; the other
     knots keep the MPC's own bounds. A body falling onto its feet asks for more than the bound."""
-    mpc = make_mpc()
-    sch = ContactSchedule(Foothold([0.0, 0.1, 0.0], 0.0), Foothold([0.0, -0.1, 0.0], 0.0), 10.0)
-    state = M.SrbState([0.0, 0.0, H_COM], np.eye(3), [0.8, 0.0, -1.0], [0, 0, 0])
-    tk = mpc.knot_times(0.0)
-    w = sch.window(tk)
-    n = len(tk) - 1
+    mpc, state, tk, w, n = _falling_onto_feet([0.8, 0.0, -1.0])
     free = mpc.solve(0.0, state, w, M.make_reference(tk, state, 0.0, 0.0, H_COM, w.support_z))
     assert free.f_W[0, :, 2].max() > 0.9 * MASS * 9.81                  # unbounded: a force spike
     f_max = np.full(n, np.inf)
@@ -384,12 +389,7 @@ def test_reference_lowers_force_bound_and_friction_per_knot():
 def test_reference_force_weight_per_knot():
     """MpcReference.q_f: an array equal to MpcSettings.q_f gives the plan of None; a heavier weight
     on the first knots makes their forces smaller (a falling body: the later knots brake more)."""
-    mpc = make_mpc()
-    sch = ContactSchedule(Foothold([0.0, 0.1, 0.0], 0.0), Foothold([0.0, -0.1, 0.0], 0.0), 10.0)
-    state = M.SrbState([0.0, 0.0, H_COM], np.eye(3), [0.3, 0.0, -0.6], [0, 0, 0])
-    tk = mpc.knot_times(0.0)
-    w = sch.window(tk)
-    n = len(tk) - 1
+    mpc, state, tk, w, n = _falling_onto_feet([0.3, 0.0, -0.6])
     base = mpc.solve(0.0, state, w, M.make_reference(tk, state, 0.0, 0.0, H_COM, w.support_z))
     mpc.reset()
     same = mpc.solve(0.0, state, w, M.make_reference(tk, state, 0.0, 0.0, H_COM, w.support_z,
