@@ -136,9 +136,9 @@ def _callbacks(out: Path, cfg: TrainConfig, total: int, algo: str):
         """Every eval_freq samples: eval2d on fixed courses → eval.csv and eval/success_rate."""
 
         def _on_training_start(self):
-            self.next = (self.model.num_timesteps // cfg.eval_freq + 1) * cfg.eval_freq
-            self.t0 = time.time()
             self.path = out / "eval.csv"
+            self.next, done_s = eval_resume_point(self.path, self.model.num_timesteps, cfg.eval_freq)
+            self.t0 = time.time() - done_s
             if not self.path.exists():
                 with open(self.path, "w", newline="") as fh:
                     csv.writer(fh).writerow(["timesteps", "success_rate", "mean_return",
@@ -182,6 +182,24 @@ def _callbacks(out: Path, cfg: TrainConfig, total: int, algo: str):
     ckpt = CheckpointCallback(max(cfg.ckpt_freq // cfg.n_envs, 1), str(out / "checkpoints"),
                               name_prefix="model", save_replay_buffer=(algo == "sac"))
     return CallbackList([ProgressAndInfo(), SuccessEval(), ckpt])
+
+
+def eval_resume_point(path: Path, num_timesteps: int, eval_freq: int) -> tuple[int, float]:
+    """(the first sample count to evaluate at, the wall time already recorded, s) for a run
+    starting at `num_timesteps` whose eval.csv is `path`. A run resumed from a checkpoint older
+    than its last evaluation evaluates past the CSV's last row only (no sample count twice),
+    and its wall_s goes on from that row's."""
+    nxt = (num_timesteps // eval_freq + 1) * eval_freq
+    rows = []
+    if path.exists():
+        with open(path, newline="") as fh:
+            rows = list(csv.DictReader(fh))
+    if not rows:
+        return nxt, 0.0
+    last = int(rows[-1]["timesteps"])
+    while nxt <= last:
+        nxt += eval_freq
+    return nxt, float(rows[-1]["wall_s"])
 
 
 def _latest_checkpoint(out: Path):

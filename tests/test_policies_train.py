@@ -1,0 +1,32 @@
+"""Training bookkeeping that needs neither torch nor stable-baselines3 (policies/train.py)."""
+
+from __future__ import annotations
+
+import csv
+
+from bgloco.policies.train import eval_resume_point
+
+HEADER = ["timesteps", "success_rate", "mean_return", "mean_length", "wall_s"]
+
+
+def _eval_csv(path, rows):
+    with open(path, "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(HEADER)
+        w.writerows(rows)
+    return path
+
+
+def test_a_fresh_run_evaluates_at_the_next_multiple(tmp_path):
+    assert eval_resume_point(tmp_path / "eval.csv", 0, 25_000) == (25_000, 0.0)
+    assert eval_resume_point(_eval_csv(tmp_path / "e.csv", []), 0, 25_000) == (25_000, 0.0)
+
+
+def test_a_run_resumed_before_its_last_evaluation_skips_the_rows_it_has(tmp_path):
+    """Checkpoint at 399 984 samples, last row at 400 008 (the run was stopped after it): the
+    resumed run's first evaluation is 425 000 (not 400 000 again), its wall time goes on."""
+    p = _eval_csv(tmp_path / "eval.csv", [(375_000, 0.0, -3.0, 4.0, 2500.0), (400_008, 0.02, -1.2, 4.8, 2710.2)])
+    assert eval_resume_point(p, 399_984, 25_000) == (425_000, 2710.2)
+    # resumed past the last row (the CSV is older than the checkpoint): the next multiple
+    assert eval_resume_point(p, 410_000, 25_000) == (425_000, 2710.2)
+    assert eval_resume_point(p, 430_000, 25_000) == (450_000, 2710.2)
