@@ -197,9 +197,7 @@ def eval_resume_point(path: Path, num_timesteps: int, eval_freq: int) -> tuple[i
     if not rows:
         return nxt, 0.0
     last = int(rows[-1]["timesteps"])
-    while nxt <= last:
-        nxt += eval_freq
-    return nxt, float(rows[-1]["wall_s"])
+    return max(nxt, (last // eval_freq + 1) * eval_freq), float(rows[-1]["wall_s"])
 
 
 def _latest_checkpoint(out: Path):
