@@ -289,12 +289,14 @@ class Emulator:
             nxt = min(nxt, max(k + 1, self.last_command_step + self.timeout_steps + 1))
         return nxt
 
-    def advance(self, num_steps: int, on_step=None) -> None:
+    def advance(self, num_steps: int, on_step=None, *, serve_can: bool = True) -> None:
         """Step physics `num_steps` times, sampling devices, ending pushes and timing out
         commands at their exact steps. `on_step(emulator)` is called at every event step
-        (via CAN: at every step)."""
+        (via CAN: at every step). Via CAN, `serve_can` answers the buses' frames before each
+        step (real time); a lockstep harness passes False: no frame can come while a period
+        steps (the bridge waits for the next period's BG_IMU), so the buses are not polled."""
         if self.motors is not None:
-            self._advance_can(num_steps, on_step)
+            self._advance_can(num_steps, on_step, serve_can)
             return
         target = self.step + num_steps
         m, d = self.model, self.data
@@ -317,9 +319,9 @@ class Emulator:
             if on_step is not None:
                 on_step(self)
 
-    def _advance_can(self, num_steps: int, on_step=None) -> None:
-        """Via CAN: per physics step, serve the buses, run every motor's firmware law at the
-        true state, apply tau_q = J^T tau_p through the joint actuators, step MuJoCo once."""
+    def _advance_can(self, num_steps: int, on_step=None, serve: bool = True) -> None:
+        """Via CAN: per physics step, serve the buses (with `serve`), run every motor's firmware
+        law at the true state, apply tau_q = J^T tau_p through the joint actuators, step MuJoCo once."""
         m, d, mb = self.model, self.data, self.motors
         a, qi, vi = self._ai, self._qi, self._vi
         gain = m.actuator_gainprm
@@ -327,7 +329,8 @@ class Emulator:
         target = self.step + num_steps
         while self.step < target:
             t = self.step * self.dt
-            mb.serve(t)
+            if serve:
+                mb.serve(t)
             tau = mb.torques(d.qpos[qi], d.qvel[vi], t)
             gain[a, 0] = tau if g is None else tau / g
             mujoco.mj_step(m, d, 1)

@@ -19,11 +19,18 @@ listens to BG_JOINT_COMMAND and BG_SIM_CONTROL. Two time modes:
   Physics starts with the first command (until then the robot hangs at its
   start pose and the devices report it every 10 ms).
 
-Via CAN (`via_can`, `bgloco harness --via-can`, real time only): the joints are driven by
-emulated MIT-mode motors on python-can buses (can_motors.py) that `bgloco can-bridge`
-commands; the harness does not publish BG_JOINT_STATE (the bridge does, from the motor
-replies) and never applies BG_JOINT_COMMAND: it listens to it only to release the gantry
-(physics starts once a valid command was heard and every motor is in motor mode).
+Via CAN (`via_can`, `bgloco harness --via-can`): the joints are driven by emulated MIT-mode
+motors on python-can buses (can_motors.py) that `bgloco can-bridge` commands; the harness
+does not publish BG_JOINT_STATE (the bridge does, from the motor replies) and never applies
+BG_JOINT_COMMAND: it listens to it only to release the gantry (physics starts once a valid
+command was heard and every motor is in motor mode). In lockstep (the bridge with
+--lockstep) period n is: publish IMU / height map / truth; answer the bridge's frames of
+cycle n until the bridge's BG_JOINT_STATE seq n is heard (so every frame of that cycle was
+answered, at the period's start state: the bridge sends them only once it heard this
+period's BG_IMU, seq n); wait for the daemon's command with state_seq == n; advance
+physics by T on the motors' held frames. The frames of cycle n carry the daemon's answer
+to state n - 1 (the real chain's one-cycle lag; cycle 0's are damping frames). See
+docs/sim_protocol.md.
 
 The run ends on the judge's verdict (unless `stop_on_verdict` is false), at
 `duration` (the judge's "timeout"), on COMMAND_STOP, SIGINT/SIGTERM, or when
@@ -116,7 +123,7 @@ class HarnessConfig:
     course_gen: CourseGenConfig = CourseGenConfig()  # size ranges of --course random
     video: str = ""  # write an offscreen video here (.gif; .mp4 needs ffmpeg), "" = none
     video_config: VideoConfig = VideoConfig()  # frame rate, size, camera
-    via_can: bool = False  # joints driven by emulated CAN motors (commanded by `bgloco can-bridge`); realtime only
+    via_can: bool = False  # joints driven by emulated CAN motors (commanded by `bgloco can-bridge`; lockstep: with --lockstep)
     can: CanMotorsConfig = CanMotorsConfig()  # the emulated motors' buses (used with via_can)
 
     def __post_init__(self):
@@ -132,10 +139,10 @@ class HarnessConfig:
             raise ValueError("truth_every must be >= 1, or 0 (auto)")
         if self.video:
             check_video_path(self.video)
-        if self.via_can and self.mode != "realtime":
-            raise ValueError("via_can (--via-can) needs mode realtime (--mode realtime): the CAN bridge runs "
-                             "its own 500 Hz timer on the wall clock, so the chain daemon -> can-bridge -> motors "
-                             "has no lockstep; lockstep runs drive the joints from BG_JOINT_COMMAND directly")
+        if self.via_can and self.mode == "lockstep" and self.devices.imu.rate * self.control_period < 1.0 - 1e-9:
+            raise ValueError(f"devices.imu.rate = {self.devices.imu.rate:g} Hz: via CAN in lockstep the bridge "
+                             f"cycles on each period's BG_IMU, so the IMU needs at least the control rate "
+                             f"({1.0 / self.control_period:g} Hz); raise devices.imu.rate")
 
 
 @dataclass(frozen=True)
@@ -276,6 +283,10 @@ class Harness:
             self.lc.subscribe(channels.JOINT_COMMAND, self._on_command),
             self.lc.subscribe(channels.SIM_CONTROL, self._on_control),
         ]
+        self._can_lockstep = self.can_bus is not None and config.mode == "lockstep"
+        self._bridge_state_seq = -1  # via CAN, lockstep: seq of the newest BG_JOINT_STATE heard from the bridge
+        if self._can_lockstep:
+            self._subs.append(self.lc.subscribe(channels.JOINT_STATE, self._on_bridge_state))
         self.truth_every = _truth_every(config)
         self._enc = Encoders()  # byte-exact fast encoders of the outgoing messages
         self._commands = CommandCache()  # decode + validate, cached for a repeated command
@@ -320,11 +331,23 @@ class Harness:
             return
         if self.config.mode == "lockstep":
             self._pending_cmd = (cmd, key)
+            if self.can_bus is not None:
+                self.emu.note_command(cmd)  # via CAN: heard (gantry release, counters), never applied
         elif self.can_bus is not None:
             self.emu.note_command(cmd)  # via CAN: heard (gantry release), never applied
         else:
             if self.emu.apply_command(cmd, key) and self.physics_started is None:
                 self._physics_start()
+
+    def _on_bridge_state(self, channel, data):
+        """Via CAN, lockstep: the bridge's joint state for cycle n says every frame of cycle n was answered."""
+        try:
+            msg = messages.decode(bglcm.joint_state_t, data)
+        except messages.ValidationError as exc:
+            self.messages_rejected += 1
+            _log(f"rejected {channel}: {exc}")
+            return
+        self._bridge_state_seq = max(self._bridge_state_seq, int(msg.seq))
 
     def _physics_start(self):
         self.physics_started = time.perf_counter()
@@ -540,7 +563,7 @@ class Harness:
                 self._pending_cmd = None
                 c, key = pending
                 if c.state_seq == seq:
-                    if self.emu.apply_command(c, key):
+                    if self._can_lockstep or self.emu.apply_command(c, key):
                         if not self.paused:
                             return
                         self._paused_wait()
@@ -556,6 +579,35 @@ class Harness:
                     self._publish(ch, data)
                 next_repeat = now + cfg.startup_repeat
             self._wait(min(0.05, max(1e-4, next_repeat - now)) if first_msgs is not None else 0.05)
+
+    def _await_bridge_state(self, seq: int, first_msgs: list | None) -> None:
+        """Via CAN, lockstep: answer the bridge's frames until its BG_JOINT_STATE `seq` was heard.
+
+        The bridge sends the frames of cycle seq only after this period's BG_IMU (seq `seq`),
+        so every frame answered here is answered at this period's state."""
+        cfg = self.config
+        start = time.perf_counter()
+        limit = cfg.startup_timeout if first_msgs is not None else cfg.lockstep_timeout
+        next_repeat = start + cfg.startup_repeat
+        while True:
+            self._check_stop()
+            if self._controls and self._handle_controls():
+                raise _Reset()
+            if self._bridge_state_seq >= seq:
+                return
+            now = time.perf_counter()
+            if now - start > limit:
+                bus = self.can_bus
+                _log(f"via CAN, lockstep: no BG_JOINT_STATE seq {seq} from the bridge in {limit:g} s "
+                     f"({bus.in_motor_mode()}/{len(bus.motors)} motors in motor mode, {bus.frames_handled} "
+                     f"frames handled; is `bgloco can-bridge --lockstep --enable --udp-port {cfg.can.udp_port}` "
+                     "running?)")
+                self._stop("daemon lost")
+            if first_msgs is not None and now >= next_repeat:
+                for ch, data in first_msgs:
+                    self._publish(ch, data)
+                next_repeat = now + cfg.startup_repeat
+            self._wait(min(0.01, max(1e-4, next_repeat - now)) if first_msgs is not None else 0.01)
 
     def _paused_wait(self):
         while self.paused:
@@ -575,18 +627,25 @@ class Harness:
             n = self.seq["js"] - 1
             if self.periods % self.truth_every == 0:
                 sent.append((channels.SIM_TRUTH, self._truth_bytes()))
+            if self._can_lockstep:
+                n = self.periods  # the bridge's state seq for this period (its cycle count)
             for ch, data in sent:
                 self._publish(ch, data)
             try:
+                if self._can_lockstep:
+                    self._await_bridge_state(n, sent if first else None)
                 self._await_command(n, sent if first else None)
             except _Reset:
+                if self._can_lockstep:
+                    self._stop("reset: a COMMAND_RESET has no lockstep through CAN (the bridge's cycle count "
+                               "is the period count)")
                 first = True
                 continue
             if first:
                 first = False
                 self._physics_start()
                 _log("first command: physics running")
-            self.emu.advance(self.period_steps)
+            self.emu.advance(self.period_steps, serve_can=not self._can_lockstep)
             self.periods += 1
             self._record()
             self._judge()

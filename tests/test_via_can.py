@@ -7,11 +7,13 @@ torques map by Jᵀ through the differentials, the firmware clamps and times out
 hold through CAN stands Tello up.
 
 Across processes (`bgloco sim --via-can`: daemon → LCM → `bgloco can-bridge` →
-udp_multicast CAN → harness): by default 2 s of the stand controller through the chain (the
-chain's counters, no fall, tilt < 0.05 rad); marked slow, the done-when comparison
-(`bgloco sim --robot tello --via-can --mode realtime --controller stand --duration 5` vs the
-same run without --via-can): torso height averaged over the last second within 1 cm of the
-direct run's, tilt (torso z axis from vertical) < 0.05 rad after the first 0.5 s, no fall.
+udp_multicast CAN → harness), in lockstep (the bridge with --lockstep; not slow): two runs
+with one seed give byte-identical joint states, IMU, commands, motor states and truth; and
+the done-when comparison (`bgloco sim --robot tello --via-can --controller stand --duration 5`
+vs the same run without --via-can, both lockstep): torso height averaged over the last
+second within 1 cm of the direct run's, tilt (torso z axis from vertical) < 0.05 rad after
+the first 0.5 s, no fall. Marked slow, the same in real time (2 s; and 5 s against the
+direct real-time run).
 Each run has its own LCM URL and CAN group/ports (random, ttl 0). Skipped where the host has
 no multicast route. Figures (the harness summary's `torso`, CPU, real-time factor) are
 printed: run with -s. Real time on a loaded shared host is noisy: the daemon damps the ticks
@@ -183,19 +185,21 @@ def test_pd_hold_through_can_stands_and_the_firmware_times_out(chain):
     assert np.all(chain.motors.tau_p == 0.0)
 
 
-def test_harness_config_refuses_lockstep_via_can():
+def test_lockstep_via_can_configs_name_what_they_need():
+    """Lockstep through CAN: the bridge cycles on each period's BG_IMU (the IMU must run at the
+    control rate at least) and needs --enable (no operator in a lockstep simulation)."""
+    from bgloco.sim_harness.devices import DevicesConfig, ImuConfig
     from bgloco.sim_harness.harness import HarnessConfig
+    from bgloco.tools.can_bridge.process import CanBridgeProcessConfig
 
-    with pytest.raises(ValueError, match="realtime"):
-        HarnessConfig(via_can=True, mode="lockstep")
-    assert HarnessConfig(via_can=True, mode="realtime").can.interface == "udp_multicast"
-
-
-def test_sim_refuses_lockstep_via_can():
-    r = subprocess.run([sys.executable, "-m", "bgloco.tools.sim_cmd", "--via-can", "--mode", "lockstep",
-                        "--duration", "1", "--quiet"], capture_output=True, text=True, timeout=60)
-    assert r.returncode == 2, r.stdout + r.stderr
-    assert "--mode realtime" in r.stderr
+    assert HarnessConfig(via_can=True, mode="lockstep").can.interface == "udp_multicast"
+    HarnessConfig(via_can=True, mode="lockstep", devices=DevicesConfig(imu=ImuConfig(rate=500.0)))
+    with pytest.raises(ValueError, match="devices.imu.rate = 250 Hz"):
+        HarnessConfig(via_can=True, mode="lockstep", devices=DevicesConfig(imu=ImuConfig(rate=250.0)))
+    HarnessConfig(via_can=True, mode="realtime", devices=DevicesConfig(imu=ImuConfig(rate=250.0)))
+    with pytest.raises(ValueError, match="--enable"):
+        CanBridgeProcessConfig(lockstep=True)
+    assert CanBridgeProcessConfig(lockstep=True, enable_at_start=True).lockstep
 
 
 # ----------------------------------------------------------------------------- across processes
@@ -212,9 +216,10 @@ def _multicast_or_skip() -> None:
         pytest.skip(f"udp multicast unavailable on this host ({type(exc).__name__}: {exc})")
 
 
-def _sim(tmp_path: Path, name: str, duration: float, *extra: str, log: bool = False, timeout: float = 240):
+def _sim(tmp_path: Path, name: str, duration: float, *extra: str, log: bool = False, timeout: float = 240,
+         mode: str = "realtime"):
     out = tmp_path / f"{name}.json"
-    cmd = [sys.executable, "-m", "bgloco.tools.sim_cmd", "--robot", "tello", "--mode", "realtime",
+    cmd = [sys.executable, "-m", "bgloco.tools.sim_cmd", "--robot", "tello", "--mode", mode,
            "--controller", "stand", "--duration", str(duration), "--summary-json", str(out), "--quiet", *extra]
     if log:
         cmd += ["--log", str(tmp_path / f"{name}.lcmlog")]
@@ -277,3 +282,91 @@ def test_sim_via_can_stands_like_the_direct_run_5s(tmp_path):
     _check_standing("direct", fd)
     _check_standing("via-can", fc)
     assert abs(fc["z_mean_last_1s"] - fd["z_mean_last_1s"]) < Z_TOL, (fd, fc)
+
+
+# ----------------------------------------------------------------------------- lockstep through CAN
+REPRODUCED = (channels.JOINT_STATE, channels.IMU, channels.JOINT_COMMAND, channels.SIM_TRUTH,
+              channels.HEIGHTMAP, channels.ESTIMATE)
+"""Channels whose bytes a lockstep run reproduces (BG_STATUS and BG_WBC carry wall-clock runtimes;
+BG_MOTOR_STATE is compared from the first cycle at a sim time > 0 on: before that, the bridge's
+start-up cycles run on the wall clock)."""
+
+
+def _log_messages(path: Path) -> dict[str, list[bytes]]:
+    """channel -> messages in log order, a re-sent message (same bytes as the one before: the
+    harness repeats period 0 until it is answered) kept once."""
+    import lcm
+
+    out: dict[str, list[bytes]] = {}
+    for ev in lcm.EventLog(str(path), "r"):
+        msgs = out.setdefault(ev.channel, [])
+        if not msgs or msgs[-1] != bytes(ev.data):
+            msgs.append(bytes(ev.data))
+    return out
+
+
+def _motor_states_after_start(msgs: list[bytes]) -> list[tuple]:
+    from bgloco.messages import bglcm
+
+    out = []
+    for data in msgs:
+        m = bglcm.motor_state_t.decode(data)
+        if m.utime > 0:
+            out.append((m.utime, tuple(m.position), tuple(m.velocity), tuple(m.torque), tuple(m.fault),
+                        tuple(m.motor_mode), tuple(m.error)))
+    return out
+
+
+def test_lockstep_via_can_is_reproducible(tmp_path):
+    """Two lockstep runs through the CAN chain with one seed: byte-identical messages (the bridge's
+    joint states from the motor replies included), and the chain really ran."""
+    _multicast_or_skip()
+    runs = [_sim(tmp_path, f"run{i}", 1.0, "--via-can", "--seed", "3", log=True, mode="lockstep")
+            for i in range(2)]
+    for s in runs:
+        _check_chain(s)
+        assert s["log_check"]["complete"], s["log_check"]
+        b = s["can_bridge"]
+        assert b["loop"]["mode"] == "lockstep" and b["loop"]["lockstep_cycles"] >= 500, b["loop"]
+        assert b["joint_states_withheld"] == 0 and not b["faults"]
+        assert s["harness"]["periods"] == 500 and s["harness"]["command_timeouts"] == 0
+    a, b = (_log_messages(tmp_path / f"run{i}.lcmlog") for i in range(2))
+    for ch in REPRODUCED:
+        assert len(a[ch]) > 0, ch
+        assert a[ch] == b[ch], f"{ch}: {len(a[ch])} vs {len(b[ch])} messages, not byte-identical"
+    ms_a, ms_b = (_motor_states_after_start(x[channels.MOTOR_STATE]) for x in (a, b))
+    assert len(ms_a) >= 90 and ms_a == ms_b
+    assert len(a[channels.JOINT_STATE]) == 500  # one per period, seq 0..499
+    # the joint state is the motors' (quantised) replies: it is not the harness's encoder emulation
+    assert runs[0]["harness"]["published"].get(channels.JOINT_STATE) is None
+
+
+def test_lockstep_via_can_stands_like_the_direct_run_5s(tmp_path):
+    """The done-when, in lockstep (reproducible on any host): `bgloco sim --robot tello --via-can
+    --controller stand --duration 5` stands like the direct run: torso height (mean over the last
+    second) within 1 cm, tilt < 0.05 rad after 0.5 s, no fall."""
+    _multicast_or_skip()
+    direct = _sim(tmp_path, "direct", 5.0, mode="lockstep")
+    can_s = _sim(tmp_path, "via_can", 5.0, "--via-can", mode="lockstep")
+    fd, fc = _figures(direct), _figures(can_s)
+    print(f"\ndirect : {fd}\nvia-can: {fc}\nbridge loop: {can_s['can_bridge']['loop']}")
+    _check_chain(can_s)
+    _check_standing("direct", fd)
+    _check_standing("via-can", fc)
+    assert abs(fc["z_mean_last_1s"] - fd["z_mean_last_1s"]) < Z_TOL, (fd, fc)
+    assert fc["daemon_damping_ticks"] <= 1 and fc["command_timeouts"] == 0, fc
+
+
+@pytest.mark.slow  # two 12 s walks, the one through CAN at ~0.15x real time on a 2-core host
+def test_lockstep_via_can_walks_like_the_direct_run(tmp_path):
+    """Tello walks 12 s at 0.5 m/s (MPC + WBIC, scripted planner) through the CAN chain as far as
+    directly, within 0.15 m, with no fall (the run ends at the 12 s timeout on the 7.5 m course)."""
+    _multicast_or_skip()
+    walk = ("--controller", "walk", "--speed", "0.5", "--course", "flat")
+    direct = _sim(tmp_path, "direct", 12.0, *walk, mode="lockstep", timeout=600)
+    can_s = _sim(tmp_path, "via_can", 12.0, "--via-can", *walk, mode="lockstep", timeout=900)
+    dd, dc = direct["harness"]["distance"], can_s["harness"]["distance"]
+    print(f"\ndirect {dd:.3f} m ({direct['reason']}), via CAN {dc:.3f} m ({can_s['reason']})")
+    _check_chain(can_s)
+    assert direct["reason"] == "timeout" and can_s["reason"] == "timeout", (direct["reason"], can_s["reason"])
+    assert dd > 4.5 and abs(dc - dd) < 0.15

@@ -8,6 +8,8 @@ bgloco.tools.can_bridge.process.run).
 Motor mode is entered only on an operator request (BG_OPERATOR motor_request ENABLE);
 --enable enters it at start and is for SIMULATION ONLY (emulated motors): on the robot
 the motors would take the first joint command without a person asking for it.
+--lockstep (SIMULATION ONLY, with --enable) cycles on the daemon's answers in simulated
+time instead of a timer: `bgloco sim --via-can --mode lockstep` (process.py's docstring).
 SIGINT/SIGTERM (or the end of --duration): one cycle of all-zero commands, the
 exit-motor-mode frame, then stop.
 
@@ -41,7 +43,8 @@ def _config(args):
     motors = args.config or str(default_motor_map(args.robot))
     kwargs = dict(motors=motors, interface=args.interface or "", channel_prefix=args.channel_prefix,
                   udp_group=args.udp_group, udp_port=args.udp_port, lcm_url=args.lcm_url or "",
-                  duration_s=args.duration, enable_at_start=args.enable, motor_state_hz=args.motor_state_hz)
+                  duration_s=args.duration, enable_at_start=args.enable, motor_state_hz=args.motor_state_hz,
+                  lockstep=args.lockstep)
     return CanBridgeProcessConfig(**kwargs)
 
 
@@ -130,6 +133,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--enable", action="store_true",
                    help="SIMULATION ONLY: enter motor mode at start, as soon as every motor replies "
                         "(on the robot, motor mode is entered only on an operator ENABLE request)")
+    p.add_argument("--lockstep", action="store_true",
+                   help="SIMULATION ONLY (needs --enable): one cycle per joint command, in simulated time, "
+                        "for a lockstep harness (`bgloco sim --via-can --mode lockstep`)")
     p.add_argument("--motor-state-hz", dest="motor_state_hz", type=float, default=100.0,
                    help="BG_MOTOR_STATE rate in Hz (also published whenever a motor faults; default 100)")
     p.add_argument("--summary-json", dest="summary_json", help="write the run summary JSON here at exit")

@@ -5,6 +5,7 @@
 
     bgloco harness --robot tello --mode realtime --via-can --udp-group 239.74.163.2 --udp-port 43200
         # with: bgloco can-bridge --interface udp_multicast --udp-port 43200 --enable (sim only)
+        # (--mode lockstep: the bridge with --lockstep as well)
 
 Exit status: 0 when the run ended normally (whatever the verdict: read the
 summary), 2 on bad arguments or configuration, 3 when the daemon was lost
@@ -154,7 +155,7 @@ def register(subparsers) -> None:
     p.add_argument("--via-can", dest="via_can", action="store_true",
                    help="drive the joints with emulated MIT-mode CAN motors commanded by `bgloco can-bridge "
                         "--interface udp_multicast --enable` (same --udp-group/--udp-port); the bridge publishes "
-                        "BG_JOINT_STATE, not the harness. Needs --mode realtime")
+                        "BG_JOINT_STATE, not the harness. In lockstep the bridge needs --lockstep too")
     p.add_argument("--udp-group", dest="udp_group", default=None,
                    help="--via-can: udp_multicast group of the CAN buses (default 239.74.163.2)")
     p.add_argument("--udp-port", dest="udp_port", type=int, default=None,

@@ -11,15 +11,15 @@ child as $LCM_DEFAULT_URL, so parallel runs never hear each other; --lcm-url ove
   2. the daemon: `python -m bgloco.tools.daemon_cmd` (waits for its first BG_STATUS);
   3. the harness: `bgloco harness ...` (bgloco.tools.harness_cmd), which runs the course for
      --duration and writes its judge's verdict;
-  4. with --via-can (real time only): `bgloco can-bridge --interface udp_multicast --enable`
+  4. with --via-can: `bgloco can-bridge --interface udp_multicast --enable` (and --lockstep in lockstep)
      (bgloco.tools.can_bridge_cmd; --enable is SIMULATION ONLY: motor mode without an operator
      request), and the harness gets --via-can with the same private CAN group and ports
      (bus i on UDP port P + i, P random and apart from the LCM port, TTL 0). The chain is then
      daemon -> BG_JOINT_COMMAND -> can-bridge -> MIT-mode CAN frames -> emulated motor firmware
      in the harness (sim_harness/can_motors.py) -> MuJoCo joints; the replies come back to the
      bridge, which publishes BG_JOINT_STATE (the harness does not). The bridge's summary is
-     `can_bridge` in the merged summary. Lockstep has no CAN chain (the bridge keeps its own
-     500 Hz timer on the wall clock): --via-can with --mode lockstep is refused.
+     `can_bridge` in the merged summary. In lockstep the bridge cycles once per joint command
+     in simulated time (--lockstep), so a run through CAN is reproducible like a direct one.
 
 While it runs, a status line (sim time, distance, tick p99, overruns) is built from
 BG_STATUS and BG_SIM_TRUTH (on a terminal; --quiet turns it off). When the harness ends
@@ -113,7 +113,7 @@ class SimConfig:
     startup_timeout_s: float = 30.0                      # wait for the daemon's first BG_STATUS, s
     stop_timeout_s: float = 10.0                         # wait for each process to exit after a signal, s
     progress: bool = True                                # live status line on stderr (only on a tty)
-    via_can: bool = False                                # daemon -> can-bridge -> CAN -> emulated motors (realtime only)
+    via_can: bool = False                                # daemon -> can-bridge -> CAN -> emulated motors
     can_udp_group: str = ""                              # --via-can: udp_multicast group ("" = a random private one)
     can_udp_port: int = 0                                # --via-can: UDP port of bus 0 (0 = random, apart from LCM's)
     can_reply_fault_cycles: int = 100                    # --via-can: the bridge's missed-replies fault threshold (0 = the map's)
@@ -127,10 +127,6 @@ class SimConfig:
             if self.controller != "walk":
                 raise ValueError(f"--planner {self.planner!r} needs --controller walk (got --controller "
                                  f"{self.controller!r}: only the walk controller has a planner)")
-        if self.via_can and self.mode != "realtime":
-            raise ValueError("--via-can needs --mode realtime: the CAN bridge runs its own 500 Hz timer on the "
-                             "wall clock, so there is no lockstep through CAN (lockstep runs drive the joints "
-                             "from BG_JOINT_COMMAND directly)")
         if self.can_udp_port and not 1 <= self.can_udp_port <= 65533:
             raise ValueError(f"--can-udp-port {self.can_udp_port}: bus i uses PORT + i, so PORT must be 1..65533")
         if self.can_reply_fault_cycles < 0:
@@ -320,6 +316,8 @@ def bridge_command(config: SimConfig, summary_path: Path, url: str, group: str, 
     cmd = [sys.executable, "-m", "bgloco.tools.can_bridge_cmd", "--robot", config.robot,
            "--interface", "udp_multicast", "--udp-group", group, "--udp-port", str(port),
            "--enable", "--lcm-url", url, "--summary-json", str(summary_path)]
+    if config.mode == "lockstep":
+        cmd.append("--lockstep")
     if motor_map is not None:
         cmd += ["--config", str(motor_map)]
     return cmd + list(config.bridge_args)
@@ -822,7 +820,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--via-can", dest="via_can", action="store_true",
                    help="run the CAN motor-driver chain: daemon -> `bgloco can-bridge` (udp_multicast, --enable: "
                         "simulation only) -> MIT-mode frames -> emulated motor firmware in the harness; the bridge "
-                        "publishes BG_JOINT_STATE. Needs --mode realtime")
+                        "publishes BG_JOINT_STATE. Lockstep (the default) or --mode realtime")
     p.add_argument("--can-udp-group", dest="can_udp_group", metavar="G",
                    help="--via-can: udp_multicast group of the CAN buses (default: a random private one)")
     p.add_argument("--can-udp-port", dest="can_udp_port", type=int, metavar="P",

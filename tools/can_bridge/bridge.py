@@ -319,6 +319,23 @@ class CanBridge:
             sel = frozenset(names.index(m) for m in motors)
         self._pending.append(("zero", sel))
 
+    def sequence_pending(self) -> bool:
+        """True while a requested sequence (enter, exit, set-zero) has frames still to send."""
+        return bool(self._pending)
+
+    def awaiting_replies(self) -> bool:
+        """True while a motor sent a frame since its last reply."""
+        return bool(self._awaiting.any())
+
+    def replies_received(self) -> int:
+        """Replies received so far, every motor."""
+        return int(self._replies.sum())
+
+    def restart_cycle_count(self) -> None:
+        """Count cycles from here: a bus with rate divider N is sent on cycles 1, N + 1, 2N + 1, ...
+        from the next cycle on (lockstep: the same phase in every run, whatever the start-up took)."""
+        self._cycle = 0
+
     def clear_faults(self) -> None:
         """Forget latched motor faults and miss counts (an explicit operator action)."""
         self._fault = [""] * self.n

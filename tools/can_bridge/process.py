@@ -52,6 +52,23 @@ Times: `utime` of both published messages is CLOCK_MONOTONIC in µs
 (`time.monotonic()`, shared by every process on the host), the time of the
 cycle (joint state) or of the newest reply (motor state).
 
+Lockstep (`lockstep`, `bgloco can-bridge --lockstep`, SIMULATION ONLY: `bgloco sim --via-can
+--mode lockstep`): the bridge's clock is simulated time and its cycles follow the daemon
+instead of a timer, so a run through the CAN chain is as reproducible as a direct lockstep
+run (docs/sim_protocol.md):
+
+* start-up, on the wall clock at sim time 0 (the harness holds physics): poll cycles until
+  every motor replies, then motor mode (`enable_at_start` is required); no BG_JOINT_STATE;
+* cycle n (sim time n·T): wait for the harness's BG_IMU of period n (seq n: it publishes
+  one per period, after stepping) and, for n > 0, the daemon's BG_JOINT_COMMAND with
+  state_seq = n − 1; then send the frames (carrying that command: the robot's one-cycle
+  lag), wait for every reply (up to `lockstep_timeout_s` of wall time) and publish
+  BG_JOINT_STATE with seq n and utime n·T. So the harness answers cycle n's frames at the
+  state of period n, and steps physics once it has heard that state and the daemon's answer.
+  (Waiting for the IMU matters: the daemon's answer alone does not say that the harness has
+  stepped, and LCM's receive thread gives no ordering between the two processes' messages.)
+* the exit sequence runs on the wall clock at the last sim time.
+
 Buses: python-can, from motors.toml (socketcan on the robot). `interface`
 overrides every bus: "virtual" (one process only), "udp_multicast" (across
 processes on one host: bus i of the config is group `udp_group`, UDP port
@@ -117,6 +134,8 @@ class CanBridgeProcessConfig:
     enable_at_start: bool = False  # SIMULATION ONLY: enter motor mode as soon as every motor replies
     motor_state_hz: float = 100.0  # BG_MOTOR_STATE rate (Hz, at most the control rate); also sent on fault changes
     reply_timeout_s: float = 0.0  # wait for replies this long each cycle (s); 0 = half a control period
+    lockstep: bool = False  # SIMULATION ONLY: cycles on the daemon's answers, in simulated time (module docstring)
+    lockstep_timeout_s: float = 5.0  # lockstep: wall time to wait for a command or a cycle's replies before reporting it
 
     def __post_init__(self) -> None:
         if self.interface and self.interface not in INTERFACES:
@@ -129,6 +148,11 @@ class CanBridgeProcessConfig:
             raise ValueError(f"motor_state_hz {self.motor_state_hz} must be > 0")
         if self.reply_timeout_s < 0:
             raise ValueError(f"reply_timeout_s {self.reply_timeout_s} must be >= 0")
+        if self.lockstep and not self.enable_at_start:
+            raise ValueError("lockstep (--lockstep) needs enable_at_start (--enable): a lockstep simulation "
+                             "has no operator to request motor mode")
+        if not self.lockstep_timeout_s > 0:
+            raise ValueError(f"lockstep_timeout_s {self.lockstep_timeout_s} must be > 0")
 
 
 @dataclass
@@ -202,6 +226,16 @@ def _names(names: list[str], limit: int = 6) -> str:
     return "[" + ", ".join(names[:limit]) + f", ... ({len(names)} in all)]"
 
 
+class SimClock:
+    """Lockstep: the bridge's clock is simulated time, set by the cycle (`t`, s)."""
+
+    def __init__(self) -> None:
+        self.t = 0.0
+
+    def now(self) -> float:
+        return self.t
+
+
 class _RateLimitedLog:
     """Log the first event of each key at once, later ones at most every _LOG_EVERY_S with a count."""
 
@@ -242,7 +276,7 @@ class BridgeProcess:
                 f"one control period ({d_max + 1} × {self.period * 1e3:.2f} ms) are taken off: the motors would run "
                 "a command older than the timeout; raise command_timeout_s or the rate"
             )
-        self.clock = clock or MonotonicClock()
+        self.clock = clock or (SimClock() if config.lockstep else MonotonicClock())
         self._own_buses = buses is None
         self.buses = dict(buses) if buses is not None else open_process_buses(
             mc, interface=config.interface, channel_prefix=config.channel_prefix,
@@ -287,10 +321,15 @@ class BridgeProcess:
         self._stopping = False
         self._stop_cycle0 = 0
         self._was_motor_mode = False
+        self._publish_state = not config.lockstep  # lockstep: not during the start-up cycles
+        self._cmd_state_seq = -1  # the newest command's state_seq (lockstep waits on it)
+        self._imu_seq = -1  # lockstep: the newest BG_IMU seq heard (the harness's period)
         self._subs = [
             self.lc.subscribe(channels.JOINT_COMMAND, self._on_joint_command),
             self.lc.subscribe(channels.OPERATOR, self._on_operator),
         ]
+        if config.lockstep:
+            self._subs.append(self.lc.subscribe(channels.IMU, self._on_imu))
 
     # ------------------------------------------------------------------ LCM in
     def _reject(self, reason: str, text: str) -> None:
@@ -314,6 +353,7 @@ class BridgeProcess:
             self._reject("joint_order_hash", f"joint_order_hash = {msg.joint_order_hash}, expected {self.hash} "
                          f"(joint order of {self.config.motors})")
             return
+        self._cmd_state_seq = max(self._cmd_state_seq, int(msg.state_seq))
         mode = "active" if msg.mode == bglcm.joint_command_t.MODE_ACTIVE else "damp"
         try:
             cmd = JointCommand(np.asarray(msg.q_des), np.asarray(msg.qd_des), np.asarray(msg.kp),
@@ -323,6 +363,15 @@ class BridgeProcess:
             self._reject("invalid", str(exc))
             return
         self.summary.commands_accepted += 1
+
+    def _on_imu(self, channel: str, data: bytes) -> None:
+        """Lockstep: BG_IMU seq n says the harness is at period n (its physics stepped)."""
+        try:
+            msg = decode(bglcm.imu_t, data)
+        except ValidationError as exc:
+            self._log("imu_invalid", f"ignored BG_IMU: {exc}", self.clock.now())
+            return
+        self._imu_seq = max(self._imu_seq, int(msg.seq))
 
     def _refuse(self, what: str, why: str) -> None:
         self.summary.refused_requests += 1
@@ -426,7 +475,10 @@ class BridgeProcess:
             except BridgeError as exc:
                 self._log("enable", f"--enable: waiting to enter motor mode: {exc}", now, logging.INFO)
         bridge.send_cycle(now)
-        state = bridge.collect_replies(timeout_s=self._reply_timeout, now_s=now)
+        if self.config.lockstep and self._publish_state:
+            state = self._collect_lockstep(now)
+        else:
+            state = bridge.collect_replies(timeout_s=self._reply_timeout, now_s=now)
         self.summary.cycles += 1
         if bridge.motor_mode != self._was_motor_mode:
             if bridge.motor_mode:
@@ -435,9 +487,9 @@ class BridgeProcess:
                 self.summary.exited_motor_mode += 1
                 log.info("motor mode exited")
             self._was_motor_mode = bridge.motor_mode
-        if state.valid.all():
+        if state.valid.all() and self._publish_state:
             js = self._js
-            js.utime = int(now * 1e6)
+            js.utime = int(round(now * 1e6))
             js.seq = self._js_seq
             js.q = state.q.tolist()
             js.qd = state.qd.tolist()
@@ -445,8 +497,11 @@ class BridgeProcess:
             self.lc.publish(channels.JOINT_STATE, js.encode())
             self._js_seq += 1
             self.summary.joint_states_published += 1
-        else:
+        elif self._publish_state:
             self.summary.joint_states_withheld += 1
+            if self.config.lockstep:
+                log.error("lockstep cycle %d: joint state withheld (a motor is silent or faulted: %s); the "
+                          "harness waits for it and reports the run lost", self._js_seq, _names(list(state.faults)))
         if state.faults != self._last_faults or now >= self._next_motor_state:
             statuses = bridge.motor_status()
             if state.faults != self._last_faults:
@@ -511,16 +566,122 @@ class BridgeProcess:
                  1e3 * self.summary.command_timeout_s, 1e3 * self.summary.command_timeout_core_s,
                  ", ".join(f"{b.bus} {b.load:.0%}" for b in self.bridge.bus_loads))
         log.info("effective config: %s", json.dumps(self.summary.config, sort_keys=True))
-        self.loop.run_realtime(self.tick, lambda: self._should_stop(stop, t_end), self._wait_until)
+        if self.config.lockstep:
+            self._run_lockstep(stop, t_end)
+        else:
+            self.loop.run_realtime(self.tick, lambda: self._should_stop(stop, t_end), self._wait_until)
         s = self.summary
         s.motor_mode_at_exit = self.bridge.motor_mode
         s.wall_time_s = time.monotonic() - t_wall
-        s.loop = dataclasses.asdict(self.loop.stats())
+        s.loop = self._lockstep_stats if self.config.lockstep else dataclasses.asdict(self.loop.stats())
         s.bus_stats = [dataclasses.asdict(b) for b in self.bridge.bus_stats()]
         for st in self.bridge.motor_status():
             if st.fault:
                 s.faults.setdefault(st.name, st.fault)
         return s
+
+    def _run_lockstep(self, stop: threading.Event, t_end: float) -> None:
+        """Lockstep (module docstring): start-up on the wall clock, then one cycle per daemon answer."""
+        wall = MonotonicClock()
+        self._wall, self._over = wall, lambda: stop.is_set()
+        period = self.period
+        t_end_wall = wall.now() + self.config.duration_s if self.config.duration_s else math.inf
+        stats = self._lockstep_stats = {"mode": "lockstep", "startup_cycles": 0, "lockstep_cycles": 0,
+                                        "exit_cycles": 0, "period_waits_over_timeout": 0}
+
+        def over() -> bool:
+            return stop.is_set() or wall.now() >= t_end_wall
+
+        def wall_cycles(done, key: str) -> None:  # cycles at the control rate on the wall clock, sim time frozen
+            deadline = wall.now()
+            while not done():
+                self.tick()
+                stats[key] += 1
+                deadline += period
+                self._wait_wall(deadline, wall)
+
+        # start-up: poll until every motor replies, then motor mode (tick: --enable)
+        wall_cycles(lambda: over() or (self.bridge.motor_mode and not self.bridge.sequence_pending()),
+                    "startup_cycles")
+        if not over():
+            self._settle_replies(wall, over)
+            log.info("lockstep: motor mode after %d start-up cycles; cycling on the daemon's answers",
+                     stats["startup_cycles"])
+            self.bridge.restart_cycle_count()  # the slower buses' phase: the same in every run
+            self._next_motor_state = -math.inf  # BG_MOTOR_STATE's schedule too (from sim time 0)
+            self._publish_state = True
+            n = 0
+            while not over():
+                if not self._await_period(n, over, wall):
+                    break
+                self.clock.t = n * period
+                self.tick()
+                stats["lockstep_cycles"] += 1
+                n += 1
+        self._publish_state = False
+        # the exit sequence (all-zero command, exit frame), on the wall clock at the last sim time
+        wall_cycles(lambda: self._should_stop(stop, -math.inf), "exit_cycles")
+
+    def _collect_lockstep(self, now: float):
+        """Lockstep: every reply of this cycle (a stop request is heard within 50 ms); a cycle whose
+        replies take longer than lockstep_timeout_s is logged and returns what came."""
+        bridge, wall = self.bridge, self._wall
+        t0 = wall.now()
+        while True:
+            state = bridge.collect_replies(timeout_s=0.05, now_s=now)
+            if not bridge.awaiting_replies() or self._over():
+                return state
+            if wall.now() - t0 > self.config.lockstep_timeout_s:
+                silent = [st.name for st in bridge.motor_status() if st.consecutive_misses or st.reply is None]
+                log.error("lockstep cycle %d: no reply after %g s from %s", self._js_seq,
+                          self.config.lockstep_timeout_s, _names(silent))
+                return state
+
+    def _settle_replies(self, wall: MonotonicClock, over, quiet_s: float = 0.1) -> None:
+        """Before the first lockstep cycle: take in the start-up cycles' late replies until none came
+        for `quiet_s`, so that no reply of a start-up frame is read as one of a lockstep cycle."""
+        bridge = self.bridge
+        t_stop = wall.now() + self.config.lockstep_timeout_s
+        seen = bridge.replies_received()
+        quiet_until = wall.now() + quiet_s
+        while wall.now() < quiet_until and wall.now() < t_stop and not over():
+            bridge.collect_replies(timeout_s=0.01)
+            if not bridge.awaiting_replies():
+                time.sleep(0.002)  # (collect_replies returns at once when no reply is awaited)
+            if bridge.replies_received() != seen:
+                seen = bridge.replies_received()
+                quiet_until = wall.now() + quiet_s
+
+    def _await_period(self, n: int, over, wall: MonotonicClock) -> bool:
+        """Lockstep: service LCM until the harness's BG_IMU seq n and (n > 0) the daemon's command
+        answering state n − 1 were handled (True), or `over()` (False); a wait past
+        lockstep_timeout_s is logged and counted."""
+        fd = self.lc.fileno()
+        t0 = wall.now()
+        warned = False
+        while self._imu_seq < n or self._cmd_state_seq < n - 1:
+            if over():
+                return False
+            if select.select([fd], [], [], 0.01)[0]:
+                self.lc.handle()
+            elif not warned and wall.now() - t0 > self.config.lockstep_timeout_s:
+                warned = True
+                self._lockstep_stats["period_waits_over_timeout"] += 1
+                log.error("lockstep cycle %d: after %g s still waiting for %s", n, self.config.lockstep_timeout_s,
+                          "the daemon's BG_JOINT_COMMAND answering state %d (is it running with --mode lockstep?)"
+                          % (n - 1) if self._cmd_state_seq < n - 1 else
+                          "the harness's BG_IMU seq %d (is it running with --via-can --mode lockstep?)" % n)
+        return True
+
+    def _wait_wall(self, deadline: float, wall: MonotonicClock) -> None:
+        """Service LCM until the wall clock reaches `deadline`."""
+        fd = self.lc.fileno()
+        while True:
+            dt = deadline - wall.now()
+            if dt <= 0:
+                return
+            if select.select([fd], [], [], dt)[0]:
+                self.lc.handle()
 
     def _close_buses(self) -> None:
         if self._own_buses:
