@@ -50,6 +50,13 @@ The velocity measurements of the n points in contact share H and their noise, so
 fused exactly as one measurement of their mean with variance sigma_v^2 / n (3 rows, not 3 n).
 Contact is the plan's per-point flag (CONTACT_POINTS order); with no point in contact the
 velocity rows are zeroed (not merely down-weighted), so dimensions never change.
+Opt-in (`contact_speed_scale` > 0): the mean is weighted, w_k = 1 / (1 + (s_k / scale)^2) with
+s_k = |v_prior + u_W_k| the point's world speed under the prior, variance sigma_v^2 / sum(w):
+a foot flagged down while still descending (the walk flags it down up to 12 mm early) then
+barely moves the estimate. Replayed open loop on a recorded Tello walk (scale 0.15 m/s) it
+cuts the velocity error from 0.109 to 0.037 m/s RMS and the 12 s height drift from +33 to
+-8 mm; in closed loop the walking tuning still relies on the unweighted estimate (it falls
+with it), so it is off by default.
 State, covariance and the filter's model matrices are allocated at construction (only the
 products' small numpy temporaries are made per tick); the gain comes from a Cholesky
 factorisation of the innovation covariance (Eigen's LLT via eigenpy); one pinocchio Data
@@ -108,6 +115,9 @@ class EstimatorConfig:
     gyro_bias_walk: float = 1e-5       # gyro-bias random walk, rad/s/sqrt(s)
     gyro_noise: float = 0.005          # gyro white noise per sample, rad/s
     quat_noise: float = 0.002          # IMU orientation noise per axis, rad
+    contact_speed_scale: float = 0.0   # m/s; > 0: a contact point's velocity row is weighted by
+    #   1 / (1 + (s_k / scale)^2), s_k = |v_prior + u_k| its world speed under the prior (a foot
+    #   still landing or rolling is not a fixed point); 0: every point in contact counts fully
 
 
 @dataclass(frozen=True)
@@ -371,6 +381,8 @@ class StateEstimator:
         # --- update from the leg kinematics ---------------------------------------------
         H, y, nc = self._H, self._y, self.nc
         y[0:3 * nc] = self._r_W.reshape(-1)
+        if c.contact_speed_scale > 0.0 and self._any_contact:
+            self._weigh_velocity_rows(x)
         y[3 * nc:] = self._vel_weights @ self._u_W   # -mean of u_k over the contact points
         PHt = P @ H.T
         S = H @ PHt
@@ -438,6 +450,26 @@ class StateEstimator:
         r = 1.0 - k0
         self._gb_e = (r * ex, r * ey, r * ez)
         self._gb_P = (r * p00, r * p01, p11 - k1 * p01)
+
+    def _weigh_velocity_rows(self, x: np.ndarray) -> None:
+        """contact_speed_scale: the velocity measurement is the weighted mean of −u_k over the
+        points in contact, w_k = 1 / (1 + (s_k / scale)^2) with s_k = |v_prior + u_k|, and its
+        variance sigma^2 / sum(w) (n points of weight 1: the unweighted case)."""
+        c, nc = self.config, self.nc
+        inv = 1.0 / c.contact_speed_scale ** 2
+        vx, vy, vz = x[3:6].tolist()
+        u = self._u_W.tolist()
+        w = [0.0] * nc
+        total = 0.0
+        for k, on in enumerate(self._pattern):
+            if on:
+                ux, uy, uz = u[k]
+                s2 = (vx + ux) ** 2 + (vy + uy) ** 2 + (vz + uz) ** 2
+                w[k] = 1.0 / (1.0 + s2 * inv)
+                total += w[k]
+        for k in range(nc):
+            self._vel_weights[k] = -w[k] / total
+        self._r_diag[3 * nc:] = c.kin_velocity_noise ** 2 / total
 
     def _set_contact_pattern(self, contact: np.ndarray) -> None:
         """Process-noise rates, measurement rows and noise for this contact pattern (cached)."""

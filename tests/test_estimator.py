@@ -13,7 +13,7 @@ import pinocchio as pin
 import pytest
 
 from bgloco import robots
-from bgloco.daemon.estimator import EstimatorHealth, StateEstimator
+from bgloco.daemon.estimator import EstimatorConfig, EstimatorHealth, StateEstimator
 from bgloco.daemon.tasks import WbcModel, wbc_model_from_robot
 from bgloco.sim_harness.devices import EncoderConfig, Imu, ImuConfig, JointEncoders
 
@@ -78,11 +78,11 @@ class Truth:
                     R_WB=T0.rotation.copy(), w_B=w_B, quat_WI=quat_WI, w_I=w_I, f_I=f_I)
 
 
-def run(wbc, truth, contact, seconds, seed, v0_error=(0.3, -0.2, 0.1)):
+def run(wbc, truth, contact, seconds, seed, v0_error=(0.3, -0.2, 0.1), config=EstimatorConfig()):
     rng = np.random.default_rng(seed)
     imu = Imu(ImuConfig(), rng)
     enc = JointEncoders(EncoderConfig(), wbc.nj, rng)
-    est = StateEstimator(wbc)
+    est = StateEstimator(wbc, config)
     s = truth.sample(0.0)
     m_imu = imu.measure(0.0, s["quat_WI"], s["w_I"], s["f_I"])
     m_enc = enc.measure(0.0, s["qj"], s["qdj"], np.zeros(wbc.nj))
@@ -259,3 +259,23 @@ def test_gyro_bias_skips_a_repeated_imu_sample():
     np.testing.assert_array_equal(b2, b1)
     b3 = est.step(0.006, qj, z, [1, 0, 0, 0], gyro, [0, 0, 9.81], np.ones(4, bool)).gyro_bias_I
     assert np.abs(b3 - b1).max() > 0
+
+
+def test_contact_speed_weighting_discounts_a_point_that_is_not_still():
+    """`contact_speed_scale`: a contact point flagged down while it moves (a foot still landing,
+    here the swinging right foot flagged in contact during the sway) corrupts the unweighted
+    velocity rows; weighted by 1 / (1 + (s_k / scale)^2) (s_k: the point's world speed under the
+    prior), the estimate keeps its accuracy, and with truthful flags the weighting costs nothing."""
+    robot = robots.load("tello")
+    wbc = wbc_model_from_robot(robot)
+    truth = Truth(wbc, robot.q_pin_nominal, sway=True, rng=np.random.default_rng(2))
+    lying = np.ones(4, bool)                       # the right foot swings but is flagged down
+    honest = np.array([True, True, False, False])
+    figures = {}
+    for scale in (0.0, 0.05):
+        for name, contact in (("lying", lying), ("honest", honest)):
+            _, log = run(wbc, truth, contact, 4.0, seed=3, config=EstimatorConfig(contact_speed_scale=scale))
+            figures[scale, name] = rms(log, 1.0, "v_WB", "v_WB")
+    assert figures[0.0, "lying"] > 0.05, f"the false contact barely matters: the test would be vacuous {figures}"
+    assert figures[0.05, "lying"] < 0.4 * figures[0.0, "lying"] and figures[0.05, "lying"] < 0.03, figures
+    assert figures[0.05, "honest"] < 0.03 and figures[0.05, "honest"] < 1.1 * figures[0.0, "honest"], figures
