@@ -3,6 +3,7 @@
     bgloco log summary run.lcmlog [--json out.json]
     bgloco log plot run.lcmlog [--out DIR] [--prefix log_]
     bgloco log export run.lcmlog [--out DIR]
+    bgloco log estimator run.lcmlog [--config EST.toml ...] [--json OUT]
 
 `summary`: channels, message counts, rates, gaps (largest inter-message gap per channel,
 count of gaps > 3x the median period) and duration.
@@ -11,6 +12,9 @@ footsteps over the terrain profile, tick-time histogram; what the log lacks is n
 each figure (bgloco.tools.log_tools.plot_log). Default DIR: next to the log, <log>_plots/.
 `export`: one CSV per channel (flattened fields, array elements with index suffixes:
 q_0, q_1, f_W_3_2), the run config event as JSON. Default DIR: <log>_csv/.
+`estimator`: the state estimator re-run on the log's joint states, IMU and contact flags with
+other EstimatorConfig settings, against the truth and the logged estimate
+(bgloco.tools.log_estimator).
 """
 
 from __future__ import annotations
@@ -86,6 +90,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     pe.add_argument("log", metavar="LOG", help="lcm-logger file")
     pe.add_argument("--out", metavar="DIR", help="folder for the CSVs (default <log>_csv/)")
     pe.set_defaults(func=export_main)
+    from bgloco.tools import log_estimator
+
+    pr = sub.add_parser("estimator", help="replay the state estimator on a log with other settings (open loop)",
+                        description=log_estimator.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    log_estimator.add_arguments(pr)
 
 
 def register(subparsers) -> None:
