@@ -567,7 +567,7 @@ class BridgeProcess:
                  ", ".join(f"{b.bus} {b.load:.0%}" for b in self.bridge.bus_loads))
         log.info("effective config: %s", json.dumps(self.summary.config, sort_keys=True))
         if self.config.lockstep:
-            self._run_lockstep(stop, t_end)
+            self._run_lockstep(stop)
         else:
             self.loop.run_realtime(self.tick, lambda: self._should_stop(stop, t_end), self._wait_until)
         s = self.summary
@@ -580,7 +580,7 @@ class BridgeProcess:
                 s.faults.setdefault(st.name, st.fault)
         return s
 
-    def _run_lockstep(self, stop: threading.Event, t_end: float) -> None:
+    def _run_lockstep(self, stop: threading.Event) -> None:
         """Lockstep (module docstring): start-up on the wall clock, then one cycle per daemon answer."""
         wall = MonotonicClock()
         self._wall, self._over = wall, lambda: stop.is_set()
