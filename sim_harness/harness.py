@@ -285,6 +285,7 @@ class Harness:
         ]
         self._can_lockstep = self.can_bus is not None and config.mode == "lockstep"
         self._bridge_state_seq = -1  # via CAN, lockstep: seq of the newest BG_JOINT_STATE heard from the bridge
+        self._bridge_state_utime = -1  # ... and its utime
         if self._can_lockstep:
             self._subs.append(self.lc.subscribe(channels.JOINT_STATE, self._on_bridge_state))
         self.truth_every = _truth_every(config)
@@ -347,7 +348,8 @@ class Harness:
             self.messages_rejected += 1
             _log(f"rejected {channel}: {exc}")
             return
-        self._bridge_state_seq = max(self._bridge_state_seq, int(msg.seq))
+        if int(msg.seq) > self._bridge_state_seq:
+            self._bridge_state_seq, self._bridge_state_utime = int(msg.seq), int(msg.utime)
 
     def _physics_start(self):
         self.physics_started = time.perf_counter()
@@ -594,6 +596,13 @@ class Harness:
             if self._controls and self._handle_controls():
                 raise _Reset()
             if self._bridge_state_seq >= seq:
+                expect = self._utime(self.emu.t)
+                if (self._bridge_state_seq, self._bridge_state_utime) != (seq, expect):
+                    _log(f"via CAN, lockstep: the bridge's BG_JOINT_STATE is seq {self._bridge_state_seq}, utime "
+                         f"{self._bridge_state_utime} us where period {seq} (utime {expect} us) was expected: "
+                         "the bridge is not in lockstep (run `bgloco can-bridge` with --lockstep --enable, as "
+                         "`bgloco sim --via-can --mode lockstep` does)")
+                    self._stop("can-bridge not in lockstep")
                 return
             now = time.perf_counter()
             if now - start > limit:

@@ -370,3 +370,35 @@ def test_lockstep_via_can_walks_like_the_direct_run(tmp_path):
     _check_chain(can_s)
     assert direct["reason"] == "timeout" and can_s["reason"] == "timeout", (direct["reason"], can_s["reason"])
     assert dd > 4.5 and abs(dc - dd) < 0.15
+
+
+def test_lockstep_harness_refuses_a_bridge_not_in_lockstep(tello):
+    """A harness in lockstep via CAN fed a joint state that is not its period's (a bridge on its
+    real-time timer: its own seq and wall-clock utime) stops at once and says why."""
+    import threading
+
+    import lcm
+
+    from bgloco.messages import bglcm, joint_order_hash
+    from bgloco.sim_harness import harness
+    from bgloco.sim_harness.can_motors import CanMotorsConfig
+
+    lc = lcm.LCM("memq://")
+    prefix = f"via_can_ls_{time.time_ns()}_"
+    cfg = harness.HarnessConfig(robot="tello", mode="lockstep", duration=1.0, via_can=True, startup_timeout=10.0,
+                                can=CanMotorsConfig(interface="virtual", channel_prefix=prefix))
+    h = harness.Harness(cfg, lc=lc)
+    out = {}
+    th = threading.Thread(target=lambda: out.setdefault("s", h.run()), daemon=True)
+    th.start()
+    js = bglcm.joint_state_t()
+    js.num_joints = tello.n_joints
+    js.joint_order_hash = joint_order_hash(tello.joint_names)
+    js.q = js.qd = js.tau = [0.0] * tello.n_joints
+    js.seq, js.utime = 0, 1_234_567_890           # seq 0, but a wall-clock time: not period 0's
+    deadline = time.monotonic() + 20.0
+    while "s" not in out and time.monotonic() < deadline:
+        lc.publish(channels.JOINT_STATE, js.encode())
+        th.join(0.2)
+    assert "s" in out, "the harness did not stop"
+    assert out["s"].reason == "can-bridge not in lockstep" and out["s"].periods == 0, out["s"]
