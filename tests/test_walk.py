@@ -39,14 +39,16 @@ def _robot(name):
 
 
 def run_walking(name, seconds, *, course="flat", speed=0.5, yaw_rate=0.0, config=None, seed=0,
-                stop_x=None, operator_at=None):
+                stop_x=None, operator_at=None, scene=None):
     """Closed loop at 500 Hz on the Emulator (0.5 ms physics). Returns a dict of logs.
 
     config: WalkConfig (None: the controller's own, with the robot's walk.toml tuning).
-    operator_at: optional callable t -> OperatorRequest (overrides speed / yaw_rate)."""
+    operator_at: optional callable t -> OperatorRequest (overrides speed / yaw_rate).
+    scene: optional SceneConfig (e.g. wider ground for turning)."""
     robot = _robot(name)
     ctrl = WalkController(robot_facts_from_robot(robot), robot, config)
-    emu = Emulator(robot, course if isinstance(course, Course) else resolve(course), seed=seed, take_every=4)
+    kw = {} if scene is None else {"scene_config": scene}
+    emu = Emulator(robot, course if isinstance(course, Course) else resolve(course), seed=seed, take_every=4, **kw)
     msg = bglcm.joint_command_t()
     msg.joint_order_hash = joint_order_hash(robot.joint_names)
     msg.num_joints = robot.n_joints
@@ -459,6 +461,27 @@ def test_tello_turns_90_degrees():
     print(f"tello turn: {math.degrees(turn):.1f} deg, y {log['y'][-1]:.2f} m")
     assert abs(math.degrees(turn) - 90.0) < 10.0
     assert np.abs(log["y"]).max() < 1.0
+
+
+@pytest.mark.slow
+def test_tello_walks_a_full_circle():
+    """A yaw-rate command of 0.15 rad/s at 0.3 m/s (radius 2 m) for a full turn (42 s), on ground
+    10 m wide with 4 m behind the start: no fall, the heading turns 360 deg (+-20) and the path's
+    fitted radius is 2 m (+-0.4). Not met yet (README: it falls after about half a turn)."""
+    from bgloco.sim_harness.scene import SceneConfig
+
+    secs = 1.0 + 2 * math.pi / 0.15
+    log = run_walking("tello", secs, speed=0.3, yaw_rate=0.15,
+                      scene=SceneConfig(terrain_half_width=5.0, terrain_before=4.0))
+    t, x, y = (np.array(log[k]) for k in ("t", "x", "y"))
+    turn = float(np.unwrap(log["yaw"])[-1] - log["yaw"][0])
+    m = t > 3.0
+    A = np.c_[2 * x[m], 2 * y[m], np.ones(m.sum())]
+    cx, cy, c = np.linalg.lstsq(A, x[m] ** 2 + y[m] ** 2, rcond=None)[0]
+    radius = math.sqrt(c + cx * cx + cy * cy)
+    print(f"tello circle: t {t[-1]:.1f} s, turn {math.degrees(turn):.0f} deg, radius {radius:.2f} m, {log['verdict']}")
+    assert not _failed(log), (log["verdict"], math.degrees(turn))
+    assert abs(math.degrees(turn) - 360.0) < 20.0 and abs(radius - 2.0) < 0.4
 
 
 @pytest.mark.slow
