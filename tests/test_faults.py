@@ -681,8 +681,11 @@ def test_rt_daemon_killed_harness_damps_after_its_20ms_timeout(rt):
     h = m["h2_summary"]
     assert h["command_timeouts"] >= 1, m["h2_out"]
     cmds = L.raw(channels.JOINT_COMMAND, m["active2"], m["h2_stop"])
-    t_last = cmds[-1][0]
-    assert t_last <= m["d_kill"] + 0.005
+    # the daemon is dead: what reaches the listener after the kill is at most the few commands
+    # already in flight (receive times in another process on a shared host: a 5 ms bound on
+    # the last one failed at 6.7 ms under load); a live daemon would send 25 in 50 ms
+    late = [t for t, _d in cmds if t > m["d_kill"]]
+    assert len(late) <= 3 and all(t <= m["d_kill"] + 0.05 for t in late), [t - m["d_kill"] for t in late]
     # harness clock: utime = utime0 + sim time; its first truth (physics period 1) is at 2 ms.
     # The last command answers a state of sim time t_state and reached the harness a daemon
     # latency later (one tick at most, plus load): the damping onset is 20 ms after that.
