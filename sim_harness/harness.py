@@ -330,15 +330,12 @@ class Harness:
             self.messages_rejected += 1
             _log(f"rejected {channel}: {exc}")
             return
+        if self.can_bus is not None:
+            self.emu.note_command(cmd)  # via CAN: heard (gantry release, counters), never applied
         if self.config.mode == "lockstep":
             self._pending_cmd = (cmd, key)
-            if self.can_bus is not None:
-                self.emu.note_command(cmd)  # via CAN: heard (gantry release, counters), never applied
-        elif self.can_bus is not None:
-            self.emu.note_command(cmd)  # via CAN: heard (gantry release), never applied
-        else:
-            if self.emu.apply_command(cmd, key) and self.physics_started is None:
-                self._physics_start()
+        elif self.can_bus is None and self.emu.apply_command(cmd, key) and self.physics_started is None:
+            self._physics_start()
 
     def _on_bridge_state(self, channel, data):
         """Via CAN, lockstep: the bridge's joint state for cycle n says every frame of cycle n was answered."""
@@ -550,8 +547,10 @@ class Harness:
                 self.can_bus.serve(self.emu.t)
         return handled
 
-    def _await_command(self, seq: int, first_msgs: list | None) -> None:
-        """Block until the command answering state `seq` arrived (lockstep step 3)."""
+    def _await(self, done, first_msgs: list | None, poll_s: float, on_lost=None) -> None:
+        """Lockstep wait: handle LCM (and via CAN the frames) until `done()`; until the first answer
+        re-send `first_msgs` every `startup_repeat` s; past the startup / lockstep timeout, call
+        `on_lost(limit)` (a log line) and stop the run as "daemon lost"."""
         cfg = self.config
         start = time.perf_counter()
         limit = cfg.startup_timeout if first_msgs is not None else cfg.lockstep_timeout
@@ -560,63 +559,66 @@ class Harness:
             self._check_stop()
             if self._controls and self._handle_controls():
                 raise _Reset()
-            pending = self._pending_cmd
-            if pending is not None:
-                self._pending_cmd = None
-                c, key = pending
-                if c.state_seq == seq:
-                    if self._can_lockstep or self.emu.apply_command(c, key):
-                        if not self.paused:
-                            return
-                        self._paused_wait()
-                        return
-                    _log(f"command rejected: {self.emu.reject_reasons}")
-                else:
-                    self.commands_stale += 1
+            if done():
+                return
             now = time.perf_counter()
             if now - start > limit:
+                if on_lost is not None:
+                    on_lost(limit)
                 self._stop("daemon lost")
             if first_msgs is not None and now >= next_repeat:
                 for ch, data in first_msgs:
                     self._publish(ch, data)
                 next_repeat = now + cfg.startup_repeat
-            self._wait(min(0.05, max(1e-4, next_repeat - now)) if first_msgs is not None else 0.05)
+            self._wait(min(poll_s, max(1e-4, next_repeat - now)) if first_msgs is not None else poll_s)
+
+    def _await_command(self, seq: int, first_msgs: list | None) -> None:
+        """Block until the command answering state `seq` arrived (lockstep step 3)."""
+
+        def accepted() -> bool:
+            pending = self._pending_cmd
+            if pending is None:
+                return False
+            self._pending_cmd = None
+            c, key = pending
+            if c.state_seq != seq:
+                self.commands_stale += 1
+                return False
+            if not (self._can_lockstep or self.emu.apply_command(c, key)):
+                _log(f"command rejected: {self.emu.reject_reasons}")
+                return False
+            if self.paused:
+                self._paused_wait()
+            return True
+
+        self._await(accepted, first_msgs, 0.05)
 
     def _await_bridge_state(self, seq: int, first_msgs: list | None) -> None:
         """Via CAN, lockstep: answer the bridge's frames until its BG_JOINT_STATE `seq` was heard.
 
         The bridge sends the frames of cycle seq only after this period's BG_IMU (seq `seq`),
         so every frame answered here is answered at this period's state."""
-        cfg = self.config
-        start = time.perf_counter()
-        limit = cfg.startup_timeout if first_msgs is not None else cfg.lockstep_timeout
-        next_repeat = start + cfg.startup_repeat
-        while True:
-            self._check_stop()
-            if self._controls and self._handle_controls():
-                raise _Reset()
-            if self._bridge_state_seq >= seq:
-                expect = self._utime(self.emu.t)
-                if (self._bridge_state_seq, self._bridge_state_utime) != (seq, expect):
-                    _log(f"via CAN, lockstep: the bridge's BG_JOINT_STATE is seq {self._bridge_state_seq}, utime "
-                         f"{self._bridge_state_utime} us where period {seq} (utime {expect} us) was expected: "
-                         "the bridge is not in lockstep (run `bgloco can-bridge` with --lockstep --enable, as "
-                         "`bgloco sim --via-can --mode lockstep` does)")
-                    self._stop("can-bridge not in lockstep")
-                return
-            now = time.perf_counter()
-            if now - start > limit:
-                bus = self.can_bus
-                _log(f"via CAN, lockstep: no BG_JOINT_STATE seq {seq} from the bridge in {limit:g} s "
-                     f"({bus.in_motor_mode()}/{len(bus.motors)} motors in motor mode, {bus.frames_handled} "
-                     f"frames handled; is `bgloco can-bridge --lockstep --enable --udp-port {cfg.can.udp_port}` "
-                     "running?)")
-                self._stop("daemon lost")
-            if first_msgs is not None and now >= next_repeat:
-                for ch, data in first_msgs:
-                    self._publish(ch, data)
-                next_repeat = now + cfg.startup_repeat
-            self._wait(min(0.01, max(1e-4, next_repeat - now)) if first_msgs is not None else 0.01)
+
+        def heard() -> bool:
+            if self._bridge_state_seq < seq:
+                return False
+            expect = self._utime(self.emu.t)
+            if (self._bridge_state_seq, self._bridge_state_utime) != (seq, expect):
+                _log(f"via CAN, lockstep: the bridge's BG_JOINT_STATE is seq {self._bridge_state_seq}, utime "
+                     f"{self._bridge_state_utime} us where period {seq} (utime {expect} us) was expected: "
+                     "the bridge is not in lockstep (run `bgloco can-bridge` with --lockstep --enable, as "
+                     "`bgloco sim --via-can --mode lockstep` does)")
+                self._stop("can-bridge not in lockstep")
+            return True
+
+        def lost(limit: float) -> None:
+            bus = self.can_bus
+            _log(f"via CAN, lockstep: no BG_JOINT_STATE seq {seq} from the bridge in {limit:g} s "
+                 f"({bus.in_motor_mode()}/{len(bus.motors)} motors in motor mode, {bus.frames_handled} "
+                 f"frames handled; is `bgloco can-bridge --lockstep --enable --udp-port {self.config.can.udp_port}` "
+                 "running?)")
+
+        self._await(heard, first_msgs, 0.01, lost)
 
     def _paused_wait(self):
         while self.paused:

@@ -257,6 +257,21 @@ def _check_standing(name: str, f: dict) -> None:
     assert f["tilt_max_after_0.5s"] < TILT_MAX, f"{name}: tilt {f['tilt_max_after_0.5s']:.3f} rad: {f}"
 
 
+def _stands_like_the_direct_run(tmp_path: Path, mode: str) -> dict:
+    """5 s of the stand controller directly and through CAN in `mode`: the chain ran, both stand,
+    torso height (mean of the last second) within Z_TOL of each other; the via-CAN figures."""
+    _multicast_or_skip()
+    direct = _sim(tmp_path, "direct", 5.0, mode=mode)
+    can_s = _sim(tmp_path, "via_can", 5.0, "--via-can", mode=mode)
+    fd, fc = _figures(direct), _figures(can_s)
+    print(f"\ndirect : {fd}\nvia-can: {fc}\nbridge loop: {can_s['can_bridge']['loop']}")
+    _check_chain(can_s)
+    _check_standing("direct", fd)
+    _check_standing("via-can", fc)
+    assert abs(fc["z_mean_last_1s"] - fd["z_mean_last_1s"]) < Z_TOL, (fd, fc)
+    return fc
+
+
 @pytest.mark.slow  # three real-time processes need ~1.5 cores: on a loaded 2-core host it sways past the limits
 def test_sim_via_can_stands(tmp_path):
     """2 s of `bgloco sim --via-can` (with a log): the chain runs and the stand controller stands."""
@@ -273,15 +288,7 @@ def test_sim_via_can_stands(tmp_path):
 def test_sim_via_can_stands_like_the_direct_run_5s(tmp_path):
     """The done-when: `bgloco sim --robot tello --via-can --mode realtime --controller stand --duration 5`
     stands like the direct run: torso height (mean over the last second) within 1 cm, tilt < 0.05 rad."""
-    _multicast_or_skip()
-    direct = _sim(tmp_path, "direct", 5.0)
-    can_s = _sim(tmp_path, "via_can", 5.0, "--via-can")
-    fd, fc = _figures(direct), _figures(can_s)
-    print(f"\ndirect : {fd}\nvia-can: {fc}\nbridge loop: {can_s['can_bridge']['loop']}")
-    _check_chain(can_s)
-    _check_standing("direct", fd)
-    _check_standing("via-can", fc)
-    assert abs(fc["z_mean_last_1s"] - fd["z_mean_last_1s"]) < Z_TOL, (fd, fc)
+    _stands_like_the_direct_run(tmp_path, "realtime")
 
 
 # ----------------------------------------------------------------------------- lockstep through CAN
@@ -345,15 +352,7 @@ def test_lockstep_via_can_stands_like_the_direct_run_5s(tmp_path):
     """The done-when, in lockstep (reproducible on any host): `bgloco sim --robot tello --via-can
     --controller stand --duration 5` stands like the direct run: torso height (mean over the last
     second) within 1 cm, tilt < 0.05 rad after 0.5 s, no fall."""
-    _multicast_or_skip()
-    direct = _sim(tmp_path, "direct", 5.0, mode="lockstep")
-    can_s = _sim(tmp_path, "via_can", 5.0, "--via-can", mode="lockstep")
-    fd, fc = _figures(direct), _figures(can_s)
-    print(f"\ndirect : {fd}\nvia-can: {fc}\nbridge loop: {can_s['can_bridge']['loop']}")
-    _check_chain(can_s)
-    _check_standing("direct", fd)
-    _check_standing("via-can", fc)
-    assert abs(fc["z_mean_last_1s"] - fd["z_mean_last_1s"]) < Z_TOL, (fd, fc)
+    fc = _stands_like_the_direct_run(tmp_path, "lockstep")
     assert fc["daemon_damping_ticks"] <= 1 and fc["command_timeouts"] == 0, fc
 
 

@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -121,6 +121,16 @@ def load_config(path: str | Path, base):
     return typed_config.from_dict(EstimatorConfig, {**typed_config.to_dict(base), **over})
 
 
+def log_context(path: str | Path, robot: str | None = None, controller: str | None = None):
+    """(robot, controller, baseline EstimatorConfig) of log `path`: the given names, else the
+    log's run config (BGLOCO_RUN_CONFIG), else tello / walk."""
+    rc = _run_config(Path(path))
+    sim = rc.get("sim", {}) if isinstance(rc.get("sim"), dict) else {}
+    robot = robot or sim.get("robot") or "tello"
+    controller = controller or sim.get("controller") or "walk"
+    return robot, controller, baseline_config(robot, controller)
+
+
 def replay(path: str | Path, configs: dict | None = None, *, robot: str | None = None,
            controller: str | None = None) -> dict:
     """Replay the estimator on log `path` once per config ({name: EstimatorConfig}; `baseline`
@@ -130,11 +140,7 @@ def replay(path: str | Path, configs: dict | None = None, *, robot: str | None =
     from bgloco.daemon.tasks import wbc_model_from_robot
 
     path = Path(path)
-    rc = _run_config(path)
-    sim = rc.get("sim", {}) if isinstance(rc.get("sim"), dict) else {}
-    robot = robot or sim.get("robot") or "tello"
-    controller = controller or sim.get("controller") or "walk"
-    base = baseline_config(robot, controller)
+    robot, controller, base = log_context(path, robot, controller)
     runs = {"baseline": base, **(configs or {})}
 
     # one pass over the log: the ticks' inputs (state, newest IMU before it), the logged
@@ -246,11 +252,7 @@ def main(args) -> int:
     from bgloco.tools.benchmarks import write_json
 
     try:
-        rc = _run_config(Path(args.log))
-        sim = rc.get("sim", {}) if isinstance(rc.get("sim"), dict) else {}
-        robot = args.robot or sim.get("robot") or "tello"
-        controller = args.controller or sim.get("controller") or "walk"
-        base = baseline_config(robot, controller)
+        robot, controller, base = log_context(args.log, args.robot, args.controller)
         configs = {}
         for p in args.config or ():
             name = Path(p).stem

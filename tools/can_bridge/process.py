@@ -441,16 +441,18 @@ class BridgeProcess:
             self.summary.faults.clear()
         bridge.enter_motor_mode(now)
 
-    def _wait_until(self, deadline: float) -> None:
-        """Service LCM until the clock reaches `deadline` (never returns early: the exit sequence is on the grid).
+    def _wait_until(self, deadline: float, clock=None) -> None:
+        """Service LCM until `clock` (default the bridge's) reaches `deadline` (never returns early:
+        the exit sequence is on the grid).
 
         Messages already waiting are handled even when the deadline has passed (a loop that
         runs late must still hear its commands), at most _LATE_MESSAGES_MAX of them then.
         """
         fd = self.lc.fileno()
+        now = (clock or self.clock).now
         late = 0
         while True:
-            dt = deadline - self.clock.now()
+            dt = deadline - now()
             readable, _, _ = select.select([fd], [], [], max(dt, 0.0))
             if readable:
                 self.lc.handle()
@@ -598,7 +600,7 @@ class BridgeProcess:
                 self.tick()
                 stats[key] += 1
                 deadline += period
-                self._wait_wall(deadline, wall)
+                self._wait_until(deadline, wall)  # the wall clock: sim time is frozen here
 
         # start-up: poll until every motor replies, then motor mode (tick: --enable)
         wall_cycles(lambda: over() or (self.bridge.motor_mode and not self.bridge.sequence_pending()),
@@ -672,16 +674,6 @@ class BridgeProcess:
                           % (n - 1) if self._cmd_state_seq < n - 1 else
                           "the harness's BG_IMU seq %d (is it running with --via-can --mode lockstep?)" % n)
         return True
-
-    def _wait_wall(self, deadline: float, wall: MonotonicClock) -> None:
-        """Service LCM until the wall clock reaches `deadline`."""
-        fd = self.lc.fileno()
-        while True:
-            dt = deadline - wall.now()
-            if dt <= 0:
-                return
-            if select.select([fd], [], [], dt)[0]:
-                self.lc.handle()
 
     def _close_buses(self) -> None:
         if self._own_buses:
