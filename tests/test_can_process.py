@@ -340,10 +340,13 @@ def test_pd_hold_damping_after_daemon_killed_and_safe_exit(chain: Chain):
     assert list(ms.name) == [mo.name for mo in cfg.motors] and not any(ms.fault) and all(ms.motor_mode)
     js_at = min(states, key=lambda x: abs(x[0] - t_ms))[1]  # the joint state nearest that motor state
     np.testing.assert_allclose(ms.position, m.motor_positions(np.array(js_at.q)), atol=5e-3)
-    # at the equilibrium, like q above: the median over the last 0.25 s (one sample sways under load:
-    # 7.1 mrad once in a fresh-clone CI run)
+    # at the equilibrium, like q above: the median over the last 0.25 s, with the joint tolerance
+    # carried through the map (a differential motor is the sum of two joints: |dp/dq| row sums of 2)
     recent = chain.tap.get(channels.MOTOR_STATE, bglcm.motor_state_t, since=t_ms - 0.25)
-    np.testing.assert_allclose(np.median([r.position for _, r in recent], axis=0), p_eq, atol=6e-3)
+    dp_dq = np.array([m.motor_positions(e) for e in np.eye(18)]).T
+    p_atol = 6e-3 * np.abs(dp_dq).sum(axis=1)
+    p_err = np.abs(np.median([r.position for _, r in recent], axis=0) - p_eq)
+    assert np.all(p_err <= p_atol), f"motors off the equilibrium: error {p_err} rad, tolerance {p_atol} rad"
 
     # --- SIGKILL the daemon: damping frames within 20 ms of its last command
     chain.sniff()
