@@ -61,6 +61,9 @@ class TrainConfig:
     scores by default) or "training" (10)."""
     ckpt_freq: int = 100_000
     """Samples between checkpoints."""
+    overlap: bool = True
+    """SAC: the gradient step runs while the envs step (policies/overlap.py: one step of policy
+    lag, the same number of updates)."""
     torch_threads: int = 1
     """Learner threads. 1: on 2 shared cores a second OpenMP thread spin-waits for the
     first (measured here under load: 573 ms vs 105 ms per gradient step)."""
@@ -210,7 +213,9 @@ def train(algo: str = "sac", steps: int = 1_000_000, seed: int = 0, out_dir: str
           config: TrainConfig | None = None, vec_kind: str = "chunked") -> Path:
     """Train `algo` ('sac' or 'ppo') for `steps` samples; returns the path of the final model."""
     import torch
-    from stable_baselines3 import PPO, SAC
+    from stable_baselines3 import PPO
+
+    from bgloco.policies.overlap import LearnWhileStepping, OverlappedSAC
 
     cfg = config or TrainConfig()
     torch.set_num_threads(cfg.torch_threads)
@@ -219,7 +224,9 @@ def train(algo: str = "sac", steps: int = 1_000_000, seed: int = 0, out_dir: str
     (out / "config.json").write_text(json.dumps(
         {"algo": algo, "steps": steps, "seed": seed, "vec_kind": vec_kind, **asdict(cfg)}, indent=2))
     env = make_vec_env(cfg.n_envs, cfg.n_procs, seed, vec_kind)
-    cls = {"sac": SAC, "ppo": PPO}[algo]
+    if algo == "sac" and cfg.overlap:
+        env = LearnWhileStepping(env)
+    cls = {"sac": OverlappedSAC, "ppo": PPO}[algo]
     last = _latest_checkpoint(out)
     if last is not None:
         model = cls.load(last, env=env, tensorboard_log=str(out / "tb"))
@@ -228,7 +235,7 @@ def train(algo: str = "sac", steps: int = 1_000_000, seed: int = 0, out_dir: str
             model.load_replay_buffer(buf)
         print(f"resuming from {last} at {model.num_timesteps} steps")
     elif algo == "sac":
-        model = SAC("MlpPolicy", env, learning_rate=cfg.learning_rate, buffer_size=cfg.buffer_size,
+        model = OverlappedSAC("MlpPolicy", env, learning_rate=cfg.learning_rate, buffer_size=cfg.buffer_size,
                     batch_size=cfg.batch_size, learning_starts=cfg.learning_starts, train_freq=1,
                     gradient_steps=cfg.gradient_steps, policy_kwargs={"net_arch": list(cfg.net)},
                     tensorboard_log=str(out / "tb"), seed=seed, verbose=0)
@@ -259,9 +266,11 @@ def main(argv=None) -> int:
     ap.add_argument("--gradient-steps", type=int, default=TrainConfig.gradient_steps)
     ap.add_argument("--eval-freq", type=int, default=TrainConfig.eval_freq)
     ap.add_argument("--vec", choices=("chunked", "subproc", "dummy"), default="chunked")
+    ap.add_argument("--no-overlap", action="store_true",
+                    help="SAC: SB3's serial loop (gradient step, then env step) instead of overlapping them")
     a = ap.parse_args(argv)
     cfg = TrainConfig(n_envs=a.n_envs, n_procs=a.n_procs, gradient_steps=a.gradient_steps,
-                      eval_freq=a.eval_freq)
+                      eval_freq=a.eval_freq, overlap=not a.no_overlap)
     out = a.out or f"runs/{a.algo}_seed{a.seed}"
     print(train(a.algo, a.steps, a.seed, out, cfg, a.vec))
     return 0

@@ -37,7 +37,7 @@ def _train(args) -> int:
     from bgloco.policies.train import TrainConfig, train
 
     cfg = TrainConfig(n_envs=args.n_envs, n_procs=args.n_procs, gradient_steps=args.gradient_steps,
-                      eval_freq=args.eval_freq)
+                      eval_freq=args.eval_freq, overlap=not args.no_overlap)
     out = args.out or f"runs/{args.algo}_seed{args.seed}"
     print(train(args.algo, args.steps, args.seed, out, cfg, args.vec))
     return 0
@@ -92,6 +92,9 @@ def register(sub) -> None:
     p.add_argument("--gradient-steps", type=int, default=TrainConfig.gradient_steps)
     p.add_argument("--eval-freq", type=int, default=TrainConfig.eval_freq)
     p.add_argument("--vec", choices=("chunked", "subproc", "dummy"), default="chunked")
+    p.add_argument("--no-overlap", action="store_true",
+                   help="SAC: SB3's serial loop (gradient step, then env step) instead of running the "
+                        "gradient step while the envs step")
     p.set_defaults(func=_train)
 
     p = sub.add_parser("export", help="export a trained policy to ONNX + metadata JSON",
