@@ -236,9 +236,9 @@ def train(algo: str = "sac", steps: int = 1_000_000, seed: int = 0, out_dir: str
         print(f"resuming from {last} at {model.num_timesteps} steps")
     elif algo == "sac":
         model = OverlappedSAC("MlpPolicy", env, learning_rate=cfg.learning_rate, buffer_size=cfg.buffer_size,
-                    batch_size=cfg.batch_size, learning_starts=cfg.learning_starts, train_freq=1,
-                    gradient_steps=cfg.gradient_steps, policy_kwargs={"net_arch": list(cfg.net)},
-                    tensorboard_log=str(out / "tb"), seed=seed, verbose=0)
+                              batch_size=cfg.batch_size, learning_starts=cfg.learning_starts, train_freq=1,
+                              gradient_steps=cfg.gradient_steps, policy_kwargs={"net_arch": list(cfg.net)},
+                              tensorboard_log=str(out / "tb"), seed=seed, verbose=0)
     else:
         model = PPO("MlpPolicy", env, learning_rate=cfg.learning_rate, n_steps=cfg.ppo_n_steps,
                     batch_size=cfg.batch_size, policy_kwargs={"net_arch": list(cfg.net)},
