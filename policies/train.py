@@ -253,12 +253,10 @@ def train(algo: str = "sac", steps: int = 1_000_000, seed: int = 0, out_dir: str
     return out / "last_model.zip"
 
 
-def main(argv=None) -> int:
-    import argparse
-
-    ap = argparse.ArgumentParser(description="Train the BG-policy in the 2D world")
+def add_arguments(ap) -> None:
+    """The options of `bgloco train` (and of `python -m bgloco.policies.train`)."""
     ap.add_argument("--algo", choices=("sac", "ppo"), default="sac")
-    ap.add_argument("--steps", type=int, default=1_000_000)
+    ap.add_argument("--steps", type=int, default=1_000_000, help="environment samples (default 1M)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", default=None, help="output folder (default runs/<algo>_seed<seed>)")
     ap.add_argument("--n-envs", type=int, default=TrainConfig.n_envs)
@@ -267,12 +265,24 @@ def main(argv=None) -> int:
     ap.add_argument("--eval-freq", type=int, default=TrainConfig.eval_freq)
     ap.add_argument("--vec", choices=("chunked", "subproc", "dummy"), default="chunked")
     ap.add_argument("--no-overlap", action="store_true",
-                    help="SAC: SB3's serial loop (gradient step, then env step) instead of overlapping them")
-    a = ap.parse_args(argv)
+                    help="SAC: SB3's serial loop (gradient step, then env step) instead of running the "
+                         "gradient step while the envs step")
+
+
+def run_from_args(a) -> Path:
+    """Train with the options `add_arguments` declared; returns the final model's path."""
     cfg = TrainConfig(n_envs=a.n_envs, n_procs=a.n_procs, gradient_steps=a.gradient_steps,
                       eval_freq=a.eval_freq, overlap=not a.no_overlap)
     out = a.out or f"runs/{a.algo}_seed{a.seed}"
-    print(train(a.algo, a.steps, a.seed, out, cfg, a.vec))
+    return train(a.algo, a.steps, a.seed, out, cfg, a.vec)
+
+
+def main(argv=None) -> int:
+    import argparse
+
+    ap = argparse.ArgumentParser(description="Train the BG-policy in the 2D world")
+    add_arguments(ap)
+    print(run_from_args(ap.parse_args(argv)))
     return 0
 
 

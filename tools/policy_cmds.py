@@ -34,12 +34,9 @@ def _train(args) -> int:
         print(f"bgloco train: --steps {args.steps} must be > 0", file=sys.stderr)
         return 2
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    from bgloco.policies.train import TrainConfig, train
+    from bgloco.policies.train import run_from_args
 
-    cfg = TrainConfig(n_envs=args.n_envs, n_procs=args.n_procs, gradient_steps=args.gradient_steps,
-                      eval_freq=args.eval_freq, overlap=not args.no_overlap)
-    out = args.out or f"runs/{args.algo}_seed{args.seed}"
-    print(train(args.algo, args.steps, args.seed, out, cfg, args.vec))
+    print(run_from_args(args))
     return 0
 
 
@@ -78,23 +75,12 @@ def _eval2d(args) -> int:
 
 
 def register(sub) -> None:
-    from bgloco.policies.train import TrainConfig
+    from bgloco.policies.train import add_arguments
 
     p = sub.add_parser("train", help="train the BG-policy in the 2D world (SAC or PPO)",
                        description="Train the BG-policy (stable-baselines3) in the 2D single-rigid-body "
                                    "world; resumes from the newest checkpoint in --out.")
-    p.add_argument("--algo", choices=("sac", "ppo"), default="sac")
-    p.add_argument("--steps", type=int, default=1_000_000, help="environment samples (default 1M)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", default=None, help="output folder (default runs/<algo>_seed<seed>)")
-    p.add_argument("--n-envs", type=int, default=TrainConfig.n_envs)
-    p.add_argument("--n-procs", type=int, default=TrainConfig.n_procs)
-    p.add_argument("--gradient-steps", type=int, default=TrainConfig.gradient_steps)
-    p.add_argument("--eval-freq", type=int, default=TrainConfig.eval_freq)
-    p.add_argument("--vec", choices=("chunked", "subproc", "dummy"), default="chunked")
-    p.add_argument("--no-overlap", action="store_true",
-                   help="SAC: SB3's serial loop (gradient step, then env step) instead of running the "
-                        "gradient step while the envs step")
+    add_arguments(p)
     p.set_defaults(func=_train)
 
     p = sub.add_parser("export", help="export a trained policy to ONNX + metadata JSON",
