@@ -74,12 +74,13 @@ class OverlappedSAC(SAC):
             super().train(gradient_steps, batch_size)
 
     def learn(self, *args, **kwargs):
+        env = self.env if isinstance(self.env, LearnWhileStepping) else None
         try:
             out = super().learn(*args, **kwargs)
         except BaseException:
-            if isinstance(self.env, LearnWhileStepping):
-                self.env.drop_pending()     # interrupted: no gradient step after the fact
+            if env is not None:
+                env.drop_pending()          # interrupted: no gradient step after the fact
             raise
-        if isinstance(self.env, LearnWhileStepping):
-            self.env.run_pending()          # the last sample's gradient step
+        if env is not None:
+            env.run_pending()               # the last sample's gradient step
         return out

@@ -343,8 +343,7 @@ def test_pd_hold_damping_after_daemon_killed_and_safe_exit(chain: Chain):
     # at the equilibrium, like q above: the median over the last 0.25 s, with the joint tolerance
     # carried through the map (a differential motor is the sum of two joints: |dp/dq| row sums of 2)
     recent = chain.tap.get(channels.MOTOR_STATE, bglcm.motor_state_t, since=t_ms - 0.25)
-    dp_dq = np.array([m.motor_positions(e) for e in np.eye(18)]).T
-    p_atol = 6e-3 * np.abs(dp_dq).sum(axis=1)
+    p_atol = 6e-3 * np.abs(m.J).sum(axis=1)                                  # m.J: dp/dq
     p_err = np.abs(np.median([r.position for _, r in recent], axis=0) - p_eq)
     assert np.all(p_err <= p_atol), f"motors off the equilibrium: error {p_err} rad, tolerance {p_atol} rad"
 

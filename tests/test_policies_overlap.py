@@ -47,7 +47,7 @@ def _params(model) -> np.ndarray:
     return np.concatenate([p.detach().numpy().ravel() for p in model.policy.parameters()])
 
 
-def test_the_gradient_step_runs_while_the_envs_step_and_none_is_lost():
+def test_the_gradient_step_runs_while_the_envs_step_and_none_is_lost(monkeypatch):
     events = []
     env = LearnWhileStepping(Recorder(_venv(), events))
     model = OverlappedSAC("MlpPolicy", env, **KW)
@@ -57,11 +57,8 @@ def test_the_gradient_step_runs_while_the_envs_step_and_none_is_lost():
         events.append("train")
         train(self, gradient_steps, batch_size)
 
-    SAC.train = spy
-    try:
-        model.learn(STEPS)
-    finally:
-        SAC.train = train
+    monkeypatch.setattr(SAC, "train", spy)
+    model.learn(STEPS)
     # every gradient step but the last runs inside a step (between async and wait); the last one
     # when learn returns; as many as SB3's serial loop takes (one per sample past learning_starts)
     trains = [i for i, e in enumerate(events) if e == "train"]
