@@ -49,7 +49,8 @@ swing), then $BGLOCO_WALK_CONFIG (TOML); $BGLOCO_WALK_PLANNER / $BGLOCO_WALK_MPC
 No ground truth is read: only ControllerInputs (encoders, IMU, height map, operator).
 The height map's origin is anchored at the estimated CoM at the scan's time (the scan is
 robot-relative, like a real sensor), and recent scans are kept so that footholds behind
-the newest scan's first sample are still known (`TerrainMemory`).
+the newest scan's first sample are still known and each height is the median over the
+newest `terrain_fuse` scans that cover it (`TerrainMemory`).
 """
 
 from __future__ import annotations
@@ -169,6 +170,8 @@ class WalkConfig:
     mu: float = 0.6                  # friction coefficient for MPC and WBIC
     f_max_factor: float = 1.5        # MPC normal-force bound per point, x m g
     terrain_memory_s: float = 2.0    # height-map scans kept, s
+    terrain_fuse: int = 10           # a terrain height is the median over this many scans (TerrainMemory;
+                                     # 1: the newest scan's sample, as before)
     yaw_des_window: float = 0.3      # held heading kept within this of the measured one, rad
     foot_yaw_lead: float = 0.0      # feet turned ahead by this x yaw rate x time to touch-down
     lateral_at_liftoff: bool = True  # lateral rule from the predicted state at the foot's lift-off (else touch-down)
@@ -245,12 +248,22 @@ def carry_planned_force(f_W: np.ndarray, contact: np.ndarray) -> np.ndarray:
 
 
 class TerrainMemory:
-    """Recent height-map lines (anchored in the estimator's frame); a query reads the newest
-    line that covers the point, else the nearest end of the newest line."""
+    """Recent height-map lines (anchored in the estimator's frame); a query reads the lines that
+    cover the point, else the nearest end of the newest line.
 
-    def __init__(self, keep_s: float, behind: float = 0.5):
+    `fuse`: a covered point's height is the median of its nearest sample in the `fuse` newest
+    lines that cover it (1: the newest line's sample alone). The terrain is static and each scan's
+    noise independent, so the median over scans is the height with that noise mostly removed
+    (the harness's 5 mm per sample: a foothold 2 cm low on flat ground was taken as a late
+    touch-down while its foot stood on the ground); near an edge it is the side most scans saw.
+    Where one of those lines reads no ground (NaN), the newest line's sample is returned as read."""
+
+    def __init__(self, keep_s: float, behind: float = 0.5, fuse: int = 1):
+        if fuse < 1:
+            raise ValueError(f"TerrainMemory: fuse = {fuse}: need >= 1 line per query")
         self.keep_s = keep_s
         self.behind = behind
+        self.fuse = fuse
         self._lines: deque[tuple[float, HeightMapLine]] = deque()
         self._last_utime = None
 
@@ -264,10 +277,18 @@ class TerrainMemory:
         return self._lines[-1][1] if self._lines else None
 
     def height_at_xy(self, x: float, y: float) -> float:
+        vals = []
         for _, line in reversed(self._lines):
             s = line.along(x, y)
             if -0.5 * line.resolution <= s < (line.heights.size - 0.5) * line.resolution:
-                return line.height_at(s)
+                h = line.height_at(s)
+                if not vals and (self.fuse == 1 or not math.isfinite(h)):
+                    return h
+                vals.append(h)
+                if len(vals) == self.fuse:
+                    break
+        if vals:
+            return float(np.median(vals)) if all(map(math.isfinite, vals)) else vals[0]
         line = self.newest
         return math.nan if line is None else line.height_at_xy(x, y)
 
@@ -357,7 +378,7 @@ class WalkController:
                              c.f_max_factor * float(srbd.mass) * GRAVITY, c.mpc)
         self.mpc = ProcessMpc(mpc_model) if c.mpc_worker == "process" else SyncMpc(mpc_model)
         self.horizon = c.mpc.horizon
-        self.terrain = TerrainMemory(c.terrain_memory_s)
+        self.terrain = TerrainMemory(c.terrain_memory_s, fuse=c.terrain_fuse)
         self._com_hist: deque[tuple[float, float, float]] = deque(maxlen=200)
         self._hm_utime = None
         self.schedule: ContactSchedule | None = None
@@ -768,7 +789,7 @@ class WalkController:
         self.fault = None
         self._com_hist.clear()
         self._hm_utime = None
-        self.terrain = TerrainMemory(self.config.terrain_memory_s)
+        self.terrain = TerrainMemory(self.config.terrain_memory_s, fuse=self.config.terrain_fuse)
         self._update_heightmap(inputs, est)
         # first plan (cold start, a few passes) before the first tick, so that no tick waits;
         # with the worker process this also waits for its start-up (imports)

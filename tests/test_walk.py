@@ -21,7 +21,7 @@ from bgloco.daemon.footholds import HeightMapLine
 from bgloco.daemon.gait import BgAction, Gait
 from bgloco.daemon.planner import PlannerObs, ScriptedPlanner, patches
 from bgloco.daemon.schedule import Foothold
-from bgloco.daemon.walk import WalkConfig, WalkController
+from bgloco.daemon.walk import TerrainMemory, WalkConfig, WalkController
 from bgloco.messages import bglcm, joint_order_hash
 from bgloco.sim_harness import judge as judge_mod
 from bgloco.sim_harness.courses import Course, Flat, resolve
@@ -337,6 +337,37 @@ def test_com_height_window_ramps_the_ground_reference_over_stairs():
     np.testing.assert_allclose(WalkController._ground_ref(fake_flat, tk, flat.window(tk)), 0.0, atol=1e-12)
 
 
+def test_terrain_memory_fuses_scans_by_median():
+    """A height is the median of the nearest samples of the `fuse` newest scans covering the
+    point: on flat ground read by noisy scans (5 mm, the harness's) its RMS error is under 0.65 of
+    one scan's (median of 10: about 2 mm against 5); a step edge reads the side most scans put it on; a gap (NaN) in
+    the newest scan stays a gap; fuse=1 is the newest scan's own sample; outside every scan the
+    newest line's end holds."""
+    rng = np.random.default_rng(3)
+    one, fused = TerrainMemory(2.0), TerrainMemory(2.0, fuse=10)
+    for k in range(40):                                   # 1 s of scans at 40 Hz, moving 0.3 m/s
+        ox = 0.0075 * k
+        xs = ox + 0.05 * np.arange(30)
+        h = np.where(xs < 1.0, 0.0, 0.1) + 0.005 * rng.standard_normal(30)
+        line = HeightMapLine(np.array([ox, 0.0]), 0.0, 0.05, h)
+        one.add(0.025 * k, line)
+        fused.add(0.025 * k, line)
+    pts = np.linspace(0.3, 0.95, 60)
+    rms_one = math.sqrt(np.mean([one.height_at_xy(x, 0.0) ** 2 for x in pts]))
+    rms_fused = math.sqrt(np.mean([fused.height_at_xy(x, 0.0) ** 2 for x in pts]))
+    assert 3.5e-3 < rms_one < 7e-3 and rms_fused < 0.65 * rms_one, (rms_one, rms_fused)
+    assert abs(fused.height_at_xy(1.2, 0.0) - 0.1) < 2.5e-3       # on the step
+    newest = one.newest
+    assert one.height_at_xy(0.5, 0.0) == newest.height_at(newest.along(0.5, 0.0))
+    assert fused.height_at_xy(5.0, 0.0) == newest.heights[-1]          # past every scan: the end
+    h = np.zeros(30)
+    h[10:14] = np.nan
+    fused.add(1.0, HeightMapLine(np.array([0.3, 0.0]), 0.0, 0.05, h))
+    assert math.isnan(fused.height_at_xy(0.3 + 0.05 * 11, 0.0))        # the newest scan's gap
+    with pytest.raises(ValueError, match="fuse = 0"):
+        TerrainMemory(2.0, fuse=0)
+
+
 def test_schedule_drop_after_and_retarget_last():
     """Re-planning support: actions not started yet can be dropped, the last one's foot re-placed."""
     from bgloco.daemon.schedule import ContactSchedule
@@ -389,7 +420,11 @@ def test_swing_yaw_row_jacobian_and_drift_match_finite_differences():
 
 
 def test_process_worker_gives_the_same_plan_as_the_tick():
-    """The worker process solves the same request to the same plan as the synchronous solver."""
+    """The worker process solves the same request to the same plan as the synchronous solver, to
+    the solver's accuracy: not bitwise, since two solves of one request in ONE process differ too
+    on some machines (AMD EPYC: 10 against 13 proxsuite iterations, forces 1.4e-3 N and CoM
+    2e-7 m apart, from alignment-dependent SIMD paths in the linear algebra). A worker with
+    another model or request is off by newtons and centimetres."""
     from bgloco.daemon.mpc import MpcSettings, SrbState, make_reference
     from bgloco.daemon.mpc_worker import MpcModel, MpcRequest, ProcessMpc, SyncMpc
     from bgloco.daemon.schedule import ContactSchedule
@@ -409,8 +444,9 @@ def test_process_worker_gives_the_same_plan_as_the_tick():
         assert proc.submit(req) and not proc.submit(req)        # one request in flight at a time
         b = proc.wait(30.0)
         assert a is not None and b is not None and b.status == a.status == "solved"
-        np.testing.assert_allclose(b.f_W, a.f_W, atol=1e-9)
-        np.testing.assert_allclose(b.p_WC, a.p_WC, atol=1e-12)
+        mg = float(srbd.mass) * 9.81
+        np.testing.assert_allclose(b.f_W, a.f_W, rtol=0.0, atol=1e-4 * mg)     # 0.018 N for Tello
+        np.testing.assert_allclose(b.p_WC, a.p_WC, rtol=0.0, atol=1e-5)
         assert not proc.busy and proc.poll() is None
     finally:
         proc.close()
