@@ -339,8 +339,8 @@ def test_com_height_window_ramps_the_ground_reference_over_stairs():
 
 def test_terrain_memory_fuses_scans_by_median():
     """A height is the median of the nearest samples of the `fuse` newest scans covering the
-    point: on flat ground read by noisy scans (5 mm, the harness's) its RMS error is under 0.65 of
-    one scan's (median of 10: about 2 mm against 5); a step edge reads the side most scans put it on; a gap (NaN) in
+    point: on flat ground read by noisy scans (5 mm, the harness's) its RMS error is under 0.65
+    of one scan's (median of 10: about 2 mm against 5); a step reads its level; a gap (NaN) in
     the newest scan stays a gap; fuse=1 is the newest scan's own sample; outside every scan the
     newest line's end holds."""
     rng = np.random.default_rng(3)
@@ -423,8 +423,8 @@ def test_process_worker_gives_the_same_plan_as_the_tick():
     """The worker process solves the same request to the same plan as the synchronous solver, to
     the solver's accuracy: not bitwise, since two solves of one request in ONE process differ too
     on some machines (AMD EPYC: 10 against 13 proxsuite iterations, forces 1.4e-3 N and CoM
-    2e-7 m apart, from alignment-dependent SIMD paths in the linear algebra). A worker with
-    another model or request is off by newtons and centimetres."""
+    2e-7 m apart; the cause, likely a memory-layout-dependent path in the linear algebra, is not
+    pinned down). A worker with another model or request is off by newtons and centimetres."""
     from bgloco.daemon.mpc import MpcSettings, SrbState, make_reference
     from bgloco.daemon.mpc_worker import MpcModel, MpcRequest, ProcessMpc, SyncMpc
     from bgloco.daemon.schedule import ContactSchedule
