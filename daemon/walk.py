@@ -265,7 +265,9 @@ class TerrainMemory:
         self.behind = behind
         self.fuse = fuse
         self._lines: deque[tuple[float, HeightMapLine]] = deque()
-        self._last_utime = None
+
+    def clear(self) -> None:
+        self._lines.clear()
 
     def add(self, t: float, line: HeightMapLine) -> None:
         self._lines.append((t, line))
@@ -281,14 +283,11 @@ class TerrainMemory:
         for _, line in reversed(self._lines):
             s = line.along(x, y)
             if -0.5 * line.resolution <= s < (line.heights.size - 0.5) * line.resolution:
-                h = line.height_at(s)
-                if not vals and (self.fuse == 1 or not math.isfinite(h)):
-                    return h
-                vals.append(h)
-                if len(vals) == self.fuse:
+                vals.append(line.height_at(s))
+                if len(vals) == self.fuse or not math.isfinite(vals[0]):
                     break
         if vals:
-            return float(np.median(vals)) if all(map(math.isfinite, vals)) else vals[0]
+            return float(np.median(vals)) if len(vals) > 1 and all(map(math.isfinite, vals)) else vals[0]
         line = self.newest
         return math.nan if line is None else line.height_at_xy(x, y)
 
@@ -789,7 +788,7 @@ class WalkController:
         self.fault = None
         self._com_hist.clear()
         self._hm_utime = None
-        self.terrain = TerrainMemory(self.config.terrain_memory_s, fuse=self.config.terrain_fuse)
+        self.terrain.clear()
         self._update_heightmap(inputs, est)
         # first plan (cold start, a few passes) before the first tick, so that no tick waits;
         # with the worker process this also waits for its start-up (imports)
