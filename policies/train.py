@@ -10,11 +10,12 @@
     config.json         the effective training config
 A run resumes from the newest checkpoint in out_dir (same algo) when one exists.
 
-Timing plan (2 shared cores; training.md): SAC's learner costs 12-14 ms per
-gradient step, so gradient steps are taken once per vectorised step of
-n_envs envs (one update per n_envs samples: 1M samples / 12 envs = 83k
-updates ≈ 17 min); the envs (one fast TO each per sample) run in 2 worker
-processes, one per core.
+Timing plan (2 shared cores; training.md): gradient steps are taken once per
+vectorised step of n_envs envs (one update per n_envs samples: 1M samples / 12
+envs = 83k updates); an update costs 19-28 ms of one core on the AMD EPYC
+training machine (README), so the learner holds a core for 26-39 min; the envs
+(one fast TO each per sample, ~1.8 ms) run in 2 worker processes, one per core,
+while the update runs (policies/overlap.py).
 
 torch is imported here and in export.py only (the daemon never imports them).
 """
@@ -64,6 +65,10 @@ class TrainConfig:
     overlap: bool = True
     """SAC: the gradient step runs while the envs step (policies/overlap.py: one step of policy
     lag, the same number of updates)."""
+    log_interval: int = 48
+    """SAC: episodes between SB3's log dumps (rollout/*, train/*, env/* into TensorBoard). SB3's
+    default of 4 dumps every cycle or two while the episodes are short, at 1.3 ms a dump
+    (measured here: 1.75 ms per 12 samples over the first 12k samples)."""
     torch_threads: int = 1
     """Learner threads. 1: on 2 shared cores a second OpenMP thread spin-waits for the
     first (measured here under load: 573 ms vs 105 ms per gradient step)."""
@@ -246,7 +251,8 @@ def train(algo: str = "sac", steps: int = 1_000_000, seed: int = 0, out_dir: str
     remaining = max(steps - model.num_timesteps, 0)
     try:
         model.learn(remaining, callback=_callbacks(out, cfg, steps, algo),
-                    reset_num_timesteps=last is None, tb_log_name=algo)
+                    reset_num_timesteps=last is None, tb_log_name=algo,
+                    **({"log_interval": cfg.log_interval} if algo == "sac" else {}))
     finally:
         model.save(out / "last_model")
         env.close()

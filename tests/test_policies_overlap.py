@@ -13,6 +13,7 @@ import gymnasium as gym  # noqa: E402
 from stable_baselines3 import SAC  # noqa: E402
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnvWrapper  # noqa: E402
 
+from bgloco.policies import overlap  # noqa: E402
 from bgloco.policies.overlap import LearnWhileStepping, OverlappedSAC  # noqa: E402
 
 STEPS, STARTS = 60, 20
@@ -51,13 +52,13 @@ def test_the_gradient_step_runs_while_the_envs_step_and_none_is_lost(monkeypatch
     events = []
     env = LearnWhileStepping(Recorder(_venv(), events))
     model = OverlappedSAC("MlpPolicy", env, **KW)
-    train = SAC.train
+    train = overlap.sac_gradient_steps
 
     def spy(self, gradient_steps, batch_size=64):
         events.append("train")
         train(self, gradient_steps, batch_size)
 
-    monkeypatch.setattr(SAC, "train", spy)
+    monkeypatch.setattr(overlap, "sac_gradient_steps", spy)
     model.learn(STEPS)
     # every gradient step but the last runs inside a step (between async and wait); the last one
     # when learn returns; as many as SB3's serial loop takes (one per sample past learning_starts)
@@ -69,10 +70,15 @@ def test_the_gradient_step_runs_while_the_envs_step_and_none_is_lost(monkeypatch
 
 
 def test_without_the_wrapper_it_is_sb3_sac():
+    """sac_gradient_steps (the critic frozen under the actor loss) is SB3's update bit for bit:
+    40 updates from one seed give equal actor, critic, target-critic and entropy parameters, and
+    the critic is trainable again afterwards."""
     a = SAC("MlpPolicy", _venv(), **KW).learn(STEPS)
     b = OverlappedSAC("MlpPolicy", _venv(), **KW).learn(STEPS)
     assert a._n_updates == b._n_updates == STEPS - STARTS
     np.testing.assert_array_equal(_params(a), _params(b))
+    assert a.log_ent_coef.item() == b.log_ent_coef.item()
+    assert all(p.requires_grad for p in b.critic.parameters())
 
 
 def test_the_overlap_changes_the_samples_not_the_learning():
