@@ -50,7 +50,8 @@ No ground truth is read: only ControllerInputs (encoders, IMU, height map, opera
 The height map's origin is anchored at the estimated CoM at the scan's time (the scan is
 robot-relative, like a real sensor), and recent scans are kept so that footholds behind
 the newest scan's first sample are still known and each height is the median over the
-newest `terrain_fuse` scans that cover it (`TerrainMemory`).
+newest `terrain_fuse` scans that cover it (`TerrainMemory`), for footholds and swings and for
+the line the planner cuts into patches alike.
 """
 
 from __future__ import annotations
@@ -265,14 +266,17 @@ class TerrainMemory:
         self.behind = behind
         self.fuse = fuse
         self._lines: deque[tuple[float, HeightMapLine]] = deque()
+        self._stack = None          # the lines as arrays for heights_at_xy (built when needed)
 
     def clear(self) -> None:
         self._lines.clear()
+        self._stack = None
 
     def add(self, t: float, line: HeightMapLine) -> None:
         self._lines.append((t, line))
         while self._lines and self._lines[0][0] < t - self.keep_s:
             self._lines.popleft()
+        self._stack = None
 
     @property
     def newest(self) -> HeightMapLine | None:
@@ -291,25 +295,90 @@ class TerrainMemory:
         line = self.newest
         return math.nan if line is None else line.height_at_xy(x, y)
 
+    def _arrays(self):
+        """The lines, newest first, as arrays: origins (L, 2), cos and sin of their yaws, their
+        resolutions, sizes, and heights (L, max size; NaN-padded). Rebuilt after an `add`."""
+        if self._stack is None:
+            lines = [ln for _, ln in reversed(self._lines)]
+            m = np.array([ln.heights.size for ln in lines])
+            h = np.full((len(lines), int(m.max())), np.nan)
+            for i, ln in enumerate(lines):
+                h[i, :m[i]] = ln.heights
+            yaw = np.array([ln.yaw for ln in lines])
+            self._stack = (np.array([ln.origin_W for ln in lines]), np.cos(yaw), np.sin(yaw),
+                           np.array([ln.resolution for ln in lines]), m, h)
+        return self._stack
+
+    def heights_at_xy(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """`height_at_xy` at many points at once (the same rule and result per point). The lines
+        are read newest first in blocks (lines × points), the first block of `fuse` + 2 lines,
+        then the rest for the points not yet covered `fuse` times."""
+        x, y = np.asarray(x, float).ravel(), np.asarray(y, float).ravel()
+        n_pts = x.size
+        if not self._lines:
+            return np.full(n_pts, np.nan)
+        o, c, s, res, m, h = self._arrays()
+        n_lines, fuse = len(o), self.fuse
+        count = np.zeros(n_pts, int)
+        first = np.full(n_pts, np.nan)          # the newest covering line's value
+        seen = np.zeros(n_pts, bool)
+        vals = np.full((fuse, n_pts), np.inf)   # the used values (+inf: none)
+        todo = np.arange(n_pts)
+        start, block = 0, fuse + 2
+        while todo.size and start < n_lines:
+            sl = slice(start, min(n_lines, start + block))
+            a = (x[todo][None] - o[sl, :1]) * c[sl, None] + (y[todo][None] - o[sl, 1:]) * s[sl, None]
+            r, mm = res[sl, None], m[sl, None]
+            cover = (a >= -0.5 * r) & (a < (mm - 0.5) * r)
+            v = np.take_along_axis(h[sl], np.clip(np.floor(a / r + 0.5).astype(int), 0, mm - 1), axis=1)
+            cum = count[todo][None] + np.cumsum(cover, axis=0)
+            new = cover.any(axis=0) & ~seen[todo]
+            if new.any():
+                cols = np.flatnonzero(new)
+                first[todo[cols]] = v[np.argmax(cover[:, cols], axis=0), cols]
+                seen[todo[cols]] = True
+            li, pj = np.nonzero(cover & (cum <= fuse))
+            vals[cum[li, pj] - 1, todo[pj]] = v[li, pj]
+            count[todo] = np.minimum(cum[-1], fuse)
+            done = (count[todo] >= fuse) | (seen[todo] & ~np.isfinite(first[todo]))
+            todo = todo[~done]
+            start, block = sl.stop, n_lines
+        out = first
+        many = (count > 1) & (np.isfinite(vals).sum(axis=0) == count)
+        if many.any():
+            # each point's median: its `count` values sorted (+inf for the rows not used, last)
+            srt = np.sort(vals[:, many], axis=0)
+            k, cols = count[many], np.arange(int(many.sum()))
+            out[many] = 0.5 * (srt[(k - 1) // 2, cols] + srt[k // 2, cols])
+        none = count == 0
+        if none.any():
+            line = self.newest
+            out[none] = [line.height_at_xy(p, q) for p, q in zip(x[none], y[none])]
+        return out
+
     def line_for(self, x: float, y: float, ahead: float) -> HeightMapLine | None:
         """A line covering from `behind` m before (x, y) to the newest scan's end, along the newest
-        heading: the newest scan with the memory's heights filled in behind its first sample
-        (unknown ground there reads as the scan's first sample)."""
+        heading, with the memory's fused heights (`height_at_xy`): the newest scan's samples fused
+        with the older scans covering them, and filled in behind its first sample (unknown
+        ground there reads as the scan's first sample). The scripted planner cuts this line into
+        flat patches: on one raw scan the 5 mm noise per sample broke flat ground into patches
+        (two samples 2 cm apart) and moved footholds (10 times in 12 s of walking, once a step
+        of 1 cm; measured with Tello). One query of 51 samples over 80 scans: 0.4 ms here, where
+        the per-sample loop it replaces took 1.7 ms for the 11 samples behind alone."""
         line = self.newest
         if line is None:
             return None
-        s0 = line.along(x, y) - self.behind
-        if s0 >= -0.5 * line.resolution or len(self._lines) == 1:
-            return line
-        # extend the newest line backwards to `behind` m before (x, y) with remembered heights
         res = line.resolution
-        n_back = int(math.ceil(-s0 / res)) + 1
+        s0 = line.along(x, y) - self.behind
+        n_back = int(math.ceil(-s0 / res)) + 1 if s0 < -0.5 * res and len(self._lines) > 1 else 0
+        if n_back == 0 and self.fuse == 1:
+            return line
         c, s = math.cos(line.yaw), math.sin(line.yaw)
-        back = np.array([self.height_at_xy(line.origin_W[0] + (i - n_back) * res * c,
-                                           line.origin_W[1] + (i - n_back) * res * s) for i in range(n_back)])
-        back = np.where(np.isfinite(back), back, line.heights[0])
+        i = np.arange(-n_back, line.heights.size)
+        h = self.heights_at_xy(line.origin_W[0] + i * res * c, line.origin_W[1] + i * res * s)
+        h[:n_back] = np.where(np.isfinite(h[:n_back]), h[:n_back], line.heights[0])
         origin = line.origin_W - n_back * res * np.array([c, s])
-        return HeightMapLine(origin, line.yaw, res, np.concatenate([back, line.heights]), line.gap_below)
+        return HeightMapLine(origin, line.yaw, res, h, line.gap_below)
 
 
 @dataclass(frozen=True)

@@ -368,6 +368,40 @@ def test_terrain_memory_fuses_scans_by_median():
         TerrainMemory(2.0, fuse=0)
 
 
+def test_terrain_memory_vector_reads_and_the_planner_line_are_fused():
+    """`heights_at_xy` gives `height_at_xy`'s value at every point (scans along two headings, NaNs,
+    fuse 1, 3 and 10, points inside, between and outside the scans); `line_for` carries the fused
+    heights ahead as well as behind: on flat ground read by noisy scans the scripted planner's
+    patch rule (|dh| <= flat_tol 2 cm between neighbours) finds one flat patch in the line, where
+    one raw scan (5 mm noise) is cut into several."""
+    from bgloco.daemon.planner import ScriptedPlannerConfig
+    rng = np.random.default_rng(5)
+    for fuse in (1, 3, 10):
+        mem = TerrainMemory(2.0, fuse=fuse)
+        for k in range(30):
+            yaw = 0.0 if k < 15 else 0.3
+            h = 0.01 * rng.standard_normal(25)
+            h[rng.random(25) < 0.1] = np.nan
+            mem.add(0.025 * k, HeightMapLine(np.array([0.01 * k, 0.002 * k]), yaw, 0.05, h))
+        x, y = rng.uniform(-0.5, 1.8, 400), rng.uniform(-0.3, 0.5, 400)
+        vec = mem.heights_at_xy(x, y)
+        one = np.array([mem.height_at_xy(a, b) for a, b in zip(x, y)])
+        np.testing.assert_array_equal(vec, one)
+    flat_tol = ScriptedPlannerConfig().flat_tol
+    mem = TerrainMemory(2.0, fuse=10)
+    cuts_raw = cuts_fused = 0
+    for k in range(200):                                   # 5 s of scans at 40 Hz, 0.5 m/s
+        ox = 0.0125 * k
+        line = HeightMapLine(np.array([ox, 0.0]), 0.0, 0.05, 0.005 * rng.standard_normal(40))
+        mem.add(0.025 * k, line)
+        if k >= 10:
+            fl = mem.line_for(ox + 0.2, 0.0, 1.0)
+            assert fl.heights.size >= line.heights.size
+            cuts_raw += int((np.abs(np.diff(line.heights)) > flat_tol).any())
+            cuts_fused += int((np.abs(np.diff(fl.heights[-line.heights.size:])) > flat_tol).any())
+    assert cuts_raw > 20 and cuts_fused == 0, (cuts_raw, cuts_fused)
+
+
 def test_schedule_drop_after_and_retarget_last():
     """Re-planning support: actions not started yet can be dropped, the last one's foot re-placed."""
     from bgloco.daemon.schedule import ContactSchedule
@@ -503,7 +537,7 @@ def test_tello_turns_90_degrees():
 def test_tello_walks_a_full_circle():
     """A yaw-rate command of 0.15 rad/s at 0.3 m/s (radius 2 m) for a full turn (42 s), on ground
     10 m wide with 4 m behind the start: no fall, the heading turns 360 deg (+-20) and the path's
-    fitted radius is 2 m (+-0.4). Not met yet (README: it falls after about half a turn)."""
+    fitted radius is 2 m (+-0.4)."""
     from bgloco.sim_harness.scene import SceneConfig
 
     secs = 1.0 + 2 * math.pi / 0.15
