@@ -310,9 +310,12 @@ class TerrainMemory:
         return self._stack
 
     def heights_at_xy(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-        """`height_at_xy` at many points at once (the same rule and result per point). The lines
-        are read newest first in blocks (lines × points), the first block of `fuse` + 2 lines,
-        then the rest for the points not yet covered `fuse` times."""
+        """`height_at_xy` at many points at once (the same rule and result per point; the test
+        compares the two). The lines are read newest first in blocks (lines × points), the first
+        block of `fuse` + 2 lines, then the rest for the points not yet covered `fuse` times.
+        Both forms are kept: one point costs ~20 µs in the scalar loop (footholds, swing
+        clearance samples) against ~0.3 ms here, a whole planner line 0.4 ms here against
+        several ms in the loop."""
         x, y = np.asarray(x, float).ravel(), np.asarray(y, float).ravel()
         n_pts = x.size
         if not self._lines:
