@@ -14,7 +14,9 @@ Time modes (docs/sim_protocol.md):
 - realtime: a 500 Hz `FixedRateLoop` on the monotonic clock; LCM is serviced while the
   loop waits for its next deadline; each tick uses the newest messages (zero-order hold).
   No new joint state or IMU for `safety.stale_ticks` (3) ticks, or one older than
-  `safety.state_timeout_s` (receive time), means damping (bgloco.daemon.safety).
+  `safety.state_timeout_s` (receive time), means damping (bgloco.daemon.safety). The walk
+  controller's MPC solves in its worker process ($BGLOCO_WALK_MPC defaults to "process"
+  here), so a solve never runs inside a tick.
 - lockstep: no timer; one tick per received BG_JOINT_STATE, answered with
   state_seq = its seq and utime = its utime. A joint state that fails validation is still
   answered (with damping) when its seq can be read and is the one the harness is waiting
@@ -54,6 +56,7 @@ import dataclasses
 import gc
 import json
 import math
+import os
 import select
 import struct
 import sys
@@ -614,6 +617,14 @@ class Daemon:
         self._subs = []
 
 
+def controller_environment(mode: str, environ=os.environ) -> None:
+    """Settings a time mode implies for the controllers (read when they are built): in real time
+    the walk controller's MPC solves in its worker process, never inside the tick
+    (daemon/mpc_worker.py). An explicit $BGLOCO_WALK_MPC wins (walk_config_from_env)."""
+    if mode == "realtime":
+        environ.setdefault("BGLOCO_WALK_MPC", "process")
+
+
 def run(config: DaemonConfig, *, stop: threading.Event | None = None,
         robot: RobotFacts | None = None, lc=None, clock: Clock | None = None) -> DaemonSummary:
     """Run the daemon described by `config` until `stop` is set (or its duration ends).
@@ -630,6 +641,7 @@ def run(config: DaemonConfig, *, stop: threading.Event | None = None,
         robot = robot_facts_from_robot(model)
         kb = model.config.kinematic_box
         box = KinematicBox(x_nominal=kb.x_nominal, x_half=kb.x_half, z_min=kb.z_min, z_max=kb.z_max)
+    controller_environment(config.mode)
     controller = make_controller(config.controller, robot)
     lc = lc or connect(config.lcm_url or None)
     notifier = Notifier()

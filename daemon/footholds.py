@@ -163,22 +163,33 @@ def plan_footholds(action: BgAction, stance_right: Foothold, yaw: float, p_WC: n
     velocity in world (the MPC's prediction at the action's start), m, m/s.
     The new feet take the heading `yaw`.
     """
+    left = place_foot(action.step_x_left, params.y0_left, stance_right, yaw, p_WC, v_WC, terrain, params)
+    right = place_foot(action.step_x_right, params.y0_right, stance_right, yaw, p_WC, v_WC, terrain, params)
+    return FootholdPlan(left[0], right[0], left[1], right[1])
+
+
+def place_foot(x_h: float, y0: float, stance_right: Foothold, yaw: float, p_WC: np.ndarray, v_WC: np.ndarray,
+               terrain: Terrain, params: FootholdParams = FootholdParams()) -> tuple[Foothold, bool]:
+    """One foot of `plan_footholds`: x_h from the action (frame H), y by velocity reversal about
+    the nominal offset y0, z from the terrain; returns (foothold, whether it lies over a gap).
+    For a callable terrain the height is read once (a gap is a non-finite height)."""
     c, s = math.cos(yaw), math.sin(yaw)
     o = stance_right.p_W
     # CoM lateral position / velocity in H
     p_y = -(p_WC[0] - o[0]) * s + (p_WC[1] - o[1]) * c
     v_y = -v_WC[0] * s + v_WC[1] * c
-    k_d = params.k_d
-    out = []
-    for x_h, y0 in ((action.step_x_left, params.y0_left), (action.step_x_right, params.y0_right)):
-        y_h = lateral_foothold(p_y, v_y, y0, k_d)       # paper: p_y + p_f,y0 + k_d v_y
-        # reach: keep the velocity term within max_lateral of the nominal offset
-        y_h = p_y + y0 + float(np.clip(y_h - p_y - y0, -params.max_lateral, params.max_lateral))
-        x_W = o[0] + x_h * c - y_h * s
-        y_W = o[1] + x_h * s + y_h * c
-        z_W = terrain_height(terrain, x_W, y_W)
-        gap = terrain_is_gap(terrain, x_W, y_W)
-        if not math.isfinite(z_W):
-            z_W = o[2]
-        out.append((Foothold(np.array([x_W, y_W, z_W]), yaw), gap))
-    return FootholdPlan(out[0][0], out[1][0], out[0][1], out[1][1])
+    y_h = lateral_foothold(p_y, v_y, y0, params.k_d)       # paper: p_y + p_f,y0 + k_d v_y
+    # reach: keep the velocity term within max_lateral of the nominal offset
+    lim = params.max_lateral
+    y_h = p_y + y0 + float(min(max(y_h - p_y - y0, -lim), lim))
+    x_W = o[0] + x_h * c - y_h * s
+    y_W = o[1] + x_h * s + y_h * c
+    if isinstance(terrain, HeightMapLine):
+        z_W = terrain.height_at_xy(x_W, y_W)
+        gap = terrain.is_gap_xy(x_W, y_W)
+    else:
+        z_W = float(terrain(x_W, y_W))
+        gap = not math.isfinite(z_W)
+    if not math.isfinite(z_W):
+        z_W = o[2]
+    return Foothold(np.array([x_W, y_W, z_W]), yaw), gap

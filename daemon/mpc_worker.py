@@ -27,18 +27,44 @@ import time
 from multiprocessing.connection import Connection
 from dataclasses import dataclass
 
-from .mpc import ConvexMpc, MpcPlan, MpcReference, MpcSettings, SrbState
+from .mpc import ConvexMpc, MpcPlan, MpcReference, MpcSettings, SrbState, make_reference
 from .schedule import ContactWindow
 
 
 @dataclass(frozen=True)
+class ReferenceSpec:
+    """The arguments of `mpc.make_reference` (its docstring), for the solver's side to build the
+    reference: in real time that is the worker process, off the control tick (building it takes
+    a few tenths of a millisecond of Python per solve, and the request pickles smaller)."""
+
+    t_knots: np.ndarray
+    state: SrbState
+    v_des: np.ndarray | float
+    yaw_rate: float
+    com_height: float
+    ground_z: np.ndarray
+    f_max: np.ndarray | None = None
+    mu: np.ndarray | None = None
+    q_f: np.ndarray | None = None
+
+    def build(self) -> MpcReference:
+        return make_reference(self.t_knots, self.state, self.v_des, self.yaw_rate, self.com_height,
+                              self.ground_z, self.f_max, self.mu, self.q_f)
+
+
+@dataclass(frozen=True)
 class MpcRequest:
-    """One solve: at absolute time t0 (s) from `state`, over `window` with `reference`."""
+    """One solve: at absolute time t0 (s) from `state`, over `window` with `reference` (built, or
+    a ReferenceSpec the solver builds; the plan carries the built one)."""
 
     t0: float
     state: SrbState
     window: ContactWindow
-    reference: MpcReference
+    reference: MpcReference | ReferenceSpec
+
+    def solve_with(self, mpc: ConvexMpc) -> MpcPlan:
+        ref = self.reference.build() if isinstance(self.reference, ReferenceSpec) else self.reference
+        return mpc.solve(self.t0, self.state, self.window, ref)
 
 
 @dataclass(frozen=True)
@@ -80,7 +106,7 @@ class SyncMpc:
 
     def submit(self, req: MpcRequest) -> bool:
         try:
-            self._plan = self.mpc.solve(req.t0, req.state, req.window, req.reference)
+            self._plan = req.solve_with(self.mpc)
             self.error = None
         except ValueError as exc:    # the body is outside the model's range: fallen
             self.error = str(exc)
@@ -113,7 +139,7 @@ def _worker_main(conn, model: MpcModel) -> None:
             continue
         cpu0 = time.thread_time()
         try:
-            plan = mpc.solve(req.t0, req.state, req.window, req.reference)
+            plan = req.solve_with(mpc)
             conn.send((plan, time.thread_time() - cpu0))
         except ValueError as exc:
             conn.send((str(exc), time.thread_time() - cpu0))

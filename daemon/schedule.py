@@ -251,15 +251,39 @@ class ContactSchedule:
         Returns (contact (4,) bool per CONTACT_POINTS, (left, right) footholds the
         feet stand on or, in swing, travel to).
         """
+        c, feet, _ = self._feet_entry(t)
+        return c.copy(), feet
+
+    def _feet_entry(self, t: float) -> tuple[np.ndarray, tuple[Foothold, Foothold], SequenceEntry | None]:
+        """feet_at(t) plus the entry running at t (None outside the queue); the contact row is
+        the gait table's own (read-only use) or a new all-True array."""
         entry = self._entry_at(t)
         if entry is None:
             # Outside the queue: stand on the last known footholds.
             i = bisect.bisect_right(self._starts, t + _EPS_T) - 1
             feet = self._initial if i < 0 else self._entries[i].target
-            return np.ones(len(CONTACT_POINTS), dtype=bool), feet
+            return np.ones(len(CONTACT_POINTS), dtype=bool), feet, None
         k = entry.knot(t)
-        feet = tuple(entry.target[f] if entry.sequence.foothold[k, f] else entry.start[f] for f in range(2))
-        return entry.sequence.contact[k].copy(), feet
+        row = entry.sequence.foothold[k]
+        feet = (entry.target[0] if row[0] else entry.start[0], entry.target[1] if row[1] else entry.start[1])
+        return entry.sequence.contact[k], feet, entry
+
+    def support_heights(self, ts) -> np.ndarray:
+        """(len(ts),) mean height of the contact points down at each time of ts (NaN where none
+        is), m: `contact_points_W(t)[contact_at(t), 2].mean()` per time, summed in the same order
+        (so bit for bit the same), without building the points: a toe's or heel's z is its
+        foothold's (flat contact patches)."""
+        out = np.full(len(ts), np.nan)
+        for i, t in enumerate(np.asarray(ts, dtype=float).tolist()):
+            c, feet, _ = self._feet_entry(t)
+            s, m = 0.0, 0
+            for j, down in enumerate(c.tolist()):
+                if down:
+                    s += float(feet[j >> 1].p_W[2])
+                    m += 1
+            if m:
+                out[i] = s / m
+        return out
 
     def contact_at(self, t: float) -> np.ndarray:
         """(4,) bool: which contact points are down at absolute time t."""
@@ -287,13 +311,20 @@ class ContactSchedule:
         contact = np.zeros((n, 4), dtype=bool)
         p_W = np.zeros((n, 4, 3))
         v_des = np.zeros(n)
+        # (the MPC request is built inside a control tick: one entry lookup per knot, and each
+        # foothold's points computed once per call, not once per knot)
+        points: dict[int, np.ndarray] = {}
+        tl = t_knots.tolist()
         for k in range(n):
-            t_mid = 0.5 * (t_knots[k] + t_knots[k + 1])
-            c, feet = self.feet_at(t_mid)
+            t_mid = 0.5 * (tl[k] + tl[k + 1])
+            c, feet, entry = self._feet_entry(t_mid)
             contact[k] = c
-            p_W[k] = self._points(feet)
-            action = self.action_at(t_mid)
-            v_des[k] = 0.0 if action is None else action.v_des
+            for f in range(2):
+                pts = points.get(id(feet[f]))
+                if pts is None:
+                    pts = points[id(feet[f])] = self.geometry.points_W(feet[f])
+                p_W[k, 2 * f:2 * f + 2] = pts
+            v_des[k] = 0.0 if entry is None else entry.action.v_des
         support_z = _support_height(t_knots, contact, p_W)
         covered = self.covers(float(t_knots[0]), float(t_knots[-1] - t_knots[0]))
         return ContactWindow(_frozen(t_knots), _frozen(contact, bool), _frozen(p_W), _frozen(v_des),

@@ -67,11 +67,11 @@ import pinocchio as pin
 
 from .controller import (CommandMode, ControllerInputs, ControllerMode, JointCommand, RobotFacts)
 from .estimator import EstimatorConfig, EstimatorHealth, EstimatorOutput, StateEstimator
-from .footholds import FootholdParams, HeightMapLine, plan_footholds
+from .footholds import FootholdParams, HeightMapLine, place_foot
 from .gait import GAIT_DURATION, GAITS, KNOT_DT, BgAction
 from .monitor import PlannerQuery
-from .mpc import GRAVITY, MpcPlan, MpcSettings, SrbState, make_reference, rotz, yaw_of
-from .mpc_worker import MpcModel, MpcRequest, ProcessMpc, SyncMpc
+from .mpc import GRAVITY, MpcPlan, MpcSettings, SrbState, rotz, yaw_of
+from .mpc_worker import MpcModel, MpcRequest, ProcessMpc, ReferenceSpec, SyncMpc
 from .planner import PLANNERS, PlannerObs, ScriptedPlannerConfig
 
 WALK_PLANNERS = (*PLANNERS, "bg_policy")
@@ -248,6 +248,14 @@ def carry_planned_force(f_W: np.ndarray, contact: np.ndarray) -> np.ndarray:
     return out
 
 
+def _median(vals: list[float]) -> float:
+    """np.median of a short list of finite floats, bit for bit (the middle value, or the mean of
+    the two middle ones), at a tenth of its cost: it runs several times per foothold in the tick."""
+    v = sorted(vals)
+    n = len(v)
+    return float(v[n // 2]) if n % 2 else float((v[n // 2 - 1] + v[n // 2]) / 2)
+
+
 class TerrainMemory:
     """Recent height-map lines (anchored in the estimator's frame); a query reads the lines that
     cover the point, else the nearest end of the newest line.
@@ -291,7 +299,7 @@ class TerrainMemory:
                 if len(vals) == self.fuse or not math.isfinite(vals[0]):
                     break
         if vals:
-            return float(np.median(vals)) if len(vals) > 1 and all(map(math.isfinite, vals)) else vals[0]
+            return _median(vals) if len(vals) > 1 and all(map(math.isfinite, vals)) else vals[0]
         line = self.newest
         return math.nan if line is None else line.height_at_xy(x, y)
 
@@ -578,16 +586,16 @@ class WalkController:
         t_lo = e.liftoff_time(1)
         if not (e.t_start <= t < t_lo - 1e-9):
             return
-        _, right = self._footholds(e.action, e.start[1], e.target[1].yaw, e.t_start, est)
+        (right,) = self._footholds(e.action, e.start[1], e.target[1].yaw, e.t_start, est, feet=(1,))
         sched.retarget_last(1, right)
 
     def _footholds(self, action: BgAction, stance_right: Foothold, yaw: float, t_start: float,
-                   est: EstimatorOutput) -> tuple[Foothold, Foothold]:
-        """New (left, right) footholds of `action` starting at t_start: x from the action, z from
-        the terrain, y by velocity reversal from the predicted CoM state at each foot's OWN
-        touch-down (the pre-impact state of the velocity-reversal planner; during a swing the
-        CoM moves over the stance foot only, so that prediction does not depend on the foothold
-        being chosen)."""
+                   est: EstimatorOutput, feet: tuple[int, ...] = (0, 1)) -> tuple[Foothold, ...]:
+        """New footholds of `action` starting at t_start (of `feet`, default (left, right)): x
+        from the action, z from the terrain, y by velocity reversal from the predicted CoM state
+        at each foot's OWN touch-down (the pre-impact state of the velocity-reversal planner;
+        during a swing the CoM moves over the stance foot only, so that prediction does not
+        depend on the foothold being chosen)."""
         g = GAITS[action.gait]
         c = self.config
         terrain = self._terrain_z if self.terrain.newest is not None else (lambda x, y: stance_right.p_W[2])
@@ -597,7 +605,7 @@ class WalkController:
         supported = g.contact.any(axis=1)
         ends = [k for k in range(1, len(supported)) if supported[k] and not supported[k - 1]]
         flight_end = ends[0] if ends else None
-        for f in range(2):
+        for f in feet:
             flight = g.touchdown_knot[f] == flight_end     # this foot ends the flight (lands first)
             at_liftoff = c.lateral_at_liftoff and not flight
             t_ev = t_start + (g.liftoff_knot[f] if at_liftoff else g.touchdown_knot[f]) * KNOT_DT
@@ -612,13 +620,14 @@ class WalkController:
             # (the prediction includes the flight, which a lift-off state does not).
             sign = (1.0 if f == 0 else -1.0) * (-1.0 if at_liftoff else 1.0)
             v_rel = np.asarray(v_c) - (0.0 if flight else sign * self._v_orbit) * n_W
-            fp = plan_footholds(action, stance_right, yaw, np.asarray(p_c), v_rel, terrain,
-                                self.foothold_params)
-            fh = fp.left if f == 0 else fp.right
+            fp = self.foothold_params
+            fh, _ = place_foot(action.step_x_left if f == 0 else action.step_x_right,
+                               fp.y0_left if f == 0 else fp.y0_right, stance_right, yaw, np.asarray(p_c), v_rel,
+                               terrain, fp)
             # turning: the foot points where the body will head at the foot's touch-down
             t_td = g.touchdown_knot[f] * KNOT_DT
             out.append(Foothold(fh.p_W, fh.yaw + self.config.foot_yaw_lead * self._yaw_rate_cmd * t_td))
-        return out[0], out[1]
+        return tuple(out)
 
     def _window_with_measured_stance(self, window: ContactWindow, t: float, est: EstimatorOutput,
                                      contact_now: np.ndarray) -> ContactWindow:
@@ -704,8 +713,9 @@ class WalkController:
         # not the measured one: otherwise nothing holds the heading and straight walks curve
         ref_from = SrbState(est.p_WCoM, rotz(self._yaw_des), est.v_WCoM, est.w_B)
         ground = self._ground_ref(tk, window) - self._flight_drop(tk)
-        ref = make_reference(tk, ref_from, window.v_des, float(op.yaw_rate), self.com_height, ground,
-                             *self._landing_limits(tk), q_f=self._flight_force_weight(tk))
+        # the reference is built on the solver's side (ReferenceSpec: off the tick in real time)
+        ref = ReferenceSpec(tk, ref_from, window.v_des, float(op.yaw_rate), self.com_height, ground,
+                            *self._landing_limits(tk), q_f=self._flight_force_weight(tk))
         self.mpc.submit(MpcRequest(t, state, window, ref))
         self._solve_contact = np.array(contact_now, bool)
 
@@ -726,11 +736,7 @@ class WalkController:
         sched = self.schedule
         d = 0.5 * KNOT_DT
         ts = np.arange(tk[0] - 0.5 * w + 0.5 * d, tk[-1] + 0.5 * w, d)
-        zs = np.full(ts.size, np.nan)
-        for i, t_s in enumerate(ts):
-            c = sched.contact_at(t_s)
-            if c.any():
-                zs[i] = float(sched.contact_points_W(t_s)[c, 2].mean())
+        zs = sched.support_heights(ts)
         ok = np.isfinite(zs)
         if not ok.any():
             return z

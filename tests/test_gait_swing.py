@@ -120,6 +120,45 @@ def test_drop_before_keeps_queries_and_footholds():
     assert np.allclose(before[0], after[0]) and np.array_equal(before[1], after[1])
 
 
+def _random_schedule(rng, n_actions=6):
+    sch = make_schedule(yaw=float(rng.uniform(-3, 3)), t0=0.37)
+    for _ in range(n_actions):
+        left, right = sch.last_footholds()
+        gait = Gait(int(rng.integers(0, 3)))
+        yaw = right.yaw + float(rng.normal(0.0, 0.2))
+        sch.append(BgAction(float(rng.uniform(0, 1)), 0.2, 0.4, gait),
+                   Foothold(right.p_W + rng.normal(0.0, 0.2, 3), yaw), Foothold(right.p_W + rng.normal(0.0, 0.2, 3), yaw),
+                   t_start=sch.t_end + float(rng.choice([0.0, 0.0, 0.013])))    # some gaps: double support
+    return sch
+
+
+def test_schedule_bulk_reads_equal_the_per_time_queries():
+    """window() and support_heights() (built inside the control tick, so written for speed) give
+    bit for bit what the per-time queries define: contact_at / contact_points_W / action_at at each
+    knot's midpoint, and the mean z of the points down (NaN in flight), before, in and past the queue."""
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        sch = _random_schedule(rng)
+        ts = np.sort(rng.uniform(0.0, sch.t_end + 0.5, 300))
+        z = sch.support_heights(ts)
+        for t, zt in zip(ts, z):
+            c = sch.contact_at(t)
+            if c.any():
+                assert zt == float(sch.contact_points_W(t)[c, 2].mean())
+            else:
+                assert math.isnan(zt)
+        assert np.isnan(z).any() and np.isfinite(z).any()            # flights and stances both met
+        t0 = float(rng.uniform(0.3, sch.t_end))
+        tk = np.concatenate([[t0], np.arange(math.ceil(t0 / 0.05 + 1e-9) * 0.05, t0 + 0.5, 0.05), [t0 + 0.5]])
+        w = sch.window(tk)
+        for k in range(len(tk) - 1):
+            tm = 0.5 * (tk[k] + tk[k + 1])
+            assert np.array_equal(w.contact[k], sch.contact_at(tm))
+            assert np.array_equal(w.p_W[k], sch.contact_points_W(tm))
+            a = sch.action_at(tm)
+            assert w.v_des[k] == (0.0 if a is None else a.v_des)
+
+
 # ----- footholds -----
 def test_velocity_reversal_gain_matches_formula():
     h, ts, g = 0.6, 0.3, 9.81

@@ -134,6 +134,15 @@ def _failed(log):
 
 
 # ----------------------------------------------------------------------------- fast
+def test_terrain_median_is_numpys():
+    """walk._median (the fused terrain height's median, in the tick) equals np.median bit for bit."""
+    from bgloco.daemon.walk import _median
+    rng = np.random.default_rng(1)
+    for _ in range(2000):
+        v = rng.normal(0.0, 0.1, int(rng.integers(1, 11))).tolist()
+        assert _median(v) == float(np.median(v))
+
+
 def test_walk_controller_is_registered_controller():
     assert CONTROLLERS["walk"] == ("bgloco.daemon.walk", "WalkController")
     assert controller_factory("walk") is WalkController
@@ -162,6 +171,27 @@ def test_walk_config_from_toml_and_env(tmp_path, monkeypatch):
     f.write_text('plannr = "scripted"\n')
     with pytest.raises(Exception):
         walk_config_from_env()
+
+
+def test_realtime_daemon_solves_the_mpc_in_the_worker(monkeypatch):
+    """The daemon in real time builds the walk controller with the MPC worker process (a solve
+    never runs inside a tick); lockstep keeps the synchronous solver; an explicit env wins."""
+    import os
+
+    from bgloco.daemon.app import controller_environment
+    from bgloco.daemon.walk import walk_config_from_env
+    env = {}
+    controller_environment("lockstep", env)
+    assert "BGLOCO_WALK_MPC" not in env
+    env = {"BGLOCO_WALK_MPC": "sync"}
+    controller_environment("realtime", env)
+    assert env["BGLOCO_WALK_MPC"] == "sync"
+    monkeypatch.setenv("BGLOCO_WALK_MPC", "")        # recorded, so the value set below is undone
+    monkeypatch.delenv("BGLOCO_WALK_MPC")
+    monkeypatch.delenv("BGLOCO_WALK_CONFIG", raising=False)
+    assert walk_config_from_env().mpc_worker == "sync"
+    controller_environment("realtime", os.environ)       # what daemon.app.run does
+    assert walk_config_from_env().mpc_worker == "process"
 
 
 def test_walk_config_layers_robot_tuning_under_the_env_file(tmp_path, monkeypatch):
@@ -578,3 +608,23 @@ def test_carry_planned_force_keeps_the_total_on_the_points_down():
     assert carry_planned_force(f, np.array([True, True, True, False])) is f    # the 4th carries nothing
     assert carry_planned_force(f, np.zeros(4, bool)) is f
     assert f[2, 2] == 30.0                                                       # input not modified
+
+
+def test_bench_walk_tick_runs_the_mpc_in_its_worker_and_writes_json(tmp_path):
+    """tools/bench_walk_tick (structure and contract only, never timings): the walk controller ticks
+    on the real-time clock with its MPC in the worker process, the worker's plans reach the tick
+    (fresh: younger than a few MPC periods), the robot walks without falling, and the JSON has the
+    tick statistics and the machine line."""
+    import json
+
+    from bgloco.tools.bench_walk_tick import bench_walk_tick
+
+    out = tmp_path / "walk_tick.json"
+    res = bench_walk_tick("tello", 2.0, warmup_s=0.5, json_out=out)
+    data = json.loads(out.read_text())
+    assert data["ticks_timed"] == res["ticks_timed"] == 750 and data["mpc_worker"] == "process"
+    t = data["tick_wall"]
+    assert t["n"] == 750 and 0 < t["median_ms"] <= t["p99_ms"] <= t["max_ms"]
+    assert data["mpc_solves"] > 20 and data["plan_age"]["max_ms"] < 200.0
+    assert data["fell"] is None and data["distance_m"] > 0.2
+    assert "description" in data["machine"] and data["python_loop_1e7_s"] > 0

@@ -12,6 +12,7 @@ BENCH_MODULES = [
     "bgloco.tools.bench_sim",
     "bgloco.tools.bench_mpc",
     "bgloco.tools.bench_tick",
+    "bgloco.tools.bench_walk_tick",
     "bgloco.tools.bench_to",
     "bgloco.tools.bench_all",
 ]

@@ -1,0 +1,205 @@
+"""`bgloco bench walk-tick`: the walking controller's tick in real time, with the MPC solving in
+its worker process.
+
+    bgloco bench walk-tick --robot tello --seconds 10 --json out/bench_walk_tick.json
+
+What the daemon does per tick in real-time mode (`bgloco daemon --mode realtime --controller
+walk`), without LCM and without a harness competing for the cores: each tick starts on a 2 ms
+deadline of the monotonic clock (sleep, then a short spin), hands the walk controller what the
+emulated devices deliver (encoders, IMU, height map: the harness's `Emulator` in this process)
+and times `WalkController.step` (estimator, planner queries, footholds, building the MPC request,
+reading the plan, swing, WBIC) with the wall clock and the thread's CPU time. The MPC solves in
+its worker process (`mpc_worker = "process"`, as the daemon runs in real time), on the other
+core, at the controller's MPC period. Between ticks, not timed, the command goes to the emulator
+and physics advances 2 ms. So this is the robot computer's load: the daemon's thread and the MPC
+worker (about 1.3 cores on this machine's 2) with the robot's physics standing in for the robot.
+
+Also reported: the worker's CPU time per solve, the plans' age when read (tick time - plan t0),
+how far the robot walked and whether it fell (a fall ends the run early), and the time of a
+pure-Python loop of 1e7 additions in this process (the README's machine-speed figure).
+
+Target (#6 item 3): tick p99 <= 2 ms in real time while the MPC runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import gc
+import sys
+import time
+
+import numpy as np
+
+TARGET_P99_MS = 2.0
+PERIOD_S = 0.002
+PHYSICS_STEPS = 4            # 0.5 ms physics steps per tick
+
+
+def python_loop_s(n: int = 10_000_000) -> float:
+    """Seconds for a pure-Python loop of n additions at module level (global variables), the
+    README's machine-speed figure (`python -c "s=0\nfor i in range(10000000): s+=i"`)."""
+    code = compile(f"s = 0\nfor i in range({int(n)}):\n    s += i\n", "<machine-speed>", "exec")
+    t0 = time.perf_counter()
+    exec(code, {})
+    return time.perf_counter() - t0
+
+
+def bench_walk_tick(robot: str = "tello", seconds: float = 10.0, *, speed: float = 0.5, course: str = "flat_12",
+                    seed: int = 0, warmup_s: float = 0.5, mpc_worker: str = "process",
+                    json_out: str | None = None, progress=None) -> dict:
+    """Run the walk controller for `seconds` of real time (module docstring); return the figures
+    (and write them, with the machine line, to `json_out`). progress: optional callable(t_s)."""
+    from bgloco import robots
+    from bgloco.daemon.controller import ControllerInputs, HeightMap, OperatorRequest, robot_facts_from_robot
+    from bgloco.daemon.walk import WalkController
+    from bgloco.messages import bglcm, joint_order_hash
+    from bgloco.sim_harness import judge as judge_mod
+    from bgloco.sim_harness.courses import resolve
+    from bgloco.sim_harness.emulator import Emulator
+    from bgloco.tools.benchmarks import stats_ms, write_json
+
+    if seconds <= warmup_s:
+        raise ValueError(f"--seconds {seconds}: must exceed the {warmup_s} s warm-up")
+    rob = robots.load(robot)
+    facts = robot_facts_from_robot(rob)
+    base = WalkController(facts, rob, None)
+    cfg = dataclasses.replace(base.config, mpc_worker=mpc_worker)
+    base.close()
+    ctrl = WalkController(facts, rob, cfg)
+    emu = Emulator(rob, resolve(course), seed=seed, take_every=PHYSICS_STEPS)
+    msg = bglcm.joint_command_t()
+    msg.joint_order_hash = joint_order_hash(rob.joint_names)
+    msg.num_joints = rob.n_joints
+    op = OperatorRequest(nominal_speed=speed, yaw_rate=0.0)
+    enc = imu = hm = None
+
+    def inputs():
+        nonlocal enc, imu, hm
+        d = emu.take()
+        enc, imu = d.encoders or enc, d.imu or imu
+        if d.heightmap is not None:
+            s = d.heightmap
+            hm = HeightMap(utime=int(round(s.t * 1e6)), origin=s.origin, yaw=s.yaw, resolution=s.resolution,
+                           heights=s.heights)
+        return ControllerInputs(t=enc.t, state_seq=0, q=enc.q, qd=enc.qd, tau=enc.tau, imu_quat=imu.quat,
+                                imu_gyro=imu.gyro, imu_accel=imu.accel, heightmap=hm, operator=op)
+
+    n = int(round(seconds / PERIOD_S))
+    wall = np.zeros(n)
+    cpu = np.zeros(n)
+    late = np.zeros(n)
+    age = np.full(n, np.nan)
+    pc, tt = time.perf_counter, time.thread_time
+    x0 = float(emu.com()[0][0])
+    fell = None
+    ticks = 0
+    ctrl.reset(inputs())
+    gc.collect()
+    gc.freeze()               # what the daemon does before its loop (no cyclic-GC pause in a tick)
+    t_next = pc()
+    try:
+        for k in range(n):
+            t_next += PERIOD_S
+            while True:       # sleep to 0.1 ms before the deadline, then spin (the loop's wait)
+                rest = t_next - pc()
+                if rest <= 0.0:
+                    break
+                if rest > 2e-4:
+                    time.sleep(rest - 1e-4)
+            late[k] = pc() - t_next
+            inp = inputs()
+            w0, c0 = pc(), tt()
+            cmd = ctrl.step(inp)
+            wall[k], cpu[k] = pc() - w0, tt() - c0
+            if ctrl.plan is not None:
+                age[k] = inp.t - ctrl.plan.t0
+            msg.seq, msg.mode = k, int(cmd.mode)
+            msg.q_des, msg.qd_des = cmd.q_des.tolist(), cmd.qd_des.tolist()
+            msg.kp, msg.kd, msg.tau_ff = cmd.kp.tolist(), cmd.kd.tolist(), cmd.tau_ff.tolist()
+            emu.apply_command(bglcm.joint_command_t.decode(msg.encode()))
+            emu.advance(PHYSICS_STEPS)
+            ticks = k + 1
+            if progress is not None and k % 500 == 0:
+                progress(k * PERIOD_S)
+            v = emu.judge_update()
+            if v.status == judge_mod.FAILURE:
+                fell = {"t_s": float(emu.t), "reason": v.reason}
+                break
+    finally:
+        gc.unfreeze()
+        solve_cpu = list(getattr(ctrl.mpc, "solve_cpu_s", []))
+        ctrl.close()
+    w0 = int(round(warmup_s / PERIOD_S))
+    wall, cpu, late, age = wall[w0:ticks], cpu[w0:ticks], late[w0:ticks], age[w0:ticks]
+    tick = stats_ms(wall)
+    figures = {
+        "robot": robot, "course": course, "seed": seed, "speed_mps": speed, "seconds": seconds,
+        "warmup_s": warmup_s, "mpc_worker": mpc_worker, "ticks_timed": int(wall.size),
+        "tick_wall": tick, "tick_cpu": stats_ms(cpu),
+        "ticks_over_2ms": int(np.sum(wall > 2e-3)),
+        "start_lateness": stats_ms(np.maximum(late, 0.0)),
+        "mpc_solve_cpu": stats_ms(solve_cpu),
+        "mpc_solves": len(solve_cpu),
+        "plan_age": stats_ms(age[np.isfinite(age)]),
+        "distance_m": float(emu.com()[0][0]) - x0,
+        "fell": fell,
+        "target": {"p99_ms": TARGET_P99_MS, "met": bool(tick.get("p99_ms", np.inf) <= TARGET_P99_MS)},
+        "python_loop_1e7_s": python_loop_s(),
+    }
+    return write_json(json_out, figures)
+
+
+def _print(r: dict) -> None:
+    w, c = r["tick_wall"], r["tick_cpu"]
+    print(f"{r['robot']} walk tick, real time, MPC {r['mpc_worker']} ({r['ticks_timed']} ticks after "
+          f"{r['warmup_s']} s; {r['machine']['description']}; 1e7-addition loop {r['python_loop_1e7_s']:.2f} s)")
+    print(f"  wall  median {w['median_ms']:.3f}  p99 {w['p99_ms']:.3f}  max {w['max_ms']:.3f} ms; "
+          f"ticks over 2 ms: {r['ticks_over_2ms']}")
+    print(f"  cpu   median {c['median_ms']:.3f}  p99 {c['p99_ms']:.3f}  max {c['max_ms']:.3f} ms")
+    if r["mpc_solves"]:
+        m, a = r["mpc_solve_cpu"], r["plan_age"]
+        print(f"  MPC worker: {r['mpc_solves']} solves, CPU median {m['median_ms']:.2f}  p99 {m['p99_ms']:.2f} ms; "
+              f"plan age median {a['median_ms']:.1f}  max {a['max_ms']:.1f} ms")
+    print(f"  walked {r['distance_m']:.2f} m" + (f"; FELL at {r['fell']['t_s']:.2f} s ({r['fell']['reason']})"
+                                                 if r["fell"] else ", no fall"))
+    print(f"  target tick p99 <= {TARGET_P99_MS} ms: {'met' if r['target']['met'] else 'NOT met'}")
+
+
+def _add_args(p) -> None:
+    p.add_argument("--robot", default="tello", help="robot name (default tello)")
+    p.add_argument("--seconds", type=float, default=10.0, help="real-time seconds to walk (default 10)")
+    p.add_argument("--speed", type=float, default=0.5, help="commanded speed, m/s (default 0.5)")
+    p.add_argument("--course", default="flat_12", help="course name or file (default flat_12)")
+    p.add_argument("--seed", type=int, default=0, help="course / device seed (default 0)")
+    p.add_argument("--mpc", choices=("process", "sync"), default="process",
+                   help="process: the real-time worker (default); sync: solves inside the tick, for comparison")
+    p.add_argument("--json", dest="json_out", metavar="OUT", help="write the figures here")
+
+
+def _run(a) -> int:
+    r = bench_walk_tick(a.robot, a.seconds, speed=a.speed, course=a.course, seed=a.seed, mpc_worker=a.mpc,
+                        json_out=a.json_out,
+                        progress=lambda t: print(f"\r  {t:5.1f} / {a.seconds:.0f} s", end="", file=sys.stderr,
+                                                 flush=True))
+    print("", file=sys.stderr)
+    _print(r)
+    return 0
+
+
+def register(subparsers) -> None:
+    """Adds `walk-tick` to `bgloco bench` (tools/bench_cmd.py's BENCH_MODULES)."""
+    p = subparsers.add_parser("walk-tick", help="walk controller tick in real time, MPC in its worker process",
+                              description=__doc__.splitlines()[0])
+    _add_args(p)
+    p.set_defaults(func=_run)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="bench_walk_tick", description=__doc__.splitlines()[0])
+    _add_args(parser)
+    return _run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
