@@ -79,6 +79,7 @@ rotation the prediction error against the continuous SRB over the horizon is
 
 from __future__ import annotations
 
+import bisect
 import math
 import time
 from dataclasses import dataclass
@@ -511,18 +512,33 @@ class MpcPlan:
         return float(self.t_knots[-1] - self.t_knots[0])
 
     def _knot(self, t: float) -> int:
-        k = int(np.searchsorted(self.t_knots, t, side="right")) - 1
+        k = bisect.bisect_right(self._reads()[0], t) - 1
         return min(max(k, 0), len(self.dt) - 1)
+
+    def _reads(self):
+        """What `sample` reuses across calls (the control tick reads one plan many times): the knot
+        times as floats, the knot lengths, and per knot the rotation vector from its start to its
+        end attitude (computed on first use). Built on the first read, after unpickling."""
+        c = self.__dict__.get("_read_cache")
+        if c is None:
+            c = (self.t_knots.tolist(), self.dt.tolist(), {})
+            object.__setattr__(self, "_read_cache", c)
+        return c
 
     def sample(self, t: float) -> PlanSample:
         """Forces (zero-order hold) and interpolated CoM/orientation plan at absolute t, s.
 
         Outside [t0, t0 + horizon] the first / last knot is held.
         """
-        k = self._knot(t)
-        s = min(max((t - self.t_knots[k]) / self.dt[k], 0.0), 1.0) if self.dt[k] > 0 else 0.0
+        tk, dtk, logs = self._reads()
+        k = min(max(bisect.bisect_right(tk, t) - 1, 0), len(dtk) - 1)
+        dt = dtk[k]
+        s = min(max((t - tk[k]) / dt, 0.0), 1.0) if dt > 0 else 0.0
         lerp = lambda a: (1.0 - s) * a[k] + s * a[k + 1]  # noqa: E731
-        R = self.R_WB[k] @ so3_exp(s * so3_log(self.R_WB[k].T @ self.R_WB[k + 1]))
+        phi = logs.get(k)
+        if phi is None:
+            phi = logs[k] = so3_log(self.R_WB[k].T @ self.R_WB[k + 1])
+        R = self.R_WB[k] @ so3_exp(s * phi)
         return PlanSample(float(t), self.f_W[k].copy(), self.contact[k].copy(), lerp(self.p_WC), R,
                           lerp(self.v_WC), lerp(self.w_B))
 

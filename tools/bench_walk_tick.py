@@ -4,15 +4,18 @@ its worker process.
     bgloco bench walk-tick --robot tello --seconds 10 --json out/bench_walk_tick.json
 
 What the daemon does per tick in real-time mode (`bgloco daemon --mode realtime --controller
-walk`), without LCM and without a harness competing for the cores: each tick starts on a 2 ms
-deadline of the monotonic clock (sleep, then a short spin), hands the walk controller what the
-emulated devices deliver (encoders, IMU, height map: the harness's `Emulator` in this process)
-and times `WalkController.step` (estimator, planner queries, footholds, building the MPC request,
-reading the plan, swing, WBIC) with the wall clock and the thread's CPU time. The MPC solves in
-its worker process (`mpc_worker = "process"`, as the daemon runs in real time), on the other
-core, at the controller's MPC period. Between ticks, not timed, the command goes to the emulator
-and physics advances 2 ms. So this is the robot computer's load: the daemon's thread and the MPC
-worker (about 1.3 cores on this machine's 2) with the robot's physics standing in for the robot.
+walk`), without LCM: each tick starts on a 2 ms deadline of the monotonic clock (sleep, then a
+short spin), hands the walk controller what the emulated devices delivered (encoders, IMU,
+height map) and times `WalkController.step` (estimator, planner queries, footholds, building the
+MPC request, reading the plan, swing, WBIC) plus the `joint_command_t` encode, with the wall clock
+and the thread's CPU time. The MPC solves in its worker process (`mpc_worker = "process"`, as the
+daemon runs in real time) at the controller's MPC period.
+
+The robot's physics (the harness's `Emulator`) runs in a process of its own (`--physics
+process`, the default): it takes each command, advances 2 ms and sends the next inputs back,
+which wait for the next deadline. On the robot computer the daemon shares its cores with the MPC
+worker only; MuJoCo stepping inside the daemon's process (`--physics inline`) would also evict
+the tick's working set from the core's caches between ticks (the tick is then ~20 % slower).
 
 Also reported: the worker's CPU time per solve, the plans' age when read (tick time - plan t0),
 how far the robot walked and whether it fell (a fall ends the run early), and the time of a
@@ -45,45 +48,138 @@ def python_loop_s(n: int = 10_000_000) -> float:
     return time.perf_counter() - t0
 
 
+class _InlinePhysics:
+    """The emulator in this process (`--physics inline`)."""
+
+    def __init__(self, robot: str, course: str, seed: int, speed: float):
+        from bgloco import robots
+        from bgloco.sim_harness.courses import resolve
+        from bgloco.sim_harness.emulator import Emulator
+
+        self.emu = Emulator(robots.load(robot), resolve(course), seed=seed, take_every=PHYSICS_STEPS)
+        self.reader = _Reader(self.emu, speed)
+
+    def start(self):
+        """(inputs, com x) at t = 0."""
+        return self.reader.inputs(), float(self.emu.com()[0][0])
+
+    def send(self, cmd_bytes: bytes) -> None:
+        self._reply = _advance(self.emu, self.reader, cmd_bytes)
+
+    def recv(self):
+        """(inputs, com x, failure (t, reason) or None) after the command sent last."""
+        return self._reply
+
+    def close(self) -> None:
+        pass
+
+
+class _Reader:
+    """ControllerInputs from the emulator's deliveries (holding each device's last sample), with
+    the operator's request to walk at `speed` m/s."""
+
+    def __init__(self, emu, speed: float):
+        from bgloco.daemon.controller import OperatorRequest
+
+        self.emu = emu
+        self.op = OperatorRequest(nominal_speed=speed, yaw_rate=0.0)
+        self.enc = self.imu = self.hm = None
+
+    def inputs(self):
+        from bgloco.daemon.controller import ControllerInputs, HeightMap
+
+        d = self.emu.take()
+        self.enc, self.imu = d.encoders or self.enc, d.imu or self.imu
+        if d.heightmap is not None:
+            h = d.heightmap
+            self.hm = HeightMap(utime=int(round(h.t * 1e6)), origin=h.origin, yaw=h.yaw, resolution=h.resolution,
+                                heights=h.heights)
+        enc, imu = self.enc, self.imu
+        return ControllerInputs(t=enc.t, state_seq=0, q=enc.q, qd=enc.qd, tau=enc.tau, imu_quat=imu.quat,
+                                imu_gyro=imu.gyro, imu_accel=imu.accel, heightmap=self.hm,
+                                operator=self.op)
+
+
+def _advance(emu, reader, cmd_bytes: bytes):
+    from bgloco.messages import bglcm
+    from bgloco.sim_harness import judge as judge_mod
+
+    emu.apply_command(bglcm.joint_command_t.decode(cmd_bytes))
+    emu.advance(PHYSICS_STEPS)
+    v = emu.judge_update()
+    fail = (float(emu.t), v.reason) if v.status == judge_mod.FAILURE else None
+    return reader.inputs(), float(emu.com()[0][0]), fail
+
+
+def _physics_main(conn, robot: str, course: str, seed: int, speed: float) -> None:
+    """The physics process: start inputs, then one reply per command (None: stop)."""
+    phys = _InlinePhysics(robot, course, seed, speed)
+    conn.send(phys.start())
+    while True:
+        cmd = conn.recv()
+        if cmd is None:
+            return
+        conn.send(_advance(phys.emu, phys.reader, cmd))
+
+
+class _ProcessPhysics:
+    """The emulator in a child process (`--physics process`, the default)."""
+
+    def __init__(self, robot: str, course: str, seed: int, speed: float):
+        import multiprocessing as mp
+
+        ctx = mp.get_context("spawn")
+        self.conn, child = ctx.Pipe()
+        self.proc = ctx.Process(target=_physics_main, args=(child, robot, course, seed, speed), daemon=True)
+        self.proc.start()
+        child.close()
+
+    def start(self):
+        if not self.conn.poll(120.0):
+            raise RuntimeError("bench walk-tick: the physics process did not start in 120 s")
+        return self.conn.recv()
+
+    def send(self, cmd_bytes: bytes) -> None:
+        self.conn.send(cmd_bytes)
+
+    def recv(self):
+        return self.conn.recv()
+
+    def close(self) -> None:
+        try:
+            self.conn.send(None)
+        except (OSError, BrokenPipeError):
+            pass
+        self.proc.join(5.0)
+        if self.proc.is_alive():
+            self.proc.terminate()
+
+
 def bench_walk_tick(robot: str = "tello", seconds: float = 10.0, *, speed: float = 0.5, course: str = "flat_12",
-                    seed: int = 0, warmup_s: float = 0.5, mpc_worker: str = "process",
+                    seed: int = 0, warmup_s: float = 0.5, mpc_worker: str = "process", physics: str = "process",
                     json_out: str | None = None, progress=None) -> dict:
     """Run the walk controller for `seconds` of real time (module docstring); return the figures
     (and write them, with the machine line, to `json_out`). progress: optional callable(t_s)."""
     from bgloco import robots
-    from bgloco.daemon.controller import ControllerInputs, HeightMap, OperatorRequest, robot_facts_from_robot
+    from bgloco.daemon.controller import robot_facts_from_robot
     from bgloco.daemon.walk import WalkController
     from bgloco.messages import bglcm, joint_order_hash
-    from bgloco.sim_harness import judge as judge_mod
-    from bgloco.sim_harness.courses import resolve
-    from bgloco.sim_harness.emulator import Emulator
     from bgloco.tools.benchmarks import stats_ms, write_json
 
     if seconds <= warmup_s:
         raise ValueError(f"--seconds {seconds}: must exceed the {warmup_s} s warm-up")
+    if physics not in ("process", "inline"):
+        raise ValueError(f"--physics {physics!r}: use 'process' or 'inline'")
+    phys = (_ProcessPhysics if physics == "process" else _InlinePhysics)(robot, course, seed, speed)
     rob = robots.load(robot)
     facts = robot_facts_from_robot(rob)
     base = WalkController(facts, rob, None)
     cfg = dataclasses.replace(base.config, mpc_worker=mpc_worker)
     base.close()
     ctrl = WalkController(facts, rob, cfg)
-    emu = Emulator(rob, resolve(course), seed=seed, take_every=PHYSICS_STEPS)
     msg = bglcm.joint_command_t()
     msg.joint_order_hash = joint_order_hash(rob.joint_names)
     msg.num_joints = rob.n_joints
-    op = OperatorRequest(nominal_speed=speed, yaw_rate=0.0)
-    enc = imu = hm = None
-
-    def inputs():
-        nonlocal enc, imu, hm
-        d = emu.take()
-        enc, imu = d.encoders or enc, d.imu or imu
-        if d.heightmap is not None:
-            s = d.heightmap
-            hm = HeightMap(utime=int(round(s.t * 1e6)), origin=s.origin, yaw=s.yaw, resolution=s.resolution,
-                           heights=s.heights)
-        return ControllerInputs(t=enc.t, state_seq=0, q=enc.q, qd=enc.qd, tau=enc.tau, imu_quat=imu.quat,
-                                imu_gyro=imu.gyro, imu_accel=imu.accel, heightmap=hm, operator=op)
 
     n = int(round(seconds / PERIOD_S))
     wall = np.zeros(n)
@@ -91,14 +187,17 @@ def bench_walk_tick(robot: str = "tello", seconds: float = 10.0, *, speed: float
     late = np.zeros(n)
     age = np.full(n, np.nan)
     pc, tt = time.perf_counter, time.thread_time
-    x0 = float(emu.com()[0][0])
     fell = None
     ticks = 0
-    ctrl.reset(inputs())
-    gc.collect()
-    gc.freeze()               # what the daemon does before its loop (no cyclic-GC pause in a tick)
-    t_next = pc()
+    x = x0 = 0.0
+    solve_cpu: list[float] = []
     try:
+        inp, x0 = phys.start()
+        x = x0
+        ctrl.reset(inp)
+        gc.collect()
+        gc.freeze()           # what the daemon does before its loop (no cyclic-GC pause in a tick)
+        t_next = pc()
         for k in range(n):
             t_next += PERIOD_S
             while True:       # sleep to 0.1 ms before the deadline, then spin (the loop's wait)
@@ -108,41 +207,41 @@ def bench_walk_tick(robot: str = "tello", seconds: float = 10.0, *, speed: float
                 if rest > 2e-4:
                     time.sleep(rest - 1e-4)
             late[k] = pc() - t_next
-            inp = inputs()
             w0, c0 = pc(), tt()
             cmd = ctrl.step(inp)
-            wall[k], cpu[k] = pc() - w0, tt() - c0
-            if ctrl.plan is not None:
-                age[k] = inp.t - ctrl.plan.t0
             msg.seq, msg.mode = k, int(cmd.mode)
             msg.q_des, msg.qd_des = cmd.q_des.tolist(), cmd.qd_des.tolist()
             msg.kp, msg.kd, msg.tau_ff = cmd.kp.tolist(), cmd.kd.tolist(), cmd.tau_ff.tolist()
-            emu.apply_command(bglcm.joint_command_t.decode(msg.encode()))
-            emu.advance(PHYSICS_STEPS)
+            data = msg.encode()
+            wall[k], cpu[k] = pc() - w0, tt() - c0
+            if ctrl.plan is not None:
+                age[k] = inp.t - ctrl.plan.t0
+            phys.send(data)
             ticks = k + 1
             if progress is not None and k % 500 == 0:
                 progress(k * PERIOD_S)
-            v = emu.judge_update()
-            if v.status == judge_mod.FAILURE:
-                fell = {"t_s": float(emu.t), "reason": v.reason}
+            inp, x, fail = phys.recv()
+            if fail is not None:
+                fell = {"t_s": fail[0], "reason": fail[1]}
                 break
     finally:
         gc.unfreeze()
         solve_cpu = list(getattr(ctrl.mpc, "solve_cpu_s", []))
         ctrl.close()
+        phys.close()
     w0 = int(round(warmup_s / PERIOD_S))
     wall, cpu, late, age = wall[w0:ticks], cpu[w0:ticks], late[w0:ticks], age[w0:ticks]
     tick = stats_ms(wall)
     figures = {
         "robot": robot, "course": course, "seed": seed, "speed_mps": speed, "seconds": seconds,
-        "warmup_s": warmup_s, "mpc_worker": mpc_worker, "ticks_timed": int(wall.size),
+        "warmup_s": warmup_s, "mpc_worker": mpc_worker, "physics": physics, "ticks_timed": int(wall.size),
         "tick_wall": tick, "tick_cpu": stats_ms(cpu),
         "ticks_over_2ms": int(np.sum(wall > 2e-3)),
         "start_lateness": stats_ms(np.maximum(late, 0.0)),
         "mpc_solve_cpu": stats_ms(solve_cpu),
         "mpc_solves": len(solve_cpu),
         "plan_age": stats_ms(age[np.isfinite(age)]),
-        "distance_m": float(emu.com()[0][0]) - x0,
+        "distance_m": x - x0,
         "fell": fell,
         "target": {"p99_ms": TARGET_P99_MS, "met": bool(tick.get("p99_ms", np.inf) <= TARGET_P99_MS)},
         "python_loop_1e7_s": python_loop_s(),
@@ -152,7 +251,7 @@ def bench_walk_tick(robot: str = "tello", seconds: float = 10.0, *, speed: float
 
 def _print(r: dict) -> None:
     w, c = r["tick_wall"], r["tick_cpu"]
-    print(f"{r['robot']} walk tick, real time, MPC {r['mpc_worker']} ({r['ticks_timed']} ticks after "
+    print(f"{r['robot']} walk tick, real time, MPC {r['mpc_worker']}, physics {r['physics']} ({r['ticks_timed']} ticks after "
           f"{r['warmup_s']} s; {r['machine']['description']}; 1e7-addition loop {r['python_loop_1e7_s']:.2f} s)")
     print(f"  wall  median {w['median_ms']:.3f}  p99 {w['p99_ms']:.3f}  max {w['max_ms']:.3f} ms; "
           f"ticks over 2 ms: {r['ticks_over_2ms']}")
@@ -174,12 +273,14 @@ def _add_args(p) -> None:
     p.add_argument("--seed", type=int, default=0, help="course / device seed (default 0)")
     p.add_argument("--mpc", choices=("process", "sync"), default="process",
                    help="process: the real-time worker (default); sync: solves inside the tick, for comparison")
+    p.add_argument("--physics", choices=("process", "inline"), default="process",
+                   help="process: the emulator in its own process (default, as on a robot); inline: in this one")
     p.add_argument("--json", dest="json_out", metavar="OUT", help="write the figures here")
 
 
 def _run(a) -> int:
     r = bench_walk_tick(a.robot, a.seconds, speed=a.speed, course=a.course, seed=a.seed, mpc_worker=a.mpc,
-                        json_out=a.json_out,
+                        physics=a.physics, json_out=a.json_out,
                         progress=lambda t: print(f"\r  {t:5.1f} / {a.seconds:.0f} s", end="", file=sys.stderr,
                                                  flush=True))
     print("", file=sys.stderr)
