@@ -274,7 +274,13 @@ class ContactSchedule:
         (so bit for bit the same), without building the points: a toe's or heel's z is its
         foothold's (flat contact patches)."""
         out = np.full(len(ts), np.nan)
+        memo: dict[tuple, float] = {}          # (entry, gait knot) -> height: times share knots
         for i, t in enumerate(np.asarray(ts, dtype=float).tolist()):
+            entry = self._entry_at(t)
+            key = (id(entry), entry.knot(t)) if entry is not None else None
+            if key is not None and key in memo:
+                out[i] = memo[key]
+                continue
             c, feet, _ = self._feet_entry(t)
             s, m = 0.0, 0
             for j, down in enumerate(c.tolist()):
@@ -283,6 +289,8 @@ class ContactSchedule:
                     m += 1
             if m:
                 out[i] = s / m
+            if key is not None:
+                memo[key] = out[i]
         return out
 
     def contact_at(self, t: float) -> np.ndarray:
@@ -355,8 +363,18 @@ def _support_height(t_knots: np.ndarray, contact: np.ndarray, p_W: np.ndarray) -
     supported = contact.any(axis=1)
     z = np.zeros(n)
     if supported.any():
-        z_sup = np.array([p_W[k, contact[k], 2].mean() for k in range(n) if supported[k]])
-        z = np.interp(t_mid, t_mid[supported], z_sup)
+        # per knot the mean z of the points down, summed in point order as numpy's mean of the
+        # selection does (bit for bit), in Python floats: this runs inside the control tick
+        z_sup = []
+        for row, zk in zip(contact.tolist(), p_W[:, :, 2].tolist()):
+            acc, m = 0.0, 0
+            for down, zj in zip(row, zk):
+                if down:
+                    acc += zj
+                    m += 1
+            if m:
+                z_sup.append(acc / m)
+        z = np.interp(t_mid, t_mid[supported], np.array(z_sup))
     else:
         z[:] = p_W[:, :, 2].mean()
     return np.append(z, z[-1])

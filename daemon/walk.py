@@ -742,15 +742,19 @@ class WalkController:
             return z
         zoff = self._zoff if self.config.mpc_estimator_z else 0.0
         out = z - zoff
-        for k, t in enumerate(tk):
-            near = zs[ok & (np.abs(ts - t) <= 0.5 * w)]
-            # level ground (the footholds' height-map noise is 5 mm): the support height itself
-            if near.size and float(near.max() - near.min()) > 0.03:
-                # going up stairs the trailing leg spans half a tread and half a rise from the hip
-                # (its knee reached full extension): lower the CoM. Not going down: the trailing
-                # foot must rise off the higher tread (its swing knee reached its limit)
-                step = min(max((float(near[-1] - near[0]) - 0.03) / 0.02, 0.0), 1.0)
-                out[k] = float(near.mean()) - self.config.com_height_drop_step * step
+        # the samples within w/2 of each knot boundary, all boundaries at once (one (N+1, S) mask;
+        # this runs inside the control tick); level ground (the footholds' height-map noise is
+        # 5 mm) keeps the support height itself
+        near_k = ok[None, :] & (np.abs(ts[None, :] - np.asarray(tk, float)[:, None]) <= 0.5 * w)
+        hi = np.where(near_k, zs[None, :], -np.inf).max(axis=1)
+        lo = np.where(near_k, zs[None, :], np.inf).min(axis=1)
+        for k in np.flatnonzero(near_k.any(axis=1) & (hi - lo > 0.03)).tolist():
+            near = zs[near_k[k]]
+            # going up stairs the trailing leg spans half a tread and half a rise from the hip
+            # (its knee reached full extension): lower the CoM. Not going down: the trailing
+            # foot must rise off the higher tread (its swing knee reached its limit)
+            step = min(max((float(near[-1] - near[0]) - 0.03) / 0.02, 0.0), 1.0)
+            out[k] = float(near.mean()) - self.config.com_height_drop_step * step
         return out + zoff
 
     def _landing_limits(self, tk: np.ndarray) -> tuple[np.ndarray | None, np.ndarray | None]:

@@ -157,6 +157,14 @@ def test_schedule_bulk_reads_equal_the_per_time_queries():
             assert np.array_equal(w.p_W[k], sch.contact_points_W(tm))
             a = sch.action_at(tm)
             assert w.v_des[k] == (0.0 if a is None else a.v_des)
+        # support height per boundary: the mean z of each knot's points down, interpolated in time
+        # over knots in flight, held at the ends (numpy's own arithmetic as the reference)
+        tm = 0.5 * (tk[:-1] + tk[1:])
+        sup = w.contact.any(axis=1)
+        if sup.any():
+            z_ref = np.interp(tm, tm[sup], np.array([w.p_W[k, w.contact[k], 2].mean()
+                                                     for k in range(len(tm)) if sup[k]]))
+            assert np.array_equal(w.support_z, np.append(z_ref, z_ref[-1]))
 
 
 # ----- footholds -----

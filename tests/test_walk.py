@@ -365,6 +365,30 @@ def test_com_height_window_ramps_the_ground_reference_over_stairs():
     flat.append(a, Foothold([0.3, 0.1, 0], 0.0), Foothold([0.3, -0.1, 0], 0.0))
     fake_flat = SimpleNamespace(config=WalkConfig(com_height_window=0.6), schedule=flat, _zoff=0.0)
     np.testing.assert_allclose(WalkController._ground_ref(fake_flat, tk, flat.window(tk)), 0.0, atol=1e-12)
+    # the rule per boundary, written out (support heights sampled every half knot over the queue,
+    # their mean within w/2 where they span over 3 cm, minus the step drop going up): the tick's
+    # vectorised form gives the same numbers bit for bit, up and down a flight
+    for k in range(3):
+        z = 0.3 - 0.1 * (k + 1)
+        sch.append(a, Foothold([0.9 + 0.3 * (k + 1), 0.1, z], 0.0), Foothold([0.9 + 0.3 * (k + 1), -0.1, z], 0.0))
+    cfg = WalkConfig(com_height_window=0.6, com_height_drop_step=0.03)
+    fake = SimpleNamespace(config=cfg, schedule=sch, _zoff=0.0)
+    for t0 in np.arange(0.0, 3.0, 0.037):
+        tk = np.concatenate([[t0], np.arange(math.ceil(t0 / 0.05 + 1e-9) * 0.05, t0 + 0.5 - 0.01, 0.05), [t0 + 0.5]])
+        win = sch.window(tk)
+        ts = np.arange(tk[0] - 0.3 + 0.0125, tk[-1] + 0.3, 0.025)
+        zs = np.full(ts.size, np.nan)
+        for i, t_s in enumerate(ts):
+            c = sch.contact_at(t_s)
+            if c.any():
+                zs[i] = float(sch.contact_points_W(t_s)[c, 2].mean())
+        want = np.array(win.support_z, float)
+        for k, t in enumerate(tk):
+            near = zs[np.isfinite(zs) & (np.abs(ts - t) <= 0.3)]
+            if near.size and float(near.max() - near.min()) > 0.03:
+                step = min(max((float(near[-1] - near[0]) - 0.03) / 0.02, 0.0), 1.0)
+                want[k] = float(near.mean()) - 0.03 * step
+        np.testing.assert_array_equal(WalkController._ground_ref(fake, tk, win), want)
 
 
 def test_terrain_memory_fuses_scans_by_median():
