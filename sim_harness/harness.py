@@ -165,6 +165,7 @@ class HarnessSummary:
     obstacles_passed: int = 0  # obstacles whose far end the CoM passed
     obstacles_total: int = 0
     obstacles: tuple = ()  # per obstacle: {"kind", "x_start", "x_end", "passed"}
+    com_x_final: float = 0.0  # m, the CoM's course x at the end (where a failed run stopped)
     damping_time: float = 0.0  # s of sim time spent in timeout damping
     states_published: int = 0  # distinct BG_JOINT_STATE messages (seqs; lockstep: periods)
     periods: int = 0  # control periods of physics run
@@ -827,7 +828,7 @@ class Harness:
             realtime_factor=(e.t / phys_wall) if phys_wall > 0 else 0.0, max_lag=self.max_lag,
             course_length=self.course.length,
             obstacles_passed=sum(o["passed"] for o in obstacles), obstacles_total=len(obstacles),
-            obstacles=obstacles, damping_time=e.damping_steps * e.dt,
+            obstacles=obstacles, com_x_final=com_x, damping_time=e.damping_steps * e.dt,
             states_published=self.seq["js"], periods=self.periods, cpu_time=cpu,
             published=dict(self.published), commands_accepted=e.commands_accepted,
             commands_rejected=e.commands_rejected + self.messages_rejected,

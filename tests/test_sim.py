@@ -341,3 +341,25 @@ def test_sim_planner_flag_is_checked():
     sim_cmd.add_arguments(p)
     assert sim_cmd._config(p.parse_args(["--controller", "walk", "--planner", "bg_policy"])).planner == "bg_policy"
     assert sim_cmd._config(p.parse_args([])).planner == ""
+
+
+def test_eval_per_terrain_breakdown_counts_where_runs_failed():
+    """`bgloco eval`'s per-terrain figures: passed obstacles, the one a failed run ended at (within
+    the approach before it or on it), obstacles never reached, and failures on the flat between
+    obstacles (before the first one's approach, or after the last one)."""
+    from bgloco.tools.eval_cmd import APPROACH_M, per_terrain
+
+    def run(success, passed, x_end, kinds=("gap", "stairs_up", "platform_up"), x0=(2.0, 4.0, 6.0)):
+        return {"success": success, "obstacles": list(kinds), "obstacles_passed": list(passed),
+                "obstacle_x_start": list(x0), "x_end_m": x_end}
+
+    runs = [run(True, (1, 1, 1), 8.0),                       # crossed
+            run(False, (1, 0, 0), 4.1),                      # fell on the stairs
+            run(False, (1, 0, 0), 4.0 - APPROACH_M + 0.1),   # in the run-up to the stairs
+            run(False, (0, 0, 0), 0.9),                      # on the flat before the gap's approach
+            run(False, (1, 1, 1), 7.5)]                      # after the last obstacle
+    t = per_terrain(runs)
+    assert t["gap"] == {"passed": 4, "failed_at": 0, "not_reached": 1}
+    assert t["stairs_up"] == {"passed": 2, "failed_at": 2, "not_reached": 1}
+    assert t["platform_up"] == {"passed": 2, "failed_at": 0, "not_reached": 3}
+    assert t["flat"] == {"failed_at": 2}

@@ -1,6 +1,6 @@
 """`bgloco eval`: success rate of the walking controller on random validation courses.
 
-    bgloco eval --robot tello --courses 30 --seed 2024 --planner scripted --json out/eval_tello.json
+    bgloco eval --robot tello --courses 30 --seed 2024 --planner scripted --jobs 2 --json out/eval_tello.json
 
 Course i is `--course random --seed SEED + i` (the seed paper's validation courses:
 3 obstacles, gaps / platforms / stairs, 1-1.5 m apart; sim_harness/courses.py). Each runs
@@ -8,10 +8,15 @@ as one `bgloco sim` (harness + daemon, two processes, lockstep: deterministic fo
 with the `walk` controller and the chosen high-level planner, `--goal cross`: success when
 the robot reaches the course's end, failure with the judge's reason (torso too low, a body
 other than the feet touching, a foot in a gap, timeout). The duration allowed is the
-course length at `--min-speed` plus `--slack` seconds.
+course length at `--min-speed` plus `--slack` seconds. `--jobs N` runs N courses at a time
+(each is its own pair of processes; lockstep keeps every course's result independent of N).
 
-Figures (JSON, `--json`): success rate, per-course verdict / reason / distance / sim time,
-the failure reasons counted, the machine line. Progress: one line per course on stderr.
+Figures (JSON, `--json`): success rate, per-course verdict / reason / distance / sim time /
+obstacles passed, the failure reasons counted, a per-terrain breakdown (for each obstacle
+kind: passed, failed at, not reached), the machine line. `--plot-dir DIR`: for each failed
+course the log's figures (`bgloco log plot`: the footsteps over the terrain profile, CoM
+against the plan, forces, tick time) as DIR/<robot>_seed<S>_*.png. Progress: one line per
+course on stderr, with the running success count.
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ import argparse
 import json
 import os
 import sys
+import threading
 import time
 from collections import Counter
 
@@ -27,11 +33,27 @@ from bgloco.tools.benchmarks import write_json
 
 
 
+APPROACH_M = 0.5
+"""A failure within this distance before an obstacle's start counts as failing at that obstacle
+(the run-up: the planner shortens steps and takes off there)."""
+
+
+def _x_end(summary: dict) -> float | None:
+    """The CoM's course x at the run's end (the harness's final truth), m; None if unknown."""
+    h = summary.get("harness") or {}
+    x = h.get("com_x_final")
+    return float(x) if x is not None else None
+
+
 def evaluate(robot: str = "tello", n_courses: int = 30, seed: int = 2024, planner: str = "scripted",
              speed: float = 0.5, carry_box_kg: float | None = None, min_speed: float = 0.2,
              slack: float = 10.0, json_out: str | None = None, log_dir: str | None = None,
-             out=sys.stderr) -> dict:
-    """Run the courses one after another; returns (and writes) the figures."""
+             out=sys.stderr, jobs: int = 1, plot_dir: str | None = None) -> dict:
+    """Run the courses (`jobs` at a time); returns (and writes) the figures."""
+    import shutil
+    import tempfile
+    from concurrent.futures import ThreadPoolExecutor
+
     from bgloco.sim_harness.courses import resolve
     from bgloco.tools import sim_cmd
 
@@ -43,37 +65,93 @@ def evaluate(robot: str = "tello", n_courses: int = 30, seed: int = 2024, planne
         raise ValueError(f"--courses {n_courses}: must be > 0")
     if speed <= 0 or min_speed <= 0:
         raise ValueError(f"--speed {speed} / --min-speed {min_speed}: must be > 0 m/s")
-    runs = []
+    if jobs < 1:
+        raise ValueError(f"--jobs {jobs}: must be >= 1")
+    # a failure's figures are drawn from its log: without --log-dir the logs go to a scratch
+    # folder, removed at the end
+    scratch = tempfile.mkdtemp(prefix="bgloco_eval_") if plot_dir and not log_dir else None
+    logs_in = log_dir or scratch
     t0 = time.monotonic()
-    for i in range(n_courses):
+    lock = threading.Lock()
+    finished: list[dict] = []
+
+    def one(i: int) -> dict:
         s = seed + i
         course = resolve("random", s)
         duration = course.length / min_speed + slack
-        log = os.path.join(log_dir, f"{robot}_seed{s}.lcmlog") if log_dir else ""
+        log = os.path.join(logs_in, f"{robot}_seed{s}.lcmlog") if logs_in else ""
         cfg = sim_cmd.SimConfig(robot=robot, course="random", seed=s, mode="lockstep",
                                 duration_s=duration, controller="walk", planner=planner, speed=speed,
                                 carry_box_kg=carry_box_kg, goal="cross", log=log, progress=False)
         r = sim_cmd.run(cfg)
+        obstacles = list((r.get("harness") or {}).get("obstacles") or [])
         row = {"seed": s, "course": course.name,
                "obstacles": [o.kind for o in course.obstacles],
+               "obstacles_passed": [bool(o.get("passed")) for o in obstacles],
+               "obstacle_x_start": [float(o.get("x_start", 0.0)) for o in obstacles],
+               "x_end_m": _x_end(r),
                "success": bool(r["success"]), "reason": r["reason"],
                "distance_m": r.get("distance_m"), "sim_time_s": r.get("sim_time_s"),
-               "wall_time_s": r.get("wall_time_s"), "error": r.get("error", "")}
-        runs.append(row)
-        done = sum(x["success"] for x in runs)
-        print(f"[{i + 1}/{n_courses}] seed {s} {'+'.join(row['obstacles'])}: "
-              f"{'SUCCESS' if row['success'] else 'FAILURE'} ({row['reason']}, "
-              f"{(row['distance_m'] or 0.0):.2f} m) — {done}/{i + 1} so far, "
-              f"{time.monotonic() - t0:.0f} s", file=out, flush=True)
+               "wall_time_s": r.get("wall_time_s"), "error": r.get("error", ""), "plots": []}
+        if plot_dir and not row["success"] and log and os.path.exists(log):
+            from bgloco.tools.log_tools import plot_log
+            try:
+                row["plots"] = [str(x) for x in plot_log(log, plot_dir, prefix=f"{robot}_seed{s}_")]
+            except Exception as exc:  # noqa: BLE001 - a figure must not lose the course's result
+                row["plots_error"] = f"{type(exc).__name__}: {exc}"
+        with lock:
+            finished.append(row)
+            done = sum(x["success"] for x in finished)
+            print(f"[{len(finished)}/{n_courses}] seed {s} {'+'.join(row['obstacles'])}: "
+                  f"{'SUCCESS' if row['success'] else 'FAILURE'} ({row['reason']}, "
+                  f"{(row['distance_m'] or 0.0):.2f} m) — {done}/{len(finished)} so far, "
+                  f"{time.monotonic() - t0:.0f} s", file=out, flush=True)
+        return row
+
+    try:
+        if plot_dir:
+            os.makedirs(plot_dir, exist_ok=True)
+        with ThreadPoolExecutor(max_workers=jobs) as pool:
+            runs = list(pool.map(one, range(n_courses)))      # in course order
+    finally:
+        if scratch:
+            shutil.rmtree(scratch, ignore_errors=True)
     n_ok = sum(r["success"] for r in runs)
     result = {
         "benchmark": "eval_courses", "robot": robot, "planner": planner, "courses": n_courses,
-        "seed": seed, "speed": speed, "carry_box_kg": carry_box_kg, "successes": n_ok,
+        "seed": seed, "speed": speed, "carry_box_kg": carry_box_kg, "jobs": jobs, "successes": n_ok,
         "success_rate": n_ok / n_courses,
         "failure_reasons": dict(Counter(r["reason"] for r in runs if not r["success"])),
+        "per_terrain": per_terrain(runs),
         "runs": runs, "wall_time_s": time.monotonic() - t0,
     }
     return write_json(json_out, result)
+
+
+def per_terrain(runs: list[dict]) -> dict:
+    """For each obstacle kind: passed (the CoM passed its far end), failed_at (the first obstacle a
+    failed run did not pass, when the run ended within `APPROACH_M` of its start or on it), and
+    not_reached (later obstacles, or the first one when the run ended before its approach: that
+    failure is counted under "flat", the ground between obstacles)."""
+    out: dict[str, dict] = {}
+    for r in runs:
+        failed_seen = r["success"]
+        for kind, passed, x0 in zip(r["obstacles"], r["obstacles_passed"], r["obstacle_x_start"]):
+            d = out.setdefault(kind, {"passed": 0, "failed_at": 0, "not_reached": 0})
+            if passed:
+                d["passed"] += 1
+            elif not failed_seen:
+                failed_seen = True
+                if r["x_end_m"] is not None and r["x_end_m"] >= x0 - APPROACH_M:
+                    d["failed_at"] += 1
+                else:
+                    d["not_reached"] += 1
+                    out.setdefault("flat", {"failed_at": 0})["failed_at"] += 1
+            else:
+                d["not_reached"] += 1
+        if not failed_seen:        # failed after passing every obstacle
+            out.setdefault("flat", {"failed_at": 0})["failed_at"] += 1
+    return out
 
 
 def register(sub) -> None:
@@ -92,6 +170,8 @@ def register(sub) -> None:
                    help="time allowed: course length at this speed + --slack (default 0.2 m/s)")
     p.add_argument("--slack", type=float, default=10.0, help="extra seconds allowed (default 10)")
     p.add_argument("--log-dir", help="write one log per course here")
+    p.add_argument("--jobs", type=int, default=1, help="courses run at a time (default 1)")
+    p.add_argument("--plot-dir", help="figures of each failed course here (from its log)")
     p.add_argument("--json", dest="json_out", metavar="OUT", help="write the figures here")
     p.set_defaults(func=_main)
 
@@ -101,12 +181,13 @@ def _main(args) -> int:
         if args.log_dir:
             os.makedirs(args.log_dir, exist_ok=True)
         result = evaluate(args.robot, args.courses, args.seed, args.planner, args.speed, args.carry_box,
-                          args.min_speed, args.slack, args.json_out, args.log_dir)
+                          args.min_speed, args.slack, args.json_out, args.log_dir, jobs=args.jobs,
+                          plot_dir=args.plot_dir)
     except ValueError as exc:
         print(f"bgloco eval: {exc}", file=sys.stderr)
         return 2
     summary = {k: result[k] for k in ("robot", "planner", "courses", "successes", "success_rate",
-                                      "failure_reasons")}
+                                      "failure_reasons", "per_terrain")}
     print(json.dumps(summary, indent=2))
     return 0
 
