@@ -561,7 +561,12 @@ class MpcSettings:
     q_w: tuple[float, float, float] = (1.0, 1.0, 1.0)          # angular velocity, s^2/rad^2
     q_f: float = 0.02               # force magnitude, per (force / (m g))^2 per component
     terminal_factor: float = 5.0    # weight multiplier on the last knot's state
-    max_iter: int = 200             # proxsuite iteration cap
+    max_iter: int = 40              # proxsuite's cap on its outer (proximal) iterations ...
+    max_iter_in: int = 25           # ... and on the inner ones within each: at most 1 000 in all. Its
+                                    # defaults (10 000 / 1 500; 200 / 1 500 before) let a solve from a
+                                    # falling robot's state run 300 000 inner iterations (50 s: the
+                                    # lockstep daemon was "lost"); normal solves take <= 12 outer and
+                                    # <= 56 inner in all (bench mpc, all gaits: the same forces either way)
     eps_abs: float = 1e-6           # proxsuite absolute tolerance (forces in units of m g)
     cold_start_passes: int = 3      # linearise-solve passes without a previous plan
     max_angular_rate: float = 30.0  # rad/s; a faster or upside-down body is refused (ValueError)
@@ -627,6 +632,7 @@ class ConvexMpc:
             qs.eps_primal_inf = 1e-9
             qs.eps_dual_inf = 1e-9
             qs.max_iter = s.max_iter
+            qs.max_iter_in = s.max_iter_in
             qs.verbose = False
             C = np.kron(np.eye(j), self._pyramid)
             lo = np.tile([-_INF, 0.0, -_INF, 0.0], j)

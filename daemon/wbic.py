@@ -121,7 +121,9 @@ class WbicConfig:
     joint_kd: float = 0.5             # firmware joint damping with the torque command, N*m*s/rad
     dt: float = 0.002                 # tick period used to integrate q_des / qd_des, s
     qp_eps_abs: float = 1e-6          # proxsuite absolute tolerance
-    qp_max_iter: int = 200            # proxsuite iteration cap
+    qp_max_iter: int = 200            # proxsuite's cap on its outer iterations ...
+    qp_max_iter_in: int = 25          # ... and on the inner ones within each (its default, 1 500, let one
+                                      # hard QP run for seconds inside a tick)
     qp_fast_path: bool = True         # closed-form minimiser when no limit is active (module doc, 2.)
     reach_joint: str = "{foot}_hip_pitch"  # joint whose origin a swing foot's reach (WbicTargets.swing_reach)
                                       # is measured from ({foot}: the foot's name)
@@ -310,6 +312,7 @@ class Wbic:
         self._qp = proxqp.dense.QP(n, 6, 5 * nc, True)
         self._qp.settings.eps_abs = c.qp_eps_abs
         self._qp.settings.max_iter = c.qp_max_iter
+        self._qp.settings.max_iter_in = c.qp_max_iter_in
         self._qp.settings.verbose = False
         # proxsuite 0.8: the initial guess must be chosen BEFORE init() (after: segfault).
         self._qp.settings.initial_guess = proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT

@@ -406,3 +406,21 @@ def test_reference_force_weight_per_knot():
     for bad in (np.zeros(n), np.full(n, np.nan)):
         with pytest.raises(ValueError):
             M.make_reference(tk, state, 0.0, 0.0, H_COM, w.support_z, q_f=bad)
+
+
+def test_proxsuite_iteration_caps_reach_the_solvers():
+    """Every QP of the MPC pool (and the WBIC's) carries both iteration caps, so a solve is
+    bounded (outer x inner iterations): with proxsuite's default inner cap (1 500 per outer
+    iteration) a solve from a falling robot's state ran 300 000 iterations, 50 s."""
+    from bgloco.daemon.mpc import ConvexMpc, MpcSettings
+    s = MpcSettings()
+    assert s.max_iter * s.max_iter_in <= 1000
+    mpc = ConvexMpc(18.0, np.diag([0.5, 0.4, 0.2]), 0.6, 10.0, 500.0, s)
+    for qp, *_ in mpc._pool.values():
+        assert qp.settings.max_iter == s.max_iter and qp.settings.max_iter_in == s.max_iter_in
+    from bgloco import robots
+    from bgloco.daemon.stand import StandController
+    from bgloco.daemon.controller import robot_facts_from_robot
+    rob = robots.load("tello")
+    w = StandController(robot_facts_from_robot(rob), rob).wbic
+    assert w._qp.settings.max_iter == w.config.qp_max_iter and w._qp.settings.max_iter_in == w.config.qp_max_iter_in
