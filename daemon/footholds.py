@@ -110,18 +110,6 @@ Terrain = Union[HeightMapLine, Callable[[float, float], float]]
 """A HeightMapLine, or a callable (x_W, y_W) -> terrain z, m."""
 
 
-def terrain_height(terrain: Terrain, x_W: float, y_W: float) -> float:
-    if isinstance(terrain, HeightMapLine):
-        return terrain.height_at_xy(x_W, y_W)
-    return float(terrain(x_W, y_W))
-
-
-def terrain_is_gap(terrain: Terrain, x_W: float, y_W: float) -> bool:
-    if isinstance(terrain, HeightMapLine):
-        return terrain.is_gap_xy(x_W, y_W)
-    return not math.isfinite(terrain_height(terrain, x_W, y_W))
-
-
 @dataclass(frozen=True)
 class FootholdParams:
     """Foothold selection (typed config).

@@ -27,6 +27,8 @@ import time
 from multiprocessing.connection import Connection
 from dataclasses import dataclass
 
+import numpy as np
+
 from .mpc import ConvexMpc, MpcPlan, MpcReference, MpcSettings, SrbState, make_reference
 from .schedule import ContactWindow
 
