@@ -645,7 +645,7 @@ def run(config: DaemonConfig, *, stop: threading.Event | None = None,
     # one BLAS thread: the tick's matrices are small (OpenBLAS's second thread only spins, taking
     # the core the MPC worker or, in simulation, the harness runs on: the lockstep MPC took 3x
     # longer beside a second course's processes)
-    from bgloco.tools.bench_mpc import limit_blas_threads
+    from bgloco.daemon.realtime import limit_blas_threads
     limit_blas_threads(1)
     controller = make_controller(config.controller, robot)
     lc = lc or connect(config.lcm_url or None)

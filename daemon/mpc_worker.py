@@ -125,7 +125,7 @@ class SyncMpc:
 
 def _worker_main(conn, model: MpcModel) -> None:
     """Worker loop: receive MpcRequest (or "reset" / None to stop), send MpcPlan or an error str."""
-    from bgloco.tools.bench_mpc import limit_blas_threads
+    from bgloco.daemon.realtime import limit_blas_threads
 
     limit_blas_threads(1)
     mpc = model.build()

@@ -1,4 +1,4 @@
-"""Real-time process set-up: SCHED_FIFO, CPU affinity, mlockall.
+"""Real-time process set-up: SCHED_FIFO, CPU affinity, mlockall; one BLAS thread (`limit_blas_threads`).
 
 Each request is optional (from the daemon config) and reported: when the
 process is not permitted (no CAP_SYS_NICE / RLIMIT_RTPRIO, RLIMIT_MEMLOCK too
@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import glob
 import os
 from dataclasses import dataclass
 
@@ -68,3 +69,30 @@ def apply(config: RealtimeConfig) -> list[str]:
                 "systemd unit or `ulimit -l unlimited`)"
             )
     return lines
+
+
+def limit_blas_threads(n: int = 1) -> bool:
+    """Set numpy's OpenBLAS and OpenMP (proxsuite's Eigen) thread counts in this process.
+
+    Best effort; True when OpenBLAS's was set. Same effect as OPENBLAS_NUM_THREADS=n
+    OMP_NUM_THREADS=n before the libraries load (what the MPC worker process does).
+    """
+    import numpy as np
+
+    try:
+        ctypes.CDLL("libgomp.so.1").omp_set_num_threads(ctypes.c_int(n))
+    except (OSError, AttributeError):
+        pass
+    libdir = os.path.join(os.path.dirname(np.__file__), os.pardir, "numpy.libs")
+    for path in glob.glob(os.path.join(libdir, "libscipy_openblas*.so*")):
+        try:
+            lib = ctypes.CDLL(path)
+        except OSError:
+            continue
+        for name in ("scipy_openblas_set_num_threads64_", "scipy_openblas_set_num_threads_64_",
+                     "openblas_set_num_threads"):
+            fn = getattr(lib, name, None)
+            if fn is not None:
+                fn(ctypes.c_int(n))
+                return True
+    return False

@@ -15,48 +15,21 @@ multithreaded OpenBLAS on small matrices is 10-50x slower on 2 shared cores).
 
 from __future__ import annotations
 
-import ctypes
-import glob
 import json
 import math
-import os
 import sys
 import time
 from dataclasses import dataclass
 
 import numpy as np
 
+from bgloco.daemon.realtime import limit_blas_threads
 from bgloco.tools.benchmarks import write_json
 
 from bgloco.daemon import mpc as M
 from bgloco.daemon.footholds import FootholdParams, plan_footholds
 from bgloco.daemon.gait import BgAction, Gait
 from bgloco.daemon.schedule import ContactSchedule, FootGeometry, Foothold
-
-
-def limit_blas_threads(n: int = 1) -> bool:
-    """Set numpy's OpenBLAS and OpenMP (proxsuite's Eigen) thread counts in this process.
-
-    Best effort; True when OpenBLAS's was set. Same effect as OPENBLAS_NUM_THREADS=n
-    OMP_NUM_THREADS=n before the libraries load (what the MPC worker process should do).
-    """
-    try:
-        ctypes.CDLL("libgomp.so.1").omp_set_num_threads(ctypes.c_int(n))
-    except (OSError, AttributeError):
-        pass
-    libdir = os.path.join(os.path.dirname(np.__file__), os.pardir, "numpy.libs")
-    for path in glob.glob(os.path.join(libdir, "libscipy_openblas*.so*")):
-        try:
-            lib = ctypes.CDLL(path)
-        except OSError:
-            continue
-        for name in ("scipy_openblas_set_num_threads64_", "scipy_openblas_set_num_threads_64_",
-                     "openblas_set_num_threads"):
-            fn = getattr(lib, name, None)
-            if fn is not None:
-                fn(ctypes.c_int(n))
-                return True
-    return False
 
 
 # --------------------------------------------------------------------------

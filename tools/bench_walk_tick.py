@@ -170,7 +170,7 @@ def bench_walk_tick(robot: str = "tello", seconds: float = 10.0, *, speed: float
         raise ValueError(f"--seconds {seconds}: must exceed the {warmup_s} s warm-up")
     if physics not in ("process", "inline"):
         raise ValueError(f"--physics {physics!r}: use 'process' or 'inline'")
-    from bgloco.tools.bench_mpc import limit_blas_threads
+    from bgloco.daemon.realtime import limit_blas_threads
     limit_blas_threads(1)          # as the daemon does (daemon.app.run)
     phys = (_ProcessPhysics if physics == "process" else _InlinePhysics)(robot, course, seed, speed)
     rob = robots.load(robot)
