@@ -14,7 +14,9 @@ Time modes (docs/sim_protocol.md):
 - realtime: a 500 Hz `FixedRateLoop` on the monotonic clock; LCM is serviced while the
   loop waits for its next deadline; each tick uses the newest messages (zero-order hold).
   No new joint state or IMU for `safety.stale_ticks` (3) ticks, or one older than
-  `safety.state_timeout_s` (receive time), means damping (bgloco.daemon.safety). The walk
+  `safety.state_timeout_s` (receive time), means damping (bgloco.daemon.safety); when the
+  inputs come back within `resume_ticks` the controller goes on without a reset (any other
+  fault, a veto or a longer dropout resets it before its next tick). The walk
   controller's MPC solves in its worker process ($BGLOCO_WALK_MPC defaults to "process"
   here), so a solve never runs inside a tick.
 - lockstep: no timer; one tick per received BG_JOINT_STATE, answered with
@@ -112,6 +114,10 @@ class DaemonConfig:
     safety: SafetyConfig = field(default_factory=SafetyConfig)
     realtime: RealtimeConfig = field(default_factory=RealtimeConfig)  # SCHED_FIFO / affinity / mlockall requests
     lockstep_idle_s: float = 0.5                           # lockstep: no joint state for this long (wall) -> harness gone, s
+    resume_ticks: int = 10                                 # a controller damped by stale inputs alone (STALE_STATE,
+                                                           # OVERRUN) for at most this many ticks goes on without a
+                                                           # reset (10: 20 ms, the firmware's command timeout); any
+                                                           # other fault, a veto or a longer dropout resets it; 0: always
     debug_stall_at_s: float = -1.0                         # TEST HOOK: one tick at this time sleeps debug_stall_s; < 0 = off
     debug_stall_s: float = 0.010                           # TEST HOOK: length of that stall, s
 
@@ -122,6 +128,8 @@ class DaemonConfig:
             raise ValueError(f"duration_s = {self.duration_s}: must be >= 0")
         if self.lockstep_idle_s <= 0 or self.debug_stall_s < 0:
             raise ValueError("lockstep_idle_s must be > 0 and debug_stall_s >= 0")
+        if self.resume_ticks < 0:
+            raise ValueError(f"resume_ticks = {self.resume_ticks}: must be >= 0 (0: reset after every damped tick)")
 
 
 @dataclass(frozen=True)
@@ -153,6 +161,7 @@ class DaemonSummary:
     falls: int                         # times a fall was detected (tilt beyond the limit)
     estops: int                        # E-stop requests received
     stale_ticks: int                   # ticks damped because the joint state or IMU was stale
+    resumes: int                       # controller runs continued (no reset) after a short stale-input dropout
     inputs_lost: int                   # lockstep: times no joint state came for lockstep_idle_s
     stalls_injected: int               # TEST HOOK debug_stall_at_s: stalls injected (0 or 1)
     realtime: list[str]                # outcome of each real-time request (daemon/realtime.py)
@@ -206,6 +215,8 @@ class Daemon:
         self._state_idle = 0
         self._imu_idle = 0
         self.stale_ticks = 0
+        self.resumes = 0                 # dropouts the controller went on through (resume_ticks)
+        self._dropout = 0                # consecutive damped ticks of the current stale-input dropout
         self.inputs_lost = 0
         self._stall_pending = config.debug_stall_at_s >= 0
         self.stalls_injected = 0
@@ -390,6 +401,10 @@ class Daemon:
                     self.controller.reset(inputs)
                     self._controller_running = True
                     self.message = f"controller {self.controller.name} started"
+                elif self._dropout:
+                    self.resumes += 1
+                    self.message = f"controller {self.controller.name} resumed after {self._dropout} damped ticks"
+                self._dropout = 0
                 cmd = self.controller.step(inputs)
                 why = self.safety.post_check(cmd, getattr(self.controller, "foot_targets", None))
             except Exception as exc:  # a controller bug must end in damping, not a dead daemon
@@ -408,7 +423,15 @@ class Daemon:
             cmd = self.safety.damping
             if self._controller_running:
                 self.message = ("damping: " + fault_names(faults)) if faults else "damping: operator request"
-            self._controller_running = False
+            # a short dropout of the inputs alone (the robot's state is a few ticks old: a preempted
+            # bus or harness) damps these ticks but does not restart the controller: a reset starts a
+            # new gait from a standstill (and a cold MPC solve) under a moving robot. Anything else,
+            # or a dropout past resume_ticks, resets it when the inputs are good again.
+            self._dropout += 1
+            if not (self._controller_running and faults and faults & ~(Fault.STALE_STATE | Fault.OVERRUN) == 0
+                    and self._dropout <= self.config.resume_ticks):
+                self._controller_running = False
+                self._dropout = 0
         if cmd is self.safety.damping:
             self.damping_ticks += 1
         self._publish_command(cmd, seq, utime)
@@ -459,7 +482,7 @@ class Daemon:
             return ControllerMode.ESTOP
         if self._state is None:
             return ControllerMode.INIT
-        if not self._controller_running:
+        if not self._controller_running or self._dropout:      # (a short dropout damps too)
             return ControllerMode.DAMP
         return self.controller.mode
 
@@ -599,7 +622,8 @@ class Daemon:
             missed_deadlines=st.missed_deadlines, rejects=self.rejects,
             rejects_by_channel=dict(self.rejects_by_channel), last_reject=self.last_reject,
             vetoes=self.safety.vetoes, last_veto=self.safety.last_veto, falls=self.safety.falls,
-            estops=self.safety.estops, stale_ticks=self.stale_ticks, inputs_lost=self.inputs_lost,
+            estops=self.safety.estops, stale_ticks=self.stale_ticks, resumes=self.resumes,
+            inputs_lost=self.inputs_lost,
             stalls_injected=self.stalls_injected, realtime=list(self.realtime_report),
             systemd_notify=self.heartbeat.enabled, watchdog_pings=self.heartbeat.watchdogs,
             faults_seen=fault_names(self.faults_seen).split(",") if self.faults_seen else [],

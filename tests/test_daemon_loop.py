@@ -562,3 +562,36 @@ def test_fast_decoder_gives_the_generated_decoders_message_or_defers_to_it():
         with pytest.raises(ValidationError):
             decode(cls, data[:-1])
         assert decode(cls, data).seq == m.seq
+
+
+def test_a_short_stale_input_dropout_damps_but_does_not_reset_the_controller():
+    """Real time: joint states missing for a few ticks (stale: damping, status DAMP) and then back
+    within `resume_ticks`: the controller goes on without a reset (a reset would start a new gait
+    from a standstill under a moving robot); a longer dropout, or a veto, resets it."""
+    clock = FakeClock()
+    lc, robot, d, col = memq_daemon(clock=clock)
+    resets = []
+    real_reset = d.controller.reset
+    d.controller.reset = lambda inputs: (resets.append(inputs.t), real_reset(inputs))
+    seq = [0]
+
+    def tick(with_state=True):
+        if with_state:
+            seq[0] += 1
+            lc.publish(channels.IMU, imu().encode())
+            lc.publish(channels.JOINT_STATE, joint_state(robot, seq[0]).encode())
+            drain(lc)
+        clock.advance(0.002)
+        d.tick()
+        drain(lc)
+        return col.commands[-1].mode
+
+    assert tick() == bglcm.joint_command_t.MODE_ACTIVE and len(resets) == 1
+    modes = [tick(with_state=False) for _ in range(6)]          # 12 ms without a joint state
+    assert modes[-1] == bglcm.joint_command_t.MODE_DAMP and d.faults & Fault.STALE_STATE
+    assert d.status_mode() == ControllerMode.DAMP
+    assert tick() == bglcm.joint_command_t.MODE_ACTIVE
+    assert len(resets) == 1 and d.resumes == 1                  # went on, no reset
+    for _ in range(d.config.resume_ticks + 5):                    # a dropout past resume_ticks
+        tick(with_state=False)
+    assert tick() == bglcm.joint_command_t.MODE_ACTIVE and len(resets) == 2 and d.resumes == 1
