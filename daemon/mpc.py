@@ -511,10 +511,6 @@ class MpcPlan:
     def horizon(self) -> float:
         return float(self.t_knots[-1] - self.t_knots[0])
 
-    def _knot(self, t: float) -> int:
-        k = bisect.bisect_right(self._reads()[0], t) - 1
-        return min(max(k, 0), len(self.dt) - 1)
-
     def _reads(self):
         """What `sample` reuses across calls (the control tick reads one plan many times): the knot
         times as floats, the knot lengths, and per knot the rotation vector from its start to its

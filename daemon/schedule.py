@@ -274,13 +274,7 @@ class ContactSchedule:
         (so bit for bit the same), without building the points: a toe's or heel's z is its
         foothold's (flat contact patches)."""
         out = np.full(len(ts), np.nan)
-        memo: dict[tuple, float] = {}          # (entry, gait knot) -> height: times share knots
         for i, t in enumerate(np.asarray(ts, dtype=float).tolist()):
-            entry = self._entry_at(t)
-            key = (id(entry), entry.knot(t)) if entry is not None else None
-            if key is not None and key in memo:
-                out[i] = memo[key]
-                continue
             c, feet, _ = self._feet_entry(t)
             s, m = 0.0, 0
             for j, down in enumerate(c.tolist()):
@@ -289,8 +283,6 @@ class ContactSchedule:
                     m += 1
             if m:
                 out[i] = s / m
-            if key is not None:
-                memo[key] = out[i]
         return out
 
     def contact_at(self, t: float) -> np.ndarray:

@@ -388,4 +388,28 @@ class Emulator:
         return self.judge.update(self.t, self.data)
 
 
-__all__ = ["Emulator", "Deliveries"]
+class InputsReader:
+    """The daemon's controller inputs from an Emulator's deliveries, in one process: what the
+    daemon assembles from BG_JOINT_STATE / BG_IMU / BG_HEIGHTMAP (each device's newest sample held
+    until the next; the height map as its message carries it). For in-process closed loops
+    (tests, `bgloco bench walk-tick`): `inputs(operator)` takes the emulator's deliveries."""
+
+    def __init__(self, emu: "Emulator"):
+        self.emu = emu
+        self.enc = self.imu = self.hm = None
+
+    def inputs(self, operator):
+        from bgloco.daemon.controller import ControllerInputs, HeightMap
+
+        d = self.emu.take()
+        self.enc, self.imu = d.encoders or self.enc, d.imu or self.imu
+        if d.heightmap is not None:
+            h = d.heightmap
+            self.hm = HeightMap(utime=int(round(h.t * 1e6)), origin=h.origin, yaw=h.yaw, resolution=h.resolution,
+                                heights=h.heights)
+        enc, imu = self.enc, self.imu
+        return ControllerInputs(t=enc.t, state_seq=0, q=enc.q, qd=enc.qd, tau=enc.tau, imu_quat=imu.quat,
+                                imu_gyro=imu.gyro, imu_accel=imu.accel, heightmap=self.hm, operator=operator)
+
+
+__all__ = ["Emulator", "Deliveries", "InputsReader"]

@@ -15,7 +15,7 @@ import pinocchio as pin
 import pytest
 
 from bgloco import robots
-from bgloco.daemon.controller import (CONTROLLERS, Controller, ControllerInputs, HeightMap, OperatorRequest,
+from bgloco.daemon.controller import (CONTROLLERS, Controller, OperatorRequest,
                                       controller_factory, robot_facts_from_robot)
 from bgloco.daemon.footholds import HeightMapLine
 from bgloco.daemon.gait import BgAction, Gait
@@ -25,7 +25,7 @@ from bgloco.daemon.walk import TerrainMemory, WalkConfig, WalkController
 from bgloco.messages import bglcm, joint_order_hash
 from bgloco.sim_harness import judge as judge_mod
 from bgloco.sim_harness.courses import Course, Flat, resolve
-from bgloco.sim_harness.emulator import Emulator
+from bgloco.sim_harness.emulator import Emulator, InputsReader
 
 _ROBOTS = {}
 FLAT_12M = Course("flat_12m", (Flat(1.5), Flat(11.0)))
@@ -52,18 +52,7 @@ def run_walking(name, seconds, *, course="flat", speed=0.5, yaw_rate=0.0, config
     msg = bglcm.joint_command_t()
     msg.joint_order_hash = joint_order_hash(robot.joint_names)
     msg.num_joints = robot.n_joints
-    enc = imu = hm = None
-
-    def inputs(op):
-        nonlocal enc, imu, hm
-        d = emu.take()
-        enc, imu = d.encoders or enc, d.imu or imu
-        if d.heightmap is not None:
-            s = d.heightmap
-            hm = HeightMap(utime=int(round(s.t * 1e6)), origin=s.origin, yaw=s.yaw, resolution=s.resolution,
-                           heights=s.heights)
-        return ControllerInputs(t=enc.t, state_seq=0, q=enc.q, qd=enc.qd, tau=enc.tau, imu_quat=imu.quat,
-                                imu_gyro=imu.gyro, imu_accel=imu.accel, heightmap=hm, operator=op)
+    inputs = InputsReader(emu).inputs
 
     op0 = OperatorRequest(nominal_speed=speed, yaw_rate=yaw_rate)
     ctrl.reset(inputs(op0))

@@ -48,6 +48,15 @@ def python_loop_s(n: int = 10_000_000) -> float:
     return time.perf_counter() - t0
 
 
+def _reader(emu, speed: float):
+    """The controller inputs of the next tick from the emulator, the operator asking for `speed` m/s."""
+    from bgloco.daemon.controller import OperatorRequest
+    from bgloco.sim_harness.emulator import InputsReader
+
+    reader, op = InputsReader(emu), OperatorRequest(nominal_speed=speed, yaw_rate=0.0)
+    return lambda: reader.inputs(op)
+
+
 class _InlinePhysics:
     """The emulator in this process (`--physics inline`)."""
 
@@ -57,11 +66,11 @@ class _InlinePhysics:
         from bgloco.sim_harness.emulator import Emulator
 
         self.emu = Emulator(robots.load(robot), resolve(course), seed=seed, take_every=PHYSICS_STEPS)
-        self.reader = _Reader(self.emu, speed)
+        self.reader = _reader(self.emu, speed)
 
     def start(self):
         """(inputs, com x) at t = 0."""
-        return self.reader.inputs(), float(self.emu.com()[0][0])
+        return self.reader(), float(self.emu.com()[0][0])
 
     def send(self, cmd_bytes: bytes) -> None:
         self._reply = _advance(self.emu, self.reader, cmd_bytes)
@@ -74,32 +83,6 @@ class _InlinePhysics:
         pass
 
 
-class _Reader:
-    """ControllerInputs from the emulator's deliveries (holding each device's last sample), with
-    the operator's request to walk at `speed` m/s."""
-
-    def __init__(self, emu, speed: float):
-        from bgloco.daemon.controller import OperatorRequest
-
-        self.emu = emu
-        self.op = OperatorRequest(nominal_speed=speed, yaw_rate=0.0)
-        self.enc = self.imu = self.hm = None
-
-    def inputs(self):
-        from bgloco.daemon.controller import ControllerInputs, HeightMap
-
-        d = self.emu.take()
-        self.enc, self.imu = d.encoders or self.enc, d.imu or self.imu
-        if d.heightmap is not None:
-            h = d.heightmap
-            self.hm = HeightMap(utime=int(round(h.t * 1e6)), origin=h.origin, yaw=h.yaw, resolution=h.resolution,
-                                heights=h.heights)
-        enc, imu = self.enc, self.imu
-        return ControllerInputs(t=enc.t, state_seq=0, q=enc.q, qd=enc.qd, tau=enc.tau, imu_quat=imu.quat,
-                                imu_gyro=imu.gyro, imu_accel=imu.accel, heightmap=self.hm,
-                                operator=self.op)
-
-
 def _advance(emu, reader, cmd_bytes: bytes):
     from bgloco.messages import bglcm
     from bgloco.sim_harness import judge as judge_mod
@@ -108,7 +91,7 @@ def _advance(emu, reader, cmd_bytes: bytes):
     emu.advance(PHYSICS_STEPS)
     v = emu.judge_update()
     fail = (float(emu.t), v.reason) if v.status == judge_mod.FAILURE else None
-    return reader.inputs(), float(emu.com()[0][0]), fail
+    return reader(), float(emu.com()[0][0]), fail
 
 
 def _physics_main(conn, robot: str, course: str, seed: int, speed: float) -> None:
@@ -136,14 +119,18 @@ class _ProcessPhysics:
 
     def start(self):
         if not self.conn.poll(120.0):
-            raise RuntimeError("bench walk-tick: the physics process did not start in 120 s")
-        return self.conn.recv()
+            raise RuntimeError("the physics process did not start in 120 s")
+        return self.recv()
 
     def send(self, cmd_bytes: bytes) -> None:
         self.conn.send(cmd_bytes)
 
     def recv(self):
-        return self.conn.recv()
+        try:
+            return self.conn.recv()
+        except EOFError:
+            raise RuntimeError(f"the physics process ended (exit code {self.proc.exitcode}); "
+                               "its error is printed above") from None
 
     def close(self) -> None:
         try:
@@ -162,23 +149,24 @@ def bench_walk_tick(robot: str = "tello", seconds: float = 10.0, *, speed: float
     (and write them, with the machine line, to `json_out`). progress: optional callable(t_s)."""
     from bgloco import robots
     from bgloco.daemon.controller import robot_facts_from_robot
-    from bgloco.daemon.walk import WalkController
+    from bgloco.daemon.realtime import limit_blas_threads
+    from bgloco.daemon.walk import WalkController, walk_config_from_env
     from bgloco.messages import bglcm, joint_order_hash
+    from bgloco.sim_harness.courses import resolve
     from bgloco.tools.benchmarks import stats_ms, write_json
 
     if seconds <= warmup_s:
         raise ValueError(f"--seconds {seconds}: must exceed the {warmup_s} s warm-up")
+    if speed <= 0.0:
+        raise ValueError(f"--speed {speed}: must be > 0 m/s")
     if physics not in ("process", "inline"):
         raise ValueError(f"--physics {physics!r}: use 'process' or 'inline'")
-    from bgloco.daemon.realtime import limit_blas_threads
+    rob = robots.load(robot)       # (a bad robot or course name is an error here, not in the child)
+    resolve(course, seed)
     limit_blas_threads(1)          # as the daemon does (daemon.app.run)
+    ctrl = WalkController(robot_facts_from_robot(rob), rob,
+                          dataclasses.replace(walk_config_from_env(rob.dir), mpc_worker=mpc_worker))
     phys = (_ProcessPhysics if physics == "process" else _InlinePhysics)(robot, course, seed, speed)
-    rob = robots.load(robot)
-    facts = robot_facts_from_robot(rob)
-    base = WalkController(facts, rob, None)
-    cfg = dataclasses.replace(base.config, mpc_worker=mpc_worker)
-    base.close()
-    ctrl = WalkController(facts, rob, cfg)
     msg = bglcm.joint_command_t()
     msg.joint_order_hash = joint_order_hash(rob.joint_names)
     msg.num_joints = rob.n_joints
@@ -281,13 +269,23 @@ def _add_args(p) -> None:
 
 
 def _run(a) -> int:
-    r = bench_walk_tick(a.robot, a.seconds, speed=a.speed, course=a.course, seed=a.seed, mpc_worker=a.mpc,
-                        physics=a.physics, json_out=a.json_out,
-                        progress=lambda t: print(f"\r  {t:5.1f} / {a.seconds:.0f} s", end="", file=sys.stderr,
-                                                 flush=True))
+    from bgloco.robots import RobotModelError
+
+    try:
+        r = _bench(a)
+    except (ValueError, RobotModelError, RuntimeError, OSError) as exc:
+        print(f"\nbgloco bench walk-tick: {exc}", file=sys.stderr)
+        return 2
     print("", file=sys.stderr)
     _print(r)
     return 0
+
+
+def _bench(a) -> dict:
+    return bench_walk_tick(a.robot, a.seconds, speed=a.speed, course=a.course, seed=a.seed, mpc_worker=a.mpc,
+                           physics=a.physics, json_out=a.json_out,
+                           progress=lambda t: print(f"\r  {t:5.1f} / {a.seconds:.0f} s", end="", file=sys.stderr,
+                                                    flush=True))
 
 
 def register(subparsers) -> None:
