@@ -24,7 +24,8 @@ platforms, by simple rules on the height map.
    k = 0.15).
 2. The terrain under the line (HeightMapLine along the heading) is cut into flat patches
    (|dh| <= `flat_tol` between neighbouring samples); a patch lower than the stance by
-   more than `gap_depth` (or NaN) is a gap. A foot occupies [x - heel, x + toe]; it must
+   more than `gap_depth` (or NaN) is a gap; a one-sample patch between two levels (a height
+   step's edge sample) is split between them. A foot occupies [x - heel, x + toe]; it must
    lie on one solid patch with `edge_margin` to spare on both sides.
 3. Stairs: a solid patch shorter than `tread_max` (bounded by height steps) is a tread: the foot steps onto its middle,
    and the right foot joins the left on the same tread (one action = one stair, both feet
@@ -130,6 +131,9 @@ class ScriptedPlannerConfig:
     merge_tol: float = 0.0       # neighbouring solid patches whose heights differ by no more than this
                                  # are one patch (a noise spike is no height step; 0: off), m
     landing_extra: float = 0.05  # leaving stairs: land this far past the heel margin on the new level, m
+    stair_first_step_max: float = 0.0  # from a level onto the first tread: a step longer than this goes
+                                 # to the level's edge instead (both feet; the next action steps onto the
+                                 # tread from there, the shortest step; 0: off), m
     search_step: float = 0.01    # foothold search resolution, m
     leap_reach: float = 0.60     # leap: farthest left landing from the stance (right) foot, m
     leap_extra: float = 0.04     # leap: land this far past the heel margin beyond the gap, m
@@ -203,6 +207,19 @@ def patches(line: HeightMapLine, z_ref: float, flat_tol: float, gap_depth: float
         x0 = -math.inf if a == 0 else (a - 0.5) * res
         x1 = math.inf if b == h.size else (b - 0.5) * res
         out.append(Patch(x0, x1, z, is_gap(z)))
+    # A one-sample patch between two solid ones, its height strictly between theirs, is a height
+    # step's edge (the cell saw part of each level, or the fused median mixed them), not a tread:
+    # the edge goes through its middle. As a "tread" it broke the stairs rule (the next patch
+    # ahead was a 5 cm sliver no foot fits on: a foot skipped a tread, stairs_5x0.1 going down).
+    j = 1
+    while j < len(out) - 1:
+        p, prev, nxt = out[j], out[j - 1], out[j + 1]
+        if (p.length <= 1.5 * res and not (p.gap or prev.gap or nxt.gap)
+                and min(prev.z, nxt.z) < p.z < max(prev.z, nxt.z)):
+            m = p.middle
+            out[j - 1:j + 2] = [Patch(prev.x0, m, prev.z, False), Patch(m, nxt.x1, nxt.z, False)]
+        else:
+            j += 1
     return out
 
 
@@ -355,6 +372,15 @@ class ScriptedPlanner:
                     x_r = max(min(tread.middle + c.stair_spread, hi), tread.middle)
                 v = self._stair_speed(v, x_l, x_r, x_c)
                 self.last_reason = "stair"
+                edge = stance.x1 - self.toe - c.edge_margin
+                if (c.stair_first_step_max > 0.0 and not is_tread(stance) and x_l > c.stair_first_step_max
+                        and edge > 0.0 and self._fits(ps, edge)):
+                    # onto the first tread from a level: a long step (Tello from 0.23 m before the
+                    # edge: 0.37 m down onto the tread, the CoM fell behind) becomes a step to the
+                    # edge; the next action steps onto the tread from there
+                    x_l = x_r = edge
+                    v = self._stair_speed(float(obs.v_nominal), x_l, x_r, x_c)
+                    self.last_reason = "stair_approach"
             elif landing is not None:
                 x_l = x_r = landing
                 v = self._stair_speed(v, x_l, x_r, x_c)

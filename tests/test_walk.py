@@ -329,6 +329,61 @@ def test_patches_merge_noise_cuts_of_flat_ground():
     assert [p.gap for p in patches(_line(gap), 0.0, 0.02, 0.25, merge_tol=0.02)] == [False, True, False]
 
 
+def test_patches_split_an_edge_sample_between_its_two_levels():
+    """A height-map sample straddling a stair edge reads a height between the two treads (the cell saw
+    part of each, or the fused median mixed them): it is no 5 cm tread of its own. The edge goes
+    through its middle, the treads keep their heights, and the stairs rule steps onto the next tread's
+    middle (with the sliver as the "next patch" no foot fitted on it, and the planner moved the foot
+    instead: a foot skipped a tread going down). A real one-sample bump (higher than both
+    neighbours) stays a patch."""
+    clean = _stairs_line(up=False)
+    h = clean.heights.copy()
+    edges = [5, 11, 17, 23, 29]                       # last sample of each tread but the last
+    for i in edges:
+        h[i] = 0.5 * (h[i] + h[i + 1])
+    line = _line(h)
+    ps = patches(line, 0.0, 0.02, 1.0)               # gap_depth 1 m: every tread solid (an edge
+    ref = patches(clean, 0.0, 0.02, 1.0)             # sample next to a gap stays its own patch)
+    assert [round(p.z, 3) for p in ps] == [round(p.z, 3) for p in ref] == [0.0, -0.1, -0.2, -0.3, -0.4, -0.5]
+    assert [p.x1 for p in ps[:-1]] == pytest.approx([i * 0.05 for i in edges])
+    assert all(a.x1 == b.x0 for a, b in zip(ps, ps[1:]))
+    pl = ScriptedPlanner(0.075, 0.075)
+    a = pl.plan(_obs(x_c=0.05), line)
+    assert pl.last_reason == "stair"
+    assert a.step_x_left == a.step_x_right == pytest.approx(0.5 * (0.25 + 0.55))
+    bump = np.zeros(40)
+    bump[10] = 0.05
+    assert [round(p.z, 3) for p in patches(_line(bump), 0.0, 0.02, 0.25)] == [0.0, 0.05, 0.0]
+
+
+def test_scripted_planner_first_stair_step_from_a_level_goes_to_the_edge():
+    """stair_first_step_max: from a level, a step onto the first tread longer than it becomes a step of
+    both feet to the level's edge (toe + margin before it); the next action then steps onto the tread
+    from there. Off (0) or within the limit: the tread's middle as before; on a tread it never applies."""
+    from bgloco.daemon.planner import ScriptedPlannerConfig
+    line = _stairs_line(up=False)                    # first tread [0.275, 0.575), middle 0.425
+    on = ScriptedPlanner(0.075, 0.075, ScriptedPlannerConfig(stair_first_step_max=0.32))
+    a = on.plan(_obs(x_c=0.05), line)
+    edge = 0.275 - 0.075 - 0.03
+    assert on.last_reason == "stair_approach"
+    assert a.step_x_left == a.step_x_right == pytest.approx(edge)
+    assert on._fits(patches(line, 0.0, 0.02, 0.25), a.step_x_left)
+    off = ScriptedPlanner(0.075, 0.075)
+    b = off.plan(_obs(x_c=0.05), line)
+    assert off.last_reason == "stair" and b.step_x_left == pytest.approx(0.425)
+    # from the edge the step onto the tread is short: the middle
+    at_edge = replace(_obs(x_c=0.0), stance_right=Foothold([edge, -0.1, 0.0], 0.0),
+                      stance_left=Foothold([edge, 0.1, 0.0], 0.0))
+    c = on.plan(at_edge, line)
+    assert on.last_reason == "stair" and c.step_x_left == pytest.approx(0.425 - edge)
+    # standing on tread 1, the next tread (0.3 m) is taken whatever the limit
+    mid1 = 0.425
+    on_tread = replace(_obs(x_c=0.0), stance_right=Foothold([mid1, -0.1, -0.1], 0.0),
+                       stance_left=Foothold([mid1, 0.1, -0.1], 0.0))
+    d = ScriptedPlanner(0.075, 0.075, ScriptedPlannerConfig(stair_first_step_max=0.2)).plan(on_tread, line)
+    assert d.step_x_left == pytest.approx(0.3)
+
+
 def test_com_height_window_ramps_the_ground_reference_over_stairs():
     """WalkConfig.com_height_window: the MPC's ground height is the planned support height averaged
     over the window: a ramp through a step-up (between the old and new level, rising), the support
