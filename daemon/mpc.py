@@ -545,15 +545,17 @@ class MpcSettings:
     """Tuning of the convex MPC (typed config; robot facts go to the constructor).
 
     Weights are per unit of error at a nominal 0.05 s knot and are scaled by
-    each knot's length.
+    each knot's length. The x and y weights of q_p and q_v act along and across the reference
+    heading at each knot (world x and y when the heading is +x); with equal x and y weights the
+    frame makes no difference and is not applied.
     """
 
     horizon: float = 0.5            # prediction horizon, s (paper: 0.5 s)
     knot_dt: float = KNOT_DT        # nominal knot length, s (gait grid)
     merge_fraction: float = 0.2     # knots shorter than this * knot_dt are merged
-    q_p: tuple[float, float, float] = (50.0, 50.0, 300.0)      # CoM position, 1/m^2
+    q_p: tuple[float, float, float] = (50.0, 50.0, 300.0)      # CoM position (along, across the heading; z), 1/m^2
     q_rot: tuple[float, float, float] = (300.0, 300.0, 50.0)   # orientation error, 1/rad^2
-    q_v: tuple[float, float, float] = (5.0, 5.0, 10.0)         # CoM velocity, s^2/m^2
+    q_v: tuple[float, float, float] = (5.0, 5.0, 10.0)         # CoM velocity (along, across; z), s^2/m^2
     q_w: tuple[float, float, float] = (1.0, 1.0, 1.0)          # angular velocity, s^2/rad^2
     q_f: float = 0.02               # force magnitude, per (force / (m g))^2 per component
     terminal_factor: float = 5.0    # weight multiplier on the last knot's state
@@ -602,6 +604,9 @@ class ConvexMpc:
         self.n_max = int(math.ceil(s.horizon / s.knot_dt - 1e-9)) + 1
         self.f_scale = self.mass * GRAVITY  # decision variable u = f / (m g)
         self._q_diag = np.concatenate([s.q_p, s.q_rot, s.q_v, s.q_w]).astype(float)
+        # different along / across weights: position and velocity errors in the heading frame (a
+        # world-frame weight of 300 along x and 50 along y turned a walk on a circle into a spiral)
+        self._heading_frame = s.q_p[0] != s.q_p[1] or s.q_v[0] != s.q_v[1]
 
         # Friction pyramid rows per contact point, constant (only which points are in
         # contact changes): fx - mu fz <= 0, fx + mu fz >= 0, fy - mu fz <= 0, fy + mu fz >= 0.
@@ -891,6 +896,18 @@ class ConvexMpc:
         e_free = s_free[1:].copy()
         e_free[:, 3:6] = np.einsum("nij,nj->ni", Erot, s_free[1:, 3:6])
         e_bar += e_free
+        if self._heading_frame:
+            # rows of p and v (0, 1 and 6, 7) rotated into the reference heading at each boundary
+            # (the reference has zero roll and pitch: its x axis is the heading)
+            hx, hy = ref.R_WB[1:, 0, 0], ref.R_WB[1:, 1, 0]
+            nrm = np.hypot(hx, hy)
+            hx, hy = hx / nrm, hy / nrm
+            for i0 in (0, 6):
+                a, b = e_bar[:, i0].copy(), e_bar[:, i0 + 1].copy()
+                e_bar[:, i0], e_bar[:, i0 + 1] = hx * a + hy * b, hx * b - hy * a
+                Ga, Gb = G[:, i0, :].copy(), G[:, i0 + 1, :].copy()
+                G[:, i0, :] = hx[:, None] * Ga + hy[:, None] * Gb
+                G[:, i0 + 1, :] = hx[:, None] * Gb - hy[:, None] * Ga
         wk = dt / s.knot_dt
         Q = wk[:, None] * self._q_diag[None, :]
         Q[-1] *= s.terminal_factor

@@ -424,3 +424,28 @@ def test_proxsuite_iteration_caps_reach_the_solvers():
     rob = robots.load("tello")
     w = StandController(robot_facts_from_robot(rob), rob).wbic
     assert w._qp.settings.max_iter == w.config.qp_max_iter and w._qp.settings.max_iter_in == w.config.qp_max_iter_in
+
+
+def test_along_and_across_weights_act_in_the_heading_frame():
+    """q_p / q_v with different x and y weights (Tello's: along the heading 300 / 100, across 50 / 20):
+    the same walk turned by 90 deg about z gives the same forces turned by 90 deg (the weights act
+    along and across the reference heading); applied in world axes instead they do not."""
+    settings = dict(q_p=(300.0, 50.0, 300.0), q_v=(100.0, 20.0, 10.0))
+    yaw = math.pi / 2
+    Rz = rot([0, 0, 1], yaw)
+    s0 = perturbed_state()
+    s1 = M.SrbState(Rz @ s0.p_WC, Rz @ s0.R_WB, Rz @ s0.v_WC, s0.w_B)
+
+    def forces(heading_frame=True):
+        out = []
+        for y, st in ((0.0, s0), (yaw, s1)):
+            mpc = make_mpc(**settings)
+            mpc._heading_frame = heading_frame
+            out.append(solve(mpc, walking_schedule(yaw=y), 0.0, st).f_W)
+        return out
+
+    f0, f1 = forces()
+    assert np.abs(f0).max() > 10.0
+    np.testing.assert_allclose(f1, f0 @ Rz.T, atol=1e-3 * np.abs(f0).max())
+    g0, g1 = forces(heading_frame=False)
+    assert np.abs(g1 - g0 @ Rz.T).max() > 0.5         # world axes: a different plan when turned
