@@ -146,6 +146,9 @@ class ScriptedPlannerConfig:
     jump_height_min: float = 0.12  # a level change this high onto / off a long patch is jumped, m
     jump_reach: float = 0.34     # jump: farthest landing (both feet) from the stance foot, m
     jump_extra: float = 0.03     # jump: land this far past the heel margin on the new level, m
+    jump_up_clearance: float = 0.0  # before a jump up: the approach steps end this much further before the
+                                 # edge (the bent knee leans the shank out over the toe: it hit the
+                                 # platform's face), m
     approach_speed_min: float = 0.2  # before a leap / jump: lowest v_des of the shortened steps, m/s
     lookahead: float = 1.0       # gaps / platform edges this far ahead of the stance foot matter, m
 
@@ -408,6 +411,8 @@ class ScriptedPlanner:
                 # keeps them out of a gap; a platform edge needs the clamp), as short as needed
                 stance = obstacle[1]
                 edge = stance.x1 - self.toe - c.edge_margin
+                if obstacle[0] == Gait.JUMP and obstacle[2].z > stance.z:
+                    edge -= c.jump_up_clearance
                 if obstacle[0] == Gait.LEAP and edge <= c.max_step and x_r >= edge - c.leap_approach_window:
                     # the last step before a leap ends at the edge (take off from there)
                     x_r = edge

@@ -102,6 +102,25 @@ def test_platform_edge_is_jumped_with_both_feet_on_the_new_level(dz):
     assert max(b.step_x_left, b.step_x_right) + TOE + pl.config.edge_margin <= 0.45 + RES
 
 
+def test_jump_up_clearance_keeps_the_approach_further_from_a_higher_edge():
+    """jump_up_clearance: before a jump UP, the approach steps end that much further before the edge
+    (the crouched knee leans the shank out over the toe: Tello's shank hit the platform's corner
+    8 cm ahead of its toe); before a jump down the approach is unchanged."""
+    from bgloco.daemon.planner import ScriptedPlannerConfig
+    x_edge = 0.45
+    base = ScriptedPlanner(TOE, HEEL)
+    far = ScriptedPlanner(TOE, HEEL, ScriptedPlannerConfig(jump_up_clearance=0.15))
+    up = _line(_terrain([(x_edge, 0.15)]))
+    a, b = base.plan(_obs(), up), far.plan(_obs(), up)
+    assert a.gait == b.gait == Gait.WALK
+    edge = x_edge - TOE - base.config.edge_margin
+    assert max(a.step_x_left, a.step_x_right) == pytest.approx(edge, abs=2 * RES)
+    assert max(b.step_x_left, b.step_x_right) <= edge - 0.15 + 1e-9
+    down = _line(_terrain([(x_edge, -0.15)]))
+    c, d = base.plan(_obs(), down), far.plan(_obs(), down)
+    assert (c.step_x_left, c.step_x_right) == (d.step_x_left, d.step_x_right)
+
+
 def test_stairs_are_not_jumped():
     """A 0.1 m riser onto a short tread is the stair rule's, not a jump."""
     pl = ScriptedPlanner(TOE, HEEL)
