@@ -41,6 +41,8 @@ platforms, by simple rules on the height map.
      the feet (climbing slows it) catches up instead of falling further behind each stair.
    - `merge_tol`: neighbouring solid patches within that height of each other are one patch
      (height noise cuts flat ground into pieces that would read as treads).
+   - `stair_first_step_max`: from a level onto the first tread, a step longer than this goes to
+     the level's edge instead (both feet); the next action steps onto the tread from there.
 4. Otherwise a foothold that breaks rule 2 is moved to the nearest position that keeps it
    (shorter or longer step), searched within the kinematic reach `max_step` of the stance
    foot; never into a gap. If nothing fits, the foot steps in place (x = its stance x).
@@ -62,7 +64,8 @@ platforms, by simple rules on the height map.
    `jump_reach` of the stance foot; v = x / 0.6 s. While it is out of reach, walking footholds
    are kept on the stance patch (no walking step onto or off the platform) and the step
    speed is lowered to what the shortened steps cover (v = x_R / 0.6 s, at least
-   `approach_speed_min`).
+   `approach_speed_min`); before a jump up they end `jump_up_clearance` further from the edge
+   (the crouched knee leans the shank out over the toe).
 """
 
 from __future__ import annotations
