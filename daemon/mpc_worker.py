@@ -19,6 +19,7 @@ controller keeps sampling the newest one it has.
 
 from __future__ import annotations
 
+import gc
 import os
 import socket
 import subprocess
@@ -129,6 +130,11 @@ def _worker_main(conn, model: MpcModel) -> None:
 
     limit_blas_threads(1)
     mpc = model.build()
+    # as the daemon does before its loop: the start-up heap (modules, the QP pool) out of the cyclic
+    # collector's generations, so a full collection during a solve scans only what was made since
+    # (bench mpc in the `bgloco` command's heap: solves of 14-20 ms at each full collection)
+    gc.collect()
+    gc.freeze()
     while True:
         try:
             req = conn.recv()

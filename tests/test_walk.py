@@ -551,6 +551,34 @@ def test_swing_yaw_row_jacobian_and_drift_match_finite_differences():
     assert task.e[4] == pytest.approx(math.remainder(-th[1], 2 * math.pi), abs=1e-9)
 
 
+def test_mpc_worker_freezes_its_start_up_heap_before_its_loop():
+    """The MPC worker's loop (run here in this process over a pipe) moves the heap it has by then
+    (modules, the QP pool) out of the cyclic collector's generations before the first request, as the
+    daemon does before its loop: a full collection during a solve then scans only what was made
+    since (unfrozen: solves of 14-20 ms at each full collection of a large heap)."""
+    import gc
+    import threading
+    from multiprocessing import Pipe
+
+    from bgloco.daemon.mpc import MpcSettings
+    from bgloco.daemon.mpc_worker import MpcModel, _worker_main
+    srbd = _robot("tello").srbd
+    model = MpcModel(float(srbd.mass), tuple(np.asarray(srbd.I_C_B).ravel()), 0.6, 0.0, 300.0, MpcSettings())
+    gc.unfreeze()
+    assert gc.get_freeze_count() == 0
+    ours, theirs = Pipe()
+    th = threading.Thread(target=_worker_main, args=(theirs, model), daemon=True)
+    th.start()
+    try:
+        ours.send("reset")                 # handled inside the loop: the freeze came before it
+        ours.send(None)
+        th.join(30.0)
+        assert not th.is_alive()
+        assert gc.get_freeze_count() > 1000
+    finally:
+        gc.unfreeze()
+
+
 def test_process_worker_gives_the_same_plan_as_the_tick():
     """The worker process solves the same request to the same plan as the synchronous solver, to
     the solver's accuracy: not bitwise, since two solves of one request in ONE process differ too

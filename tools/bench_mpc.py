@@ -15,6 +15,7 @@ multithreaded OpenBLAS on small matrices is 10-50x slower on 2 shared cores).
 
 from __future__ import annotations
 
+import gc
 import json
 import math
 import sys
@@ -152,7 +153,15 @@ def bench_mpc(robot_mass: float, inertia_B: np.ndarray, n_solves: int = 300, mu:
         limit_blas_threads(1)
     sc = scenario or WalkScenario()
     sc = WalkScenario(**{**sc.__dict__, "duration": n_solves * sc.mpc_period})
-    out = walk(robot_mass, inertia_B, sc, mu=mu)
+    # what the MPC worker does before its loop (mpc_worker._worker_main): the heap so far frozen out
+    # of the cyclic collector, else each full collection of the `bgloco` command's heap (all its
+    # modules) lands in one solve: max 14-20 ms against 3.7-3.8 ms frozen, the same code
+    gc.collect()
+    gc.freeze()
+    try:
+        out = walk(robot_mass, inertia_B, sc, mu=mu)
+    finally:
+        gc.unfreeze()
     ts = out["solve_times_s"][1:] * 1e3  # the first solve is the cold start (3 passes)
     cpu = out["solve_cpu_times_s"][1:] * 1e3
     fin = out["final_state"]
