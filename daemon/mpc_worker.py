@@ -19,7 +19,6 @@ controller keeps sampling the newest one it has.
 
 from __future__ import annotations
 
-import gc
 import os
 import socket
 import subprocess
@@ -126,15 +125,13 @@ class SyncMpc:
 
 def _worker_main(conn, model: MpcModel) -> None:
     """Worker loop: receive MpcRequest (or "reset" / None to stop), send MpcPlan or an error str."""
-    from bgloco.daemon.realtime import limit_blas_threads
+    from bgloco.daemon.realtime import freeze_heap, limit_blas_threads
 
     limit_blas_threads(1)
     mpc = model.build()
-    # as the daemon does before its loop: the start-up heap (modules, the QP pool) out of the cyclic
-    # collector's generations, so a full collection during a solve scans only what was made since
-    # (bench mpc in the `bgloco` command's heap: solves of 14-20 ms at each full collection)
-    gc.collect()
-    gc.freeze()
+    # as the daemon does before its loop: a full collection during a solve then scans only what was
+    # made since (bench mpc in the `bgloco` command's heap: solves of 14-20 ms at each full collection)
+    freeze_heap()
     while True:
         try:
             req = conn.recv()

@@ -376,17 +376,16 @@ class ScriptedPlanner:
                     hi = tread.x1 - self.toe - c.edge_margin
                     x_l = min(max(tread.middle - c.stair_spread, lo), tread.middle)
                     x_r = max(min(tread.middle + c.stair_spread, hi), tread.middle)
-                v = self._stair_speed(v, x_l, x_r, x_c)
                 self.last_reason = "stair"
-                edge = stance.x1 - self.toe - c.edge_margin
-                if (c.stair_first_step_max > 0.0 and not is_tread(stance) and x_l > c.stair_first_step_max
-                        and edge > 0.0 and self._fits(ps, edge)):
+                if c.stair_first_step_max > 0.0 and not is_tread(stance) and x_l > c.stair_first_step_max:
                     # onto the first tread from a level: a long step (Tello from 0.23 m before the
                     # edge: 0.37 m down onto the tread, the CoM fell behind) becomes a step to the
                     # edge; the next action steps onto the tread from there
-                    x_l = x_r = edge
-                    v = self._stair_speed(float(obs.v_nominal), x_l, x_r, x_c)
-                    self.last_reason = "stair_approach"
+                    edge = stance.x1 - self.toe - c.edge_margin
+                    if edge > 0.0 and self._fits(ps, edge):
+                        x_l = x_r = edge
+                        self.last_reason = "stair_approach"
+                v = self._stair_speed(v, x_l, x_r, x_c)
             elif landing is not None:
                 x_l = x_r = landing
                 v = self._stair_speed(v, x_l, x_r, x_c)

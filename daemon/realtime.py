@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import gc
 import glob
 import os
 from dataclasses import dataclass
@@ -96,3 +97,12 @@ def limit_blas_threads(n: int = 1) -> bool:
                 fn(ctypes.c_int(n))
                 return True
     return False
+
+
+def freeze_heap() -> None:
+    """Collect, then move the whole heap out of the cyclic collector's generations (gc.freeze):
+    a full collection later scans only the objects made since, not the start-up heap (modules,
+    robot models, the MPC's QP pool). What the MPC worker does before its loop and the benches do
+    before their timed loops (`gc.unfreeze()` undoes it); the daemon freezes in `Daemon.run`."""
+    gc.collect()
+    gc.freeze()

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from bgloco.daemon.realtime import limit_blas_threads
+from bgloco.daemon.realtime import freeze_heap, limit_blas_threads
 from bgloco.tools.benchmarks import write_json
 
 from bgloco.daemon import mpc as M
@@ -156,8 +156,7 @@ def bench_mpc(robot_mass: float, inertia_B: np.ndarray, n_solves: int = 300, mu:
     # what the MPC worker does before its loop (mpc_worker._worker_main): the heap so far frozen out
     # of the cyclic collector, else each full collection of the `bgloco` command's heap (all its
     # modules) lands in one solve: max 14-20 ms against 3.7-3.8 ms frozen, the same code
-    gc.collect()
-    gc.freeze()
+    freeze_heap()
     try:
         out = walk(robot_mass, inertia_B, sc, mu=mu)
     finally:

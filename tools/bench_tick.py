@@ -105,6 +105,7 @@ def bench_tick(robot: str, n_ticks: int = 30000, json_out: str | Path | None = N
     frees everything, and a generation-2 scan would otherwise land in some tick)."""
     from bgloco import robots
     from bgloco.daemon.controller import robot_facts_from_robot
+    from bgloco.daemon.realtime import freeze_heap
     from bgloco.daemon.stand import StandController
     from bgloco.messages import bglcm, joint_order_hash
     from bgloco.tools.benchmarks import machine
@@ -124,8 +125,7 @@ def bench_tick(robot: str, n_ticks: int = 30000, json_out: str | Path | None = N
     pc, tt = time.perf_counter, time.thread_time
     gc_was_enabled = gc.isenabled()
     if disable_gc:
-        gc.collect()
-        gc.freeze()
+        freeze_heap()
         gc.disable()
     try:
         qp_used, wbic_qp_used, out = _loop(inputs, est, wbic, dist, ctrl, contact, msg, wall, cpu, pc, tt)

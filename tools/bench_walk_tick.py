@@ -149,7 +149,7 @@ def bench_walk_tick(robot: str = "tello", seconds: float = 10.0, *, speed: float
     (and write them, with the machine line, to `json_out`). progress: optional callable(t_s)."""
     from bgloco import robots
     from bgloco.daemon.controller import robot_facts_from_robot
-    from bgloco.daemon.realtime import limit_blas_threads
+    from bgloco.daemon.realtime import freeze_heap, limit_blas_threads
     from bgloco.daemon.walk import WalkController, walk_config_from_env
     from bgloco.messages import bglcm, joint_order_hash
     from bgloco.sim_harness.courses import resolve
@@ -185,8 +185,7 @@ def bench_walk_tick(robot: str = "tello", seconds: float = 10.0, *, speed: float
         inp, x0 = phys.start()
         x = x0
         ctrl.reset(inp)
-        gc.collect()
-        gc.freeze()           # what the daemon does before its loop (no cyclic-GC pause in a tick)
+        freeze_heap()         # what the daemon does before its loop (no cyclic-GC pause in a tick)
         t_next = pc()
         for k in range(n):
             t_next += PERIOD_S
