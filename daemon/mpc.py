@@ -35,7 +35,9 @@ map is linearised about a nominal trajectory (x̄_k, f̄_k):
 Errors live on the manifold: R = R̄ Exp(xi). With the defect
 d_k = F(x̄_k, f̄_k) ⊖ x̄_{k+1}: dx_{k+1} = A_k dx_k + B_k (f_k - f̄_k) + d_k, and
 the condensed prediction dX = s + S (F - F̄) leaves only forces as decision
-variables (dense QP). The plan's states are the nonlinear model rolled out
+variables (dense QP). The rollouts and the Jacobians A_k, B_k are the model's own code
+(`_step_floats`) traced once into CasADi and differentiated there (see "The discrete model over a
+horizon, compiled once" below). The plan's states are the nonlinear model rolled out
 with the optimal forces (so they obey the true SRB to discretisation accuracy);
 `MpcPlan.linearization_error` says how far the QP's linear prediction was.
 
@@ -151,16 +153,6 @@ def so3_log(R: np.ndarray) -> np.ndarray:
     return (theta / (2.0 * math.sin(theta))) * w
 
 
-def so3_right_jacobian(phi: np.ndarray) -> np.ndarray:
-    """Right Jacobian J_r(phi): Exp(phi + d) ≈ Exp(phi) Exp(J_r(phi) d)."""
-    theta2 = float(phi @ phi)
-    K = hat(phi)
-    if theta2 < 1e-10:
-        return _I3 - 0.5 * K + (K @ K) / 6.0
-    theta = math.sqrt(theta2)
-    return _I3 - ((1.0 - math.cos(theta)) / theta2) * K + ((theta - math.sin(theta)) / (theta2 * theta)) * (K @ K)
-
-
 def _exp_batch(phi: np.ndarray) -> np.ndarray:
     """Rodrigues for (N,3) rotation vectors -> (N,3,3)."""
     t2 = np.einsum("ni,ni->n", phi, phi)
@@ -180,17 +172,6 @@ def _log_batch(R: np.ndarray) -> np.ndarray:
     small = theta < 1e-6
     k = np.where(small, 0.5, theta / (2.0 * np.sin(np.where(small, 1.0, theta))))
     return k[:, None] * w
-
-
-def _right_jacobian_batch(phi: np.ndarray) -> np.ndarray:
-    """so3_right_jacobian for (N,3) -> (N,3,3)."""
-    t2 = np.einsum("ni,ni->n", phi, phi)
-    small = t2 < 1e-10
-    t = np.sqrt(np.where(small, 1.0, t2))
-    a = np.where(small, 0.5 - t2 / 24.0, (1.0 - np.cos(t)) / np.where(small, 1.0, t2))
-    b = np.where(small, 1.0 / 6.0 - t2 / 120.0, (t - np.sin(t)) / (np.where(small, 1.0, t2) * t))
-    K = _hat_batch(phi)
-    return _I3 - a[:, None, None] * K + b[:, None, None] * (K @ K)
 
 
 def expm3(K: np.ndarray) -> np.ndarray:
@@ -274,7 +255,7 @@ def srb_step(p, R, v, w, f_W, p_W, dt, mass, I_B, I_B_inv):
                  dtau/dt dt^3 / (12 I), 1e-3 rad per knot at walking speed)
 
     Returns (p+, R+, v+, w+, aux) where aux = (p_mean, tau_W, tau_B, wdot, phi, p_w,
-    tau_W') for the Jacobians. Written on Python floats: a knot costs a few microseconds, where
+    tau_W'), the intermediate quantities. Written on Python floats: a knot costs a few microseconds, where
     the same on 3-vectors of numpy costs ~40 (numpy's per-call overhead).
     """
     out = _step_floats(np.asarray(p, float).tolist(), np.asarray(R, float).ravel().tolist(),
@@ -301,8 +282,11 @@ def _exp_floats(phi):
             -a * y + b * x * z, a * x + b * y * z, 1.0 + b * (z * z - t2)]
 
 
-def _step_floats(p, R, v, w, f, c, dt, mass, I, Iinv):
-    """`srb_step` on lists: p, v, w 3-lists; R, I, Iinv row-major 9-lists; f, c 12-lists."""
+def _step_floats(p, R, v, w, f, c, dt, mass, I, Iinv, exp=_exp_floats):
+    """`srb_step` on lists: p, v, w 3-lists; R, I, Iinv row-major 9-lists; f, c 12-lists.
+
+    Only arithmetic and `exp` (Rodrigues on a 3-list): traced once on CasADi symbols with
+    `_exp_sx`, the same code gives the MPC's compiled rollout and Jacobians (`_KnotModel`)."""
     Fx = f[0] + f[3] + f[6] + f[9]
     Fy = f[1] + f[4] + f[7] + f[10]
     Fz = f[2] + f[5] + f[8] + f[11]
@@ -325,7 +309,7 @@ def _step_floats(p, R, v, w, f, c, dt, mass, I, Iinv):
     tw = [cx - (pm[1] * Fz - pm[2] * Fy), cy - (pm[2] * Fx - pm[0] * Fz), cz - (pm[0] * Fy - pm[1] * Fx)]
     tw2 = [cx - (pw[1] * Fz - pw[2] * Fy), cy - (pw[2] * Fx - pw[0] * Fz), cz - (pw[0] * Fy - pw[1] * Fx)]
     # body-frame torques at the mid-knot attitude R Exp(w dt/2): Exp(-w dt/2) R^T tau_W
-    e = _exp_floats([-0.5 * dt * w[0], -0.5 * dt * w[1], -0.5 * dt * w[2]])
+    e = exp([-0.5 * dt * w[0], -0.5 * dt * w[1], -0.5 * dt * w[2]])
     # Mt = Eh R^T (row-major), written out: this function is the MPC's inner loop
     m0 = e[0] * R[0] + e[1] * R[1] + e[2] * R[2]
     m1 = e[0] * R[3] + e[1] * R[4] + e[2] * R[5]
@@ -354,7 +338,7 @@ def _step_floats(p, R, v, w, f, c, dt, mass, I, Iinv):
     w1 = [w0 + dt * wd[0], w1_ + dt * wd[1], w2 + dt * wd[2]]
     h2 = 0.5 * dt * dt
     ph = [dt * w0 + h2 * wd2[0], dt * w1_ + h2 * wd2[1], dt * w2 + h2 * wd2[2]]
-    E = _exp_floats(ph)
+    E = exp(ph)
     R1 = [R[0] * E[0] + R[1] * E[3] + R[2] * E[6], R[0] * E[1] + R[1] * E[4] + R[2] * E[7],
           R[0] * E[2] + R[1] * E[5] + R[2] * E[8],
           R[3] * E[0] + R[4] * E[3] + R[5] * E[6], R[3] * E[1] + R[4] * E[4] + R[5] * E[7],
@@ -362,6 +346,142 @@ def _step_floats(p, R, v, w, f, c, dt, mass, I, Iinv):
           R[6] * E[0] + R[7] * E[3] + R[8] * E[6], R[6] * E[1] + R[7] * E[4] + R[8] * E[7],
           R[6] * E[2] + R[7] * E[5] + R[8] * E[8]]
     return p1, R1, v1, w1, pm, tw, tb, wd, ph, pw, tw2
+
+
+# --------------------------------------------------------------------------
+# The discrete model over a horizon, compiled once (CasADi)
+#
+# Why: per solve the MPC rolls the model out twice (the nominal trajectory, then the plan) and
+# linearises it at every knot. On Python floats a knot costs ~15 us and the batched-numpy
+# Jacobians (about a hundred small numpy calls) ~0.5 ms: together ~0.9 ms of a ~2 ms solve.
+# `_step_floats` traced once on CasADi SX scalars is the same model as one expression graph per
+# horizon length; its Jacobians on the manifold come from CasADi's automatic differentiation,
+# and CasADi's virtual machine evaluates the graph through its buffer interface (no per-call
+# conversion): the rollout in ~0.04 ms, rollout and Jacobians in ~0.2 ms. No C compiler is
+# involved (the robot computer need not have one). The Jacobians match central finite
+# differences of `srb_step` (tests/test_mpc.py).
+N_PAR = 19
+"""Model parameters: mass (kg), I_B (9, row-major, kg m^2), I_B^-1 (9)."""
+_HORIZON_FUNCTIONS: dict = {}
+
+
+def _exp_sx(phi):
+    """`_exp_floats` on CasADi scalars (both branches evaluated, one selected)."""
+    import casadi as ca
+
+    x, y, z = phi
+    t2 = x * x + y * y + z * z
+    small = t2 < 1e-12
+    t2s = ca.if_else(small, 1.0, t2)
+    t = ca.sqrt(t2s)
+    a = ca.if_else(small, 1.0 - t2 / 6.0, ca.sin(t) / t)
+    b = ca.if_else(small, 0.5 - t2 / 24.0, (1.0 - ca.cos(t)) / t2s)
+    return [1.0 + b * (x * x - t2), -a * z + b * x * y, a * y + b * x * z,
+            a * z + b * x * y, 1.0 + b * (y * y - t2), -a * x + b * y * z,
+            -a * y + b * x * z, a * x + b * y * z, 1.0 + b * (z * z - t2)]
+
+
+def _knot_functions():
+    """One knot as CasADi Functions of (x (18), f (12), c (12), dt, par (N_PAR)), x = [p, R
+    row-major, v, w]: `step` -> x+, and `step_jac` -> (x+, J), J (12, 24) = [A B], the Jacobian of
+    the error state e = [dp, xi, dv, dw] of x+ (R = R̄ Exp(xi)) with respect to the error state of
+    x and the forces, at the nominal (`ConvexMpc.linearize`)."""
+    import casadi as ca
+
+    SX = ca.SX
+    x, f, c, dt, par = SX.sym("x", 18), SX.sym("f", 12), SX.sym("c", 12), SX.sym("dt"), SX.sym("par", N_PAR)
+    el = lambda v: [v[i] for i in range(v.shape[0])]  # noqa: E731
+    cs, mass, I, Iinv = el(c), par[0], el(par[1:10]), el(par[10:19])
+
+    def knot(xl, fl):
+        out = _step_floats(xl[0:3], xl[3:12], xl[12:15], xl[15:18], fl, cs, dt, mass, I, Iinv, exp=_exp_sx)
+        return out[0] + out[1] + out[2] + out[3]
+
+    xs, fs = el(x), el(f)
+    nom = knot(xs, fs)
+    # perturbed input: p + dp, R̄ (I + [xi]) (first order in xi: the Jacobian at xi = 0 is that of
+    # R̄ Exp(xi)), v + dv, w + dw, f + df; output error: x+ - x̄+, xi+ = vee(skew(R̄+^T R+))
+    z = SX.sym("z", 24)
+    dz = el(z)
+    xi = dz[3:6]
+    K = [0.0, -xi[2], xi[1], xi[2], 0.0, -xi[0], -xi[1], xi[0], 0.0]
+    Rb = xs[3:12]
+    Rp = [Rb[3 * i + j] + sum(Rb[3 * i + k] * K[3 * k + j] for k in range(3)) for i in range(3) for j in range(3)]
+    xin = [xs[i] + dz[i] for i in range(3)] + Rp + [xs[12 + i] + dz[6 + i] for i in range(6)]
+    out = knot(xin, [fs[i] + dz[12 + i] for i in range(12)])
+    R1, Rn = out[3:12], nom[3:12]
+    Mr = [sum(Rn[3 * k + i] * R1[3 * k + j] for k in range(3)) for i in range(3) for j in range(3)]
+    e = ca.vertcat(*[out[i] - nom[i] for i in range(3)],
+                   0.5 * (Mr[7] - Mr[5]), 0.5 * (Mr[2] - Mr[6]), 0.5 * (Mr[3] - Mr[1]),
+                   *[out[12 + i] - nom[12 + i] for i in range(6)])
+    J = ca.substitute(ca.jacobian(e, z), z, ca.DM.zeros(24))
+    args = [x, f, c, dt, par]
+    return (ca.Function("srb_knot", args, [ca.vertcat(*nom)], {"cse": True}),
+            ca.Function("srb_knot_jac", args, [ca.vertcat(*nom), J], {"cse": True}))
+
+
+def _horizon_function(kind: str, n: int):
+    """The CasADi Function of `kind` over n knots (built on first use, kept for the process).
+
+    "roll":      (x0 (18), F (12, n), C (12, n), dt (1, n), par) -> X (18, n+1)
+    "roll_jac":  the same -> X, J (288, n): J at the rolled-out states
+    "steps_jac": (Xb (18, n), F, C, dt, par) -> Xh (18, n) (one knot from each Xb), J (288, n)
+    Column k of F, C: knot k's forces and contact points, world (4 x 3 row-major); column k of J:
+    knot k's (12, 24) Jacobian row-major. Column-major CasADi = row-major numpy of the transpose.
+    """
+    key = (kind, n)
+    fn = _HORIZON_FUNCTIONS.get(key)
+    if fn is not None:
+        return fn
+    import casadi as ca
+
+    step, step_jac = _HORIZON_FUNCTIONS.get("knot") or _HORIZON_FUNCTIONS.setdefault("knot", _knot_functions())
+    SX = ca.SX
+    F, C, DT, par = SX.sym("F", 12, n), SX.sym("C", 12, n), SX.sym("dt", 1, n), SX.sym("par", N_PAR)
+    if kind == "steps_jac":
+        Xb = SX.sym("Xb", 18, n)
+        outs = [step_jac(Xb[:, k], F[:, k], C[:, k], DT[k], par) for k in range(n)]
+        res = [ca.horzcat(*[o[0] for o in outs]), ca.horzcat(*[ca.reshape(o[1].T, 288, 1) for o in outs])]
+        res = [ca.densify(r) for r in res]      # (the buffer writes the non-zeros only)
+        fn = ca.Function(f"srb_{kind}_{n}", [Xb, F, C, DT, par], res, {"cse": True})
+    else:
+        x0 = SX.sym("x0", 18)
+        xk, X, Js = x0, [x0], []
+        for k in range(n):
+            if kind == "roll":
+                xk = step(xk, F[:, k], C[:, k], DT[k], par)
+            else:
+                xk, Jk = step_jac(xk, F[:, k], C[:, k], DT[k], par)
+                Js.append(ca.reshape(Jk.T, 288, 1))
+            X.append(xk)
+        res = [ca.densify(r) for r in [ca.horzcat(*X)] + ([ca.horzcat(*Js)] if Js else [])]
+        fn = ca.Function(f"srb_{kind}_{n}", [x0, F, C, DT, par], res, {"cse": True})
+    _HORIZON_FUNCTIONS[key] = fn
+    return fn
+
+
+class _Evaluator:
+    """A CasADi Function evaluated in place through its buffer interface: inputs and outputs are
+    C-contiguous float64 arrays (a (cols, rows) numpy array is CasADi's (rows, cols) matrix);
+    sizes are checked (the buffer takes raw pointers)."""
+
+    def __init__(self, fn):
+        self.buf, self.ev = fn.buffer()
+        self.n_in = [fn.nnz_in(i) for i in range(fn.n_in())]
+        self.out = [np.zeros(fn.size_out(i)[::-1]) for i in range(fn.n_out())]
+        if any(o.size != fn.nnz_out(i) for i, o in enumerate(self.out)):
+            raise ValueError(f"{fn.name()}: outputs must be dense")
+
+    def __call__(self, *args) -> list[np.ndarray]:
+        keep = [np.ascontiguousarray(a, dtype=float) for a in args]
+        for i, a in enumerate(keep):
+            if a.size != self.n_in[i]:
+                raise ValueError(f"compiled SRB model: input {i} has {a.size} values, expected {self.n_in[i]}")
+            self.buf.set_arg(i, memoryview(a))
+        for i, o in enumerate(self.out):
+            self.buf.set_res(i, memoryview(o))
+        self.ev()
+        return [o.copy() for o in self.out]
 
 
 # --------------------------------------------------------------------------
@@ -593,8 +713,6 @@ class ConvexMpc:
         if self.mass <= 0 or np.any(np.linalg.eigvalsh(self.I_B) <= 0):
             raise ValueError("mass and inertia must be positive (definite)")
         self.I_B_inv = np.linalg.inv(self.I_B)
-        self._I_list = self.I_B.ravel().tolist()
-        self._Iinv_list = self.I_B_inv.ravel().tolist()
         self.mu = float(mu)
         self.f_min = np.broadcast_to(np.asarray(f_min, dtype=float), (NUM_POINTS,)).copy()
         self.f_max = np.broadcast_to(np.asarray(f_max, dtype=float), (NUM_POINTS,)).copy()
@@ -644,6 +762,13 @@ class ConvexMpc:
                 hi = np.concatenate([hi, np.full(j, _INF)])
             self._pool[j] = (qp, C, lo, hi)
         self._prev: MpcPlan | None = None
+        self._par = np.concatenate([[self.mass], self.I_B.ravel(), self.I_B_inv.ravel()])
+        self._evals: dict[tuple[str, int], _Evaluator] = {}   # the compiled model (_horizon_function)
+        # built now for the knot counts `knot_times` gives (a build takes ~0.15 s; in a solve it
+        # would be a deadline miss); other counts (a window of fewer knots) on first use
+        for n in sorted({max(1, self.n_max - 1), self.n_max}):
+            for kind in ("roll", "roll_jac", "steps_jac"):
+                self._eval(kind, n)
 
     # -- time grid ----------------------------------------------------------
     def knot_times(self, t0: float) -> np.ndarray:
@@ -716,122 +841,53 @@ class ConvexMpc:
         return f
 
     # -- linearisation --------------------------------------------------------
-    def _rollout(self, state: SrbState, f: np.ndarray, p_W: np.ndarray, dt: np.ndarray):
-        """Nonlinear model from `state` with forces f (N,4,3), contact points p_W (N,4,3).
+    def _eval(self, kind: str, n: int) -> _Evaluator:
+        ev = self._evals.get((kind, n))
+        if ev is None:
+            ev = self._evals[(kind, n)] = _Evaluator(_horizon_function(kind, n))
+        return ev
 
-        Returns P (N+1,3), R (N+1,3,3), V (N+1,3), W (N+1,3) and aux (N,7,3) =
-        per knot (p_mean, tau_W, tau_B, wdot, phi, p_w, tau_W') (see srb_step).
+    def _rollout(self, state: SrbState, f: np.ndarray, p_W: np.ndarray, dt: np.ndarray, jacobians: bool = False):
+        """The model (`srb_step`) rolled out from `state` with forces f (N,4,3) and contact points
+        p_W (N,4,3), world, over knots dt (N,).
+
+        Returns P (N+1,3), R (N+1,3,3), V (N+1,3), W (N+1,3); with `jacobians` also (A, B), each
+        (N,12,12), at the rolled-out states (see `linearize`).
         """
         n = len(dt)
-        p, R, v, w = state.p_WC.tolist(), state.R_WB.ravel().tolist(), state.v_WC.tolist(), state.w_B.tolist()
-        I, Iinv = self._I_list, self._Iinv_list
-        fl = f.reshape(n, NU).tolist()
-        cl = p_W.reshape(n, NU).tolist()
-        dtl = dt.tolist()
-        xs = [p + R + v + w]
-        aux = []
-        for k in range(n):
-            p, R, v, w, pm, tw, tb, wd, ph, pw, tw2 = _step_floats(p, R, v, w, fl[k], cl[k], dtl[k], self.mass,
-                                                                   I, Iinv)
-            xs.append(p + R + v + w)
-            aux.append(pm + tw + tb + wd + ph + pw + tw2)
-        X = np.array(xs)
-        return (X[:, 0:3], X[:, 3:12].reshape(n + 1, 3, 3), X[:, 12:15], X[:, 15:18],
-                np.array(aux).reshape(n, 7, 3))
+        x0 = np.concatenate([state.p_WC, state.R_WB.ravel(), state.v_WC, state.w_B])
+        out = self._eval("roll_jac" if jacobians else "roll", n)(
+            x0, f.reshape(n, NU), p_W.reshape(n, NU), dt, self._par)
+        X = out[0]
+        res = (X[:, 0:3], X[:, 3:12].reshape(n + 1, 3, 3), X[:, 12:15], X[:, 15:18])
+        if jacobians:
+            J = out[1].reshape(n, NX, NX + NU)
+            res += ((J[:, :, :NX], J[:, :, NX:]),)
+        return res
 
-    def linearize(self, P, Rs, V, W, aux, f, p_W, dt):
-        """Jacobians of `srb_step` at the nominal trajectory, batched over knots.
+    def linearize(self, P, Rs, V, W, f, p_W, dt):
+        """The model applied once from each nominal state x̄_k = (P[k], Rs[k], V[k], W[k]) (not a
+        rollout) with forces f (N,4,3) at contact points p_W (N,4,3) over knots dt (N,), and its
+        Jacobians there.
 
-        Returns A (N,12,12), B (N,12,12) for dx_{k+1} = A_k dx_k + B_k df_k with
-        dx = [dp, xi, dv, dw], R = R̄ Exp(xi) (body-frame rotation error), df (4x3 stacked).
-
-        Derivation (per knot, with D = (1/m)[I I I I] so da = D df):
-          dp+ = dp + dt dv + dt^2/2 D df,   dv+ = dv + dt D df
-          dp_mean = dp + dt/2 dv + dt^2/6 D df
-          dtau_W = sum [p_i - p_mean]x df_i + [F̄]x dp_mean         (−dp x F = F x dp)
-          tau_B  = Exp(-a) R^T tau_W, a = w dt/2, tau_B0 = R̄^T tau_W:
-          dtau_B = Exp(-a) (R̄^T dtau_W + [tau_B0]x xi + [tau_B0]x J_r(-a) dt/2 dw)
-                   (R^T ≈ (I − [xi]) R̄^T; Exp(-a-da) ≈ Exp(-a) Exp(-J_r(-a) da))
-          dwdot  = I^-1 (dtau_B − ([w]x I − [I w]x) dw)
-          dw+ = dw + dt dwdot,   dphi = dt dw + dt^2/2 dwdot'  (wdot' likewise, about p_w)
-          xi+ = Exp(phi)^T xi + J_r(phi) dphi                         (Exp(xi)Exp(phi+dphi))
+        Returns (P̂, R̂, V̂, Ŵ) = x̂_{k+1}, each (N, ...), and (A, B), each (N,12,12), with
+        dx_{k+1} = A_k dx_k + B_k df_k for dx = [dp, xi, dv, dw], R = R̄ Exp(xi) (body-frame
+        rotation error) and df the 4x3 forces stacked: CasADi's derivatives of `srb_step`
+        (`_knot_functions`).
         """
         n = len(dt)
-        phi = aux[:, 4]                                 # (N,3)
-        Fsum = f.sum(axis=1)                            # (N,3)
-        dtc = dt[:, None, None]
-        Tp = _hat_batch(Fsum)                           # (N,3,3)
-        D = np.tile(_I3, (1, NUM_POINTS)) / self.mass   # (3,12)
-        RT = Rs[:-1].transpose(0, 2, 1)                 # R̄^T (N,3,3)
-        Iinv = self.I_B_inv
-        half_w = -0.5 * dt[:, None] * W[:-1]
-        Eh = _exp_batch(half_w)                         # Exp(-w dt/2)
-        Jh = _right_jacobian_batch(half_w)
-        IR = Iinv @ (Eh @ RT)                           # I^-1 Exp(-a) R̄^T
-        Iw = W[:-1] @ self.I_B.T
-        Jg = _hat_batch(W[:-1]) @ self.I_B - _hat_batch(Iw)
-        Wp = IR @ Tp
-
-        def wdot_rows(p_lever, tau_W, c_v, c_a):
-            """Rows of d(wdot) for the torque about p_lever = p + c_v v + c_a a."""
-            lever = p_W - p_lever[:, None, :]                              # (N,4,3)
-            Tf = _hat_batch(lever).transpose(0, 2, 1, 3).reshape(n, 3, NU)  # [[r_i]x ...]
-            # dtau_W = Tp dp + c_v Tp dv + (Tf + c_a Tp D) df
-            tau_B0 = np.einsum("nji,nj->ni", Rs[:-1], tau_W)                # R̄^T tau_W
-            Ht = Eh @ _hat_batch(tau_B0)                                    # Exp(-a) [tau_B0]x
-            Wxi = Iinv @ Ht
-            Wv = c_v * Wp
-            Ww = -(Iinv @ Jg) + 0.5 * dtc * (Iinv @ (Ht @ Jh))
-            Wf = IR @ (Tf + c_a * (Tp @ D))
-            return Wxi, Wv, Ww, Wf
-
-        # mean torque (for w+) and (dt - s)-weighted torque (for phi)
-        Wxi, Wv, Ww, Wf = wdot_rows(aux[:, 0], aux[:, 1], 0.5 * dtc, dtc ** 2 / 6.0)
-        Wxi2, Wv2, Ww2, Wf2 = wdot_rows(aux[:, 5], aux[:, 6], dtc / 3.0, dtc ** 2 / 12.0)
-
-        Jr = _right_jacobian_batch(phi)
-        ExpT = _exp_batch(-phi)
-        h2 = 0.5 * dtc ** 2
-        # dphi = dt dw + dt^2/2 dwdot'
-        A = np.zeros((n, NX, NX))
-        B = np.zeros((n, NX, NU))
-        A[:, 0:3, 0:3] = _I3
-        A[:, 0:3, 6:9] = dtc * _I3
-        B[:, 0:3, :] = (0.5 * dtc ** 2) * D
-        A[:, 3:6, 0:3] = Jr @ (h2 * Wp)
-        A[:, 3:6, 3:6] = ExpT + Jr @ (h2 * Wxi2)
-        A[:, 3:6, 6:9] = Jr @ (h2 * Wv2)
-        A[:, 3:6, 9:12] = Jr @ (dtc * _I3 + h2 * Ww2)
-        B[:, 3:6, :] = Jr @ (h2 * Wf2)
-        A[:, 6:9, 6:9] = _I3
-        B[:, 6:9, :] = dtc * D
-        A[:, 9:12, 0:3] = dtc * Wp
-        A[:, 9:12, 3:6] = dtc * Wxi
-        A[:, 9:12, 6:9] = dtc * Wv
-        A[:, 9:12, 9:12] = _I3 + dtc * Ww
-        B[:, 9:12, :] = dtc * Wf
-        return A, B
-
-    def _steps(self, P, Rs, V, W, f, p_W, dt):
-        """The model applied from each nominal state x̄_k (not a rollout): x̂_{k+1}, aux."""
-        n = len(dt)
-        I, Iinv = self._I_list, self._Iinv_list
-        Pl, Rl, Vl, Wl = P.tolist(), Rs.reshape(-1, 9).tolist(), V.tolist(), W.tolist()
-        fl, cl, dtl = f.reshape(n, NU).tolist(), p_W.reshape(n, NU).tolist(), dt.tolist()
-        xs, aux = [], []
-        for k in range(n):
-            p, R, v, w, pm, tw, tb, wd, ph, pw, tw2 = _step_floats(Pl[k], Rl[k], Vl[k], Wl[k], fl[k], cl[k],
-                                                                   dtl[k], self.mass, I, Iinv)
-            xs.append(p + R + v + w)
-            aux.append(pm + tw + tb + wd + ph + pw + tw2)
-        X = np.array(xs)
-        return X[:, 0:3], X[:, 3:12].reshape(n, 3, 3), X[:, 12:15], X[:, 15:18], np.array(aux).reshape(n, 7, 3)
+        Xb = np.concatenate([P, Rs.reshape(n, 9), V, W], axis=1)
+        Xh, J = self._eval("steps_jac", n)(Xb, f.reshape(n, NU), p_W.reshape(n, NU), dt, self._par)
+        J = J.reshape(n, NX, NX + NU)
+        return ((Xh[:, 0:3], Xh[:, 3:12].reshape(n, 3, 3), Xh[:, 12:15], Xh[:, 15:18]),
+                (J[:, :, :NX], J[:, :, NX:]))
 
     def _solve_once(self, state, ref, t_knots, dt, contact, p_W, nominal, f_nom):
         """Linearise about a nominal trajectory, condense, solve the QP over the active forces.
 
         nominal: (P (N+1,3), R (N+1,3,3), V (N+1,3), W (N+1,3)) states x̄_k, or those plus
-        aux when they are a rollout of f_nom (then d = 0); f_nom (N,4,3) forces f̄_k.
+        (A, B) when they are a rollout of f_nom with its Jacobians (then d = 0); f_nom (N,4,3)
+        forces f̄_k.
         x̄ need not obey the model: with x̂_{k+1} = F(x̄_k, f̄_k) and the defect
         d_k = x̂_{k+1} ⊖ x̄_{k+1},  dx_{k+1} ≈ A_k dx_k + B_k df_k + d_k,  dx_0 = x_0 ⊖ x̄_0
         (first order in dx, d).
@@ -842,15 +898,14 @@ class ConvexMpc:
         n = len(dt)
         P, Rs, V, W = nominal[:4]
         d = np.zeros((n, NX))
-        if len(nominal) == 5:      # a rollout of f_nom: consistent, its aux is known, d = 0
-            aux = nominal[4]
+        if len(nominal) == 5:      # a rollout of f_nom with its Jacobians: consistent, d = 0
+            A, B = nominal[4]
         else:
-            Ph, Rh, Vh, Wh, aux = self._steps(P[:-1], Rs[:-1], V[:-1], W[:-1], f_nom, p_W, dt)
+            (Ph, Rh, Vh, Wh), (A, B) = self.linearize(P[:-1], Rs[:-1], V[:-1], W[:-1], f_nom, p_W, dt)
             d[:, 0:3] = Ph - P[1:]
             d[:, 3:6] = _log_batch(Rs[1:].transpose(0, 2, 1) @ Rh)
             d[:, 6:9] = Vh - V[1:]
             d[:, 9:12] = Wh - W[1:]
-        A, B = self.linearize(P, Rs, V, W, aux, f_nom, p_W, dt)
         # free response s_k: s_0 = x_0 ⊖ x̄_0, s_{k+1} = A_k s_k + d_k
         s_free = np.empty((n + 1, NX))
         s_free[0, 0:3] = state.p_WC - P[0]
@@ -1039,7 +1094,7 @@ class ConvexMpc:
         if prev is not None and prev.status == "solved" and prev.t_knots[0] <= t0 < prev.t_knots[-1]:
             # the previous plan's prediction at t0, rolled on with its shifted forces
             x0 = prev.sample(t0)
-            nominal = self._rollout(SrbState(x0.p_WC, x0.R_WB, x0.v_WC, x0.w_B), f_nom, p_W, dt)
+            nominal = self._rollout(SrbState(x0.p_WC, x0.R_WB, x0.v_WC, x0.w_B), f_nom, p_W, dt, jacobians=True)
             passes = 1
         else:
             nominal = (reference.p_WC, reference.R_WB, reference.v_WC, reference.w_B)
@@ -1048,7 +1103,7 @@ class ConvexMpc:
             f_opt, status, iters, qp_time, lin_err, roll = self._solve_once(
                 state, reference, t_knots, dt, contact, p_W, nominal, f_nom)
             f_nom, nominal = f_opt, roll
-        Pn, Rn, Vn, Wn, _ = roll
+        Pn, Rn, Vn, Wn = roll
         toc = time.perf_counter()
         plan = MpcPlan(
             t0=float(t0), t_knots=_frozen(t_knots), dt=_frozen(dt), p_WC=_frozen(Pn), R_WB=_frozen(Rn),

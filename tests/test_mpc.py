@@ -131,8 +131,15 @@ def test_jacobians_match_finite_differences_on_the_manifold():
     dt = np.array([0.05, 0.03])
     p_W = np.tile(np.array([[0.08, 0.1, 0.0], [-0.04, 0.1, 0.0], [0.08, -0.1, 0.0], [-0.04, -0.1, 0.0]]), (2, 1, 1))
     f = np.abs(rng.normal(40.0, 10.0, (2, 4, 3))) * np.array([0.2, 0.2, 1.0])
-    P, Rs, V, W, aux = mpc._rollout(state, f, p_W, dt)
-    A, B = mpc.linearize(P, Rs, V, W, aux, f, p_W, dt)
+    P, Rs, V, W, (A, B) = mpc._rollout(state, f, p_W, dt, jacobians=True)
+    # the same Jacobians from the nominal states themselves (the cold start's path), and the
+    # rollout is the float model knot by knot
+    (Ph, Rh, Vh, Wh), (A2, B2) = mpc.linearize(P[:-1], Rs[:-1], V[:-1], W[:-1], f, p_W, dt)
+    assert np.abs(A2 - A).max() < 1e-12 and np.abs(B2 - B).max() < 1e-12
+    for j in range(2):
+        out = M.srb_step(P[j], Rs[j], V[j], W[j], f[j], p_W[j], dt[j], MASS, INERTIA, np.linalg.inv(INERTIA))
+        assert np.abs(out[0] - P[j + 1]).max() < 1e-13 and np.abs(out[1] - Rs[j + 1]).max() < 1e-13
+        assert np.abs(Ph[j] - out[0]).max() < 1e-13 and np.abs(Wh[j] - out[3]).max() < 1e-13
     k = 1
 
     def step(dx, df):
@@ -150,6 +157,16 @@ def test_jacobians_match_finite_differences_on_the_manifold():
                             for e in np.eye(12)])
     assert np.abs(A[k] - A_fd).max() < 1e-6
     assert np.abs(B[k] - B_fd).max() < 1e-8
+
+
+def test_compiled_model_refuses_an_input_of_the_wrong_size():
+    """The compiled model takes raw pointers: a wrong-sized input is an error, not a read past it."""
+    ev = M._Evaluator(M._horizon_function("roll", 2))
+    good = [np.zeros(18), np.zeros((2, 12)), np.zeros((2, 12)), np.full(2, 0.05), np.ones(M.N_PAR)]
+    (X,) = ev(*good)
+    assert X.shape == (3, 18)
+    with pytest.raises(ValueError, match="input 1 has 12 values, expected 24"):
+        ev(good[0], np.zeros(12), *good[2:])
 
 
 def test_prediction_matches_true_rigid_body_dynamics():
