@@ -274,17 +274,45 @@ class TerrainMemory:
         self.behind = behind
         self.fuse = fuse
         self._lines: deque[tuple[float, HeightMapLine]] = deque()
-        self._stack = None          # the lines as arrays for heights_at_xy (built when needed)
+        # the lines as rows of arrays for heights_at_xy, oldest first in rows [lo, hi): a new
+        # line writes one row (rebuilding the stack of ~80 lines at each query took ~0.15 ms of
+        # a planner query in the control tick)
+        self._rows = (np.zeros((0, 2)), np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0, int), np.zeros((0, 0)))
+        self._lo = self._hi = 0
 
     def clear(self) -> None:
         self._lines.clear()
-        self._stack = None
+        self._lo = self._hi = 0
 
     def add(self, t: float, line: HeightMapLine) -> None:
         self._lines.append((t, line))
         while self._lines and self._lines[0][0] < t - self.keep_s:
             self._lines.popleft()
-        self._stack = None
+            self._lo += 1
+        self._push(line)
+
+    def _push(self, line: HeightMapLine) -> None:
+        o, c, s, res, m, h = self._rows
+        n = line.heights.size
+        if self._hi == len(o) or n > h.shape[1]:     # full or too narrow: compact, grow
+            count = self._hi - self._lo
+            cap, width = max(16, 2 * (count + 1)), max(h.shape[1], n)
+            old = [a[self._lo:self._hi] for a in self._rows]
+            o, c, s, res = np.zeros((cap, 2)), np.zeros(cap), np.zeros(cap), np.zeros(cap)
+            m, h = np.zeros(cap, int), np.full((cap, width), np.nan)
+            for new, a in zip((o, c, s, res, m), old[:5]):
+                new[:count] = a
+            h[:count, :old[5].shape[1]] = old[5]
+            self._rows = (o, c, s, res, m, h)
+            self._lo, self._hi = 0, count
+        i = self._hi
+        yaw = np.array([line.yaw])
+        o[i] = line.origin_W[:2]
+        c[i], s[i] = np.cos(yaw)[0], np.sin(yaw)[0]
+        res[i], m[i] = line.resolution, n
+        h[i, :n] = line.heights
+        h[i, n:] = np.nan
+        self._hi = i + 1
 
     @property
     def newest(self) -> HeightMapLine | None:
@@ -304,18 +332,9 @@ class TerrainMemory:
         return math.nan if line is None else line.height_at_xy(x, y)
 
     def _arrays(self):
-        """The lines, newest first, as arrays: origins (L, 2), cos and sin of their yaws, their
-        resolutions, sizes, and heights (L, max size; NaN-padded). Rebuilt after an `add`."""
-        if self._stack is None:
-            lines = [ln for _, ln in reversed(self._lines)]
-            m = np.array([ln.heights.size for ln in lines])
-            h = np.full((len(lines), int(m.max())), np.nan)
-            for i, ln in enumerate(lines):
-                h[i, :m[i]] = ln.heights
-            yaw = np.array([ln.yaw for ln in lines])
-            self._stack = (np.array([ln.origin_W for ln in lines]), np.cos(yaw), np.sin(yaw),
-                           np.array([ln.resolution for ln in lines]), m, h)
-        return self._stack
+        """The lines, newest first, as arrays (views): origins (L, 2), cos and sin of their yaws,
+        their resolutions, sizes, and heights (L, width; NaN-padded)."""
+        return tuple(a[self._lo:self._hi][::-1] for a in self._rows)
 
     def heights_at_xy(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """`height_at_xy` at many points at once (the same rule and result per point; the test

@@ -485,6 +485,17 @@ def test_terrain_memory_vector_reads_and_the_planner_line_are_fused():
         vec = mem.heights_at_xy(x, y)
         one = np.array([mem.height_at_xy(a, b) for a, b in zip(x, y)])
         np.testing.assert_array_equal(vec, one)
+    # lines dropped as they age and lines of growing size (the rows are compacted and widened)
+    mem = TerrainMemory(0.3, fuse=3)
+    for k in range(120):
+        n = 20 + k // 10
+        mem.add(0.025 * k, HeightMapLine(np.array([0.01 * k, 0.0]), 0.1 * math.sin(k), 0.05,
+                                         0.01 * rng.standard_normal(n)))
+        if k % 7 == 0:
+            x, y = rng.uniform(0.0, 2.5, 50), rng.uniform(-0.2, 0.2, 50)
+            np.testing.assert_array_equal(mem.heights_at_xy(x, y),
+                                          [mem.height_at_xy(a, b) for a, b in zip(x, y)])
+    assert len(mem._lines) == 13
     flat_tol = ScriptedPlannerConfig().flat_tol
     mem = TerrainMemory(2.0, fuse=10)
     cuts_raw = cuts_fused = 0
