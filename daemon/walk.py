@@ -90,7 +90,7 @@ def make_planner(name: str, toe: float, heel: float, scripted: ScriptedPlannerCo
         raise ValueError(f"walk: unknown planner {name!r}; known: {list(WALK_PLANNERS)}")
     return PLANNERS[name](toe, heel, scripted)
 from .schedule import ContactSchedule, ContactWindow, FootGeometry, Foothold
-from .swing import SwingTrajectory, plan_swing
+from .swing import SwingTrajectory, plan_swing, terrain_samples_xy
 from .tasks import WbcModel, wbc_model_from_robot
 from .wbic import Wbic, WbicConfig, WbicOutput, WbicTargets
 
@@ -279,12 +279,16 @@ class TerrainMemory:
         # a planner query in the control tick)
         self._rows = (np.zeros((0, 2)), np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0, int), np.zeros((0, 0)))
         self._lo = self._hi = 0
+        self._version = 0           # scans added so far (keys `line_for`'s cache)
+        self._line_cache: tuple | None = None
 
     def clear(self) -> None:
         self._lines.clear()
         self._lo = self._hi = 0
+        self._version += 1
 
     def add(self, t: float, line: HeightMapLine) -> None:
+        self._version += 1
         self._lines.append((t, line))
         while self._lines and self._lines[0][0] < t - self.keep_s:
             self._lines.popleft()
@@ -403,12 +407,21 @@ class TerrainMemory:
         n_back = int(math.ceil(-s0 / res)) + 1 if s0 < -0.5 * res and len(self._lines) > 1 else 0
         if n_back == 0 and self.fuse == 1:
             return line
+        # the answer depends on (x, y) only through n_back: kept until the next scan, so a query
+        # made when a scan arrives (WalkController._update_heightmap) serves the planner's
+        # queries that follow (its read-only heights are shared)
+        key = (self._version, n_back)
+        if self._line_cache is not None and self._line_cache[0] == key:
+            return self._line_cache[1]
         c, s = math.cos(line.yaw), math.sin(line.yaw)
         i = np.arange(-n_back, line.heights.size)
         h = self.heights_at_xy(line.origin_W[0] + i * res * c, line.origin_W[1] + i * res * s)
         h[:n_back] = np.where(np.isfinite(h[:n_back]), h[:n_back], line.heights[0])
+        h.setflags(write=False)
         origin = line.origin_W - n_back * res * np.array([c, s])
-        return HeightMapLine(origin, line.yaw, res, h, line.gap_below)
+        out = HeightMapLine(origin, line.yaw, res, h, line.gap_below)
+        self._line_cache = (key, out)
+        return out
 
 
 @dataclass(frozen=True)
@@ -479,6 +492,7 @@ class WalkController:
         self.terrain = TerrainMemory(c.terrain_memory_s, fuse=c.terrain_fuse)
         self._com_hist: deque[tuple[float, float, float]] = deque(maxlen=200)
         self._hm_utime = None
+        self._prefetch_line = False     # a scan arrived since the planner line was read ahead
         self.schedule: ContactSchedule | None = None
         self.plan: MpcPlan | None = None
         self._next_solve = 0.0
@@ -526,6 +540,19 @@ class WalkController:
         line = HeightMapLine(np.array([ox, oy]), float(hm.yaw), float(hm.resolution), hm.heights,
                              gap_below=z_stance - self.config.scripted.gap_depth)
         self.terrain.add(inputs.t, line)
+        self._prefetch_line = True
+
+    def _prefetch_planner_line(self, t: float) -> None:
+        """The planner's next terrain line, read ahead (`step`, on a tick without MPC work): on the
+        tick a new MPC plan arrives the planner is re-queried (with footholds, ~1 ms of that tick).
+        Its query point is the running action's right foothold (`_cover_horizon`); the line is the
+        same for any point with the same samples behind it (TerrainMemory.line_for's cache, kept
+        until the next scan)."""
+        self._prefetch_line = False
+        running = [e for e in self.schedule.entries if e.t_start <= t + 1e-9]
+        if running:
+            right = running[-1].target[1]
+            self.terrain.line_for(right.p_W[0], right.p_W[1], 1.0)
 
     def _terrain_z(self, x: float, y: float) -> float:
         return self.terrain.height_at_xy(x, y)
@@ -850,16 +877,22 @@ class WalkController:
             if self._flight_action_at(phase.t_liftoff + 1e-6):    # leap / jump: long swings
                 clearance += self.config.swing_clearance_flight
             traj = plan_swing(p0, target, phase.t_liftoff, phase.t_touchdown, clearance,
-                              terrain=self._swing_terrain(est))
+                              terrain_max=self._swing_terrain_max(p0, target, est))
             d = est.p_W_contacts[2 * foot] - est.p_W_contacts[2 * foot + 1]
             self._swings[foot] = cached = (phase.t_liftoff, traj, math.atan2(d[1], d[0]))
         return cached[1], phase
 
-    def _swing_terrain(self, est):
-        off = self._z_offset(est)
+    def _swing_terrain_max(self, p0: np.ndarray, p1: np.ndarray, est) -> float | None:
+        """The highest terrain under a swing from p0 to p1 (swing.highest_terrain's rule and points),
+        in the estimate's frame, m; None without a height map. All points in one
+        `heights_at_xy` read (bit for bit the per-point value): a swing starts on the tick of a
+        lift-off, which also re-solves the MPC, and 25 single-point reads took ~0.35 ms of it."""
         if self.terrain.newest is None:
             return None
-        return lambda x, y: self.terrain.height_at_xy(x, y) + off
+        xy = terrain_samples_xy(p0, p1)
+        z = self.terrain.heights_at_xy(xy[:, 0], xy[:, 1]) + self._z_offset(est)
+        z = z[np.isfinite(z)]
+        return float(z.max()) if z.size else -math.inf
 
     def _z_offset(self, est: EstimatorOutput) -> float:
         """Estimator z minus planned z of the feet standing now (height-map frame -> estimate)."""
@@ -995,19 +1028,24 @@ class WalkController:
         contact_changed = c.mpc_actual_contact and not np.array_equal(contact, self._solve_contact)
         if c.mpc_early_landing and not contact_changed and not np.array_equal(contact, self._solve_contact):
             contact_changed = any(self._early_landing(f, t, contact) is not None for f in range(2))
+        solved = False
         if t >= self._next_solve - 1e-9 or contact_changed:
             if self.mpc.asynchronous:
                 if not self.mpc.busy:
                     self._solve_mpc(t, est, op, contact)
                     self._next_solve = t + c.mpc_period
+                    solved = True
             else:
                 self._solve_mpc(t, est, op, contact)
                 self._next_solve = t + c.mpc_period
+                solved = True
                 new = self.mpc.poll()
                 if new is not None:
                     self.plan = new
                     if c.replan:      # re-plan the tail from the new prediction (next solve uses it)
                         self._cover_horizon(t, est, op, replan=True)
+        if self._prefetch_line and not solved and new is None:
+            self._prefetch_planner_line(t)
         if self.mpc.error is not None and self.plan is None or (
                 self.mpc.error is not None and self.plan is not None and t - self.plan.t0 > 0.2):
             self.fault = f"mpc: {self.mpc.error}"
