@@ -729,6 +729,11 @@ class WalkController:
             if g.has_flight():
                 yield e, g
 
+    def _has_flight(self) -> bool:
+        """Whether a queued action has a flight phase (the flight settings' early way out: their
+        per-knot arrays are built in the tick of each MPC request)."""
+        return any(GAITS[e.action.gait].has_flight() for e in self.schedule.entries)
+
     def _flight_spans(self, before: float = 0.0) -> list[tuple[float, float]]:
         """[start - before, end + `flight_drop_after`) of each queued action with a flight phase, s:
         where the flight settings (height drop, force weight) act."""
@@ -810,7 +815,7 @@ class WalkController:
         `mpc_early_landing`): `landing_f_max` x m g and `landing_mu`; None for one that is off or
         with no landing in the horizon."""
         c = self.config
-        if c.landing_f_max <= 0.0 and c.landing_mu <= 0.0:
+        if c.landing_f_max <= 0.0 and c.landing_mu <= 0.0 or not self._has_flight():
             return None, None
         tm = 0.5 * (tk[:-1] + tk[1:])
         land = np.zeros(tm.size, bool)
@@ -834,7 +839,7 @@ class WalkController:
         after it, the MPC's q_f elsewhere;
         None when the option is off or no such knot is in the horizon."""
         c = self.config
-        if c.mpc_q_f_flight <= 0.0:
+        if c.mpc_q_f_flight <= 0.0 or not self._has_flight():
             return None
         tm = 0.5 * (tk[:-1] + tk[1:])
         fl = np.zeros(tm.size, bool)
@@ -850,7 +855,7 @@ class WalkController:
         `flight_drop_after` s after it, faded in and out linearly over `flight_drop_ramp` s."""
         c = self.config
         out = np.zeros(len(tk))
-        if c.com_height_drop_flight <= 0.0:
+        if c.com_height_drop_flight <= 0.0 or not self._has_flight():
             return out
         ramp = max(c.flight_drop_ramp, 1e-3)
         for t0, t1 in self._flight_spans():
