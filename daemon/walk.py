@@ -73,6 +73,10 @@ from .monitor import PlannerQuery
 from .mpc import GRAVITY, MpcPlan, MpcSettings, SrbState, rotz, yaw_of
 from .mpc_worker import MpcModel, MpcRequest, ProcessMpc, ReferenceSpec, SyncMpc
 from .planner import PLANNERS, PlannerObs, ScriptedPlannerConfig
+from .schedule import ContactSchedule, ContactWindow, FootGeometry, Foothold
+from .swing import SwingTrajectory, plan_swing, terrain_samples_xy
+from .tasks import WbcModel, wbc_model_from_robot
+from .wbic import Wbic, WbicConfig, WbicOutput, WbicTargets
 
 WALK_PLANNERS = (*PLANNERS, "bg_policy")
 """Planner names the walk controller takes: planner.PLANNERS and the ONNX BG-policy (bg_policy.py,
@@ -89,10 +93,10 @@ def make_planner(name: str, toe: float, heel: float, scripted: ScriptedPlannerCo
     if name not in PLANNERS:
         raise ValueError(f"walk: unknown planner {name!r}; known: {list(WALK_PLANNERS)}")
     return PLANNERS[name](toe, heel, scripted)
-from .schedule import ContactSchedule, ContactWindow, FootGeometry, Foothold
-from .swing import SwingTrajectory, plan_swing, terrain_samples_xy
-from .tasks import WbcModel, wbc_model_from_robot
-from .wbic import Wbic, WbicConfig, WbicOutput, WbicTargets
+
+
+_FLIGHT_GAITS = frozenset(g for g, seq in GAITS.items() if seq.has_flight())
+"""Gaits with a flight phase (leap, jump): asked in every tick, where has_flight() is a numpy reduction."""
 
 G_W = np.array([0.0, 0.0, -GRAVITY])
 
@@ -726,13 +730,13 @@ class WalkController:
         """(entry, GaitSequence) of each queued action with a flight phase (leap, jump)."""
         for e in self.schedule.entries:
             g = GAITS[e.action.gait]
-            if g.has_flight():
+            if e.action.gait in _FLIGHT_GAITS:
                 yield e, g
 
     def _has_flight(self) -> bool:
         """Whether a queued action has a flight phase (the flight settings' early way out: their
         per-knot arrays are built in the tick of each MPC request)."""
-        return any(GAITS[e.action.gait].has_flight() for e in self.schedule.entries)
+        return any(e.action.gait in _FLIGHT_GAITS for e in self.schedule.entries)
 
     def _flight_spans(self, before: float = 0.0) -> list[tuple[float, float]]:
         """[start - before, end + `flight_drop_after`) of each queued action with a flight phase, s:
@@ -743,7 +747,7 @@ class WalkController:
     def _flight_action_at(self, t: float) -> bool:
         """Whether the action running at t has a flight phase (leap, jump)."""
         act = self.schedule.action_at(t)
-        return act is not None and GAITS[act.gait].has_flight()
+        return act is not None and act.gait in _FLIGHT_GAITS
 
     def _early_landing(self, f: int, t: float, contact_now: np.ndarray):
         """The swing phase of `foot` when it is down (contact_now) before its planned touch-down
