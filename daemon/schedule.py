@@ -101,6 +101,30 @@ class SequenceEntry:
         """Absolute end time, s."""
         return self.t_start + GAIT_DURATION
 
+    def tables(self, geometry: FootGeometry) -> tuple[np.ndarray, np.ndarray]:
+        """Per gait knot: the contact points' world positions (NUM_KNOTS, 4, 3), m (the footholds
+        each foot stands on or travels to, as `ContactSchedule.feet_at`), and the mean height of
+        the footholds under the points down (NUM_KNOTS,), m (NaN in flight). Built on first use for
+        `geometry` and kept (the entry is immutable): the schedule's bulk reads index them."""
+        c = self.__dict__.get("_tables")
+        if c is None or c[0] is not geometry:
+            fh = self.sequence.foothold                                   # (K, 2): on the target
+            P = np.empty((NUM_KNOTS, len(CONTACT_POINTS), 3))
+            for f in range(2):
+                P[:, 2 * f:2 * f + 2] = np.where(fh[:, f, None, None], geometry.points_W(self.target[f]),
+                                                 geometry.points_W(self.start[f]))
+            zf = np.where(fh, [self.target[0].p_W[2], self.target[1].p_W[2]],
+                          [self.start[0].p_W[2], self.start[1].p_W[2]])  # (K, 2) foothold z per foot
+            down = self.sequence.contact
+            # the feet's z under the points down, summed in point order (adding the 0 of a point
+            # not down changes no bit), over the count: support_heights' rule (test)
+            m = down.sum(axis=1)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                z = np.where(m > 0, (zf[:, [0, 0, 1, 1]] * down).sum(axis=1) / m, np.nan)
+            c = (geometry, P, z)
+            object.__setattr__(self, "_tables", c)
+        return c[1], c[2]
+
     def knot(self, t: float) -> int:
         """Knot index (0..NUM_KNOTS-1) of absolute time t, clipped to the sequence."""
         k = math.floor((t - self.t_start) / KNOT_DT + _EPS_T)
@@ -268,21 +292,53 @@ class ContactSchedule:
         feet = (entry.target[0] if row[0] else entry.start[0], entry.target[1] if row[1] else entry.start[1])
         return entry.sequence.contact[k], feet, entry
 
+    def _locate(self, ts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """For times ts (n,): the index of the last entry started by each (`_feet_entry`'s bisect;
+        -1 before the first) and the gait knot in it (-1 outside the queue: before it, in a gap
+        between entries or after it), the same float operations as `_entry_at` and
+        `SequenceEntry.knot`, all times at once."""
+        i = np.searchsorted(np.asarray(self._starts, dtype=float), ts + _EPS_T, side="right") - 1
+        k = np.full(ts.size, -1)
+        if self._entries:
+            t_start = np.array(self._starts)
+            t_end = t_start + GAIT_DURATION
+            ic = np.maximum(i, 0)
+            inside = (i >= 0) & (ts < t_end[ic] - _EPS_T)
+            kk = np.floor((ts - t_start[ic]) / KNOT_DT + _EPS_T).astype(int)
+            k = np.where(inside, np.minimum(np.maximum(kk, 0), NUM_KNOTS - 1), -1)
+        return i, k
+
+    def prepare(self) -> None:
+        """Build the knot tables of the queued entries that have none yet (`window` and
+        `support_heights` build them on first use otherwise): a re-plan makes new entries, and the
+        tick of the next MPC request need not pay for them."""
+        for e in self._entries:
+            e.tables(self.geometry)
+
+    def _outside_feet(self, i: int) -> tuple[Foothold, Foothold]:
+        return self._initial if i < 0 else self._entries[i].target
+
     def support_heights(self, ts) -> np.ndarray:
         """(len(ts),) mean height of the contact points down at each time of ts (NaN where none
         is), m: `contact_points_W(t)[contact_at(t), 2].mean()` per time, summed in the same order
         (so bit for bit the same), without building the points: a toe's or heel's z is its
         foothold's (flat contact patches)."""
-        out = np.full(len(ts), np.nan)
-        for i, t in enumerate(np.asarray(ts, dtype=float).tolist()):
-            c, feet, _ = self._feet_entry(t)
-            s, m = 0.0, 0
-            for j, down in enumerate(c.tolist()):
-                if down:
-                    s += float(feet[j >> 1].p_W[2])
-                    m += 1
-            if m:
-                out[i] = s / m
+        ts = np.asarray(ts, dtype=float).ravel()
+        out = np.full(ts.size, np.nan)
+        if not ts.size:
+            return out
+        # (this runs in the control tick: per entry its knot table, SequenceEntry.tables)
+        i, k = self._locate(ts)
+        inside = k >= 0
+        for e in np.unique(i[inside]).tolist():
+            sel = inside & (i == e)
+            out[sel] = self._entries[e].tables(self.geometry)[1][k[sel]]
+        for e in np.unique(i[~inside]).tolist():      # outside the queue: all points down
+            feet = self._outside_feet(e)
+            acc = 0.0
+            for j in range(len(CONTACT_POINTS)):
+                acc += float(feet[j >> 1].p_W[2])
+            out[~inside & (i == e)] = acc / len(CONTACT_POINTS)
         return out
 
     def contact_at(self, t: float) -> np.ndarray:
@@ -308,23 +364,22 @@ class ContactSchedule:
         """
         t_knots = np.asarray(t_knots, dtype=float)
         n = len(t_knots) - 1
-        contact = np.zeros((n, 4), dtype=bool)
+        contact = np.ones((n, 4), dtype=bool)
         p_W = np.zeros((n, 4, 3))
         v_des = np.zeros(n)
-        # (the MPC request is built inside a control tick: one entry lookup per knot, and each
-        # foothold's points computed once per call, not once per knot)
-        points: dict[int, np.ndarray] = {}
-        tl = t_knots.tolist()
-        for k in range(n):
-            t_mid = 0.5 * (tl[k] + tl[k + 1])
-            c, feet, entry = self._feet_entry(t_mid)
-            contact[k] = c
-            for f in range(2):
-                pts = points.get(id(feet[f]))
-                if pts is None:
-                    pts = points[id(feet[f])] = self.geometry.points_W(feet[f])
-                p_W[k, 2 * f:2 * f + 2] = pts
-            v_des[k] = 0.0 if entry is None else entry.action.v_des
+        # (the MPC request is built inside a control tick: the knots of each entry read from its
+        # tables at once, SequenceEntry.tables)
+        i, k = self._locate(0.5 * (t_knots[:-1] + t_knots[1:]))
+        inside = k >= 0
+        for e in np.unique(i[inside]).tolist():
+            sel = inside & (i == e)
+            entry = self._entries[e]
+            contact[sel] = entry.sequence.contact[k[sel]]
+            p_W[sel] = entry.tables(self.geometry)[0][k[sel]]
+            v_des[sel] = entry.action.v_des
+        for e in np.unique(i[~inside]).tolist():      # outside the queue: all down on the last feet
+            feet = self._outside_feet(e)
+            p_W[~inside & (i == e)] = np.concatenate([self.geometry.points_W(feet[0]), self.geometry.points_W(feet[1])])
         support_z = _support_height(t_knots, contact, p_W)
         covered = self.covers(float(t_knots[0]), float(t_knots[-1] - t_knots[0]))
         return ContactWindow(_frozen(t_knots), _frozen(contact, bool), _frozen(p_W), _frozen(v_des),

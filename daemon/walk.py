@@ -1053,8 +1053,11 @@ class WalkController:
                     self.plan = new
                     if c.replan:      # re-plan the tail from the new prediction (next solve uses it)
                         self._cover_horizon(t, est, op, replan=True)
-        if self._prefetch_line and not solved and new is None:
-            self._prefetch_planner_line(t)
+        if not solved and new is None:     # a tick without MPC work: read ahead for the heavy ones
+            if self._prefetch_line:
+                self._prefetch_planner_line(t)
+            else:
+                self.schedule.prepare()
         if self.mpc.error is not None and self.plan is None or (
                 self.mpc.error is not None and self.plan is not None and t - self.plan.t0 > 0.2):
             self.fault = f"mpc: {self.mpc.error}"

@@ -137,8 +137,14 @@ def test_schedule_bulk_reads_equal_the_per_time_queries():
     bit for bit what the per-time queries define: contact_at / contact_points_W / action_at at each
     knot's midpoint, and the mean z of the points down (NaN in flight), before, in and past the queue."""
     rng = np.random.default_rng(5)
-    for _ in range(20):
+    for n_case in range(20):
         sch = _random_schedule(rng)
+        sch.support_heights([0.1, 1.0])             # the entries' tables built, then the queue changed:
+        if n_case % 2:                              # a foot of the last entry re-placed, the oldest dropped
+            last = sch.entries[-1]
+            sch.retarget_last(1, Foothold(last.target[1].p_W + [0.05, 0.0, 0.02], last.target[1].yaw))
+        if n_case % 3 == 0:
+            sch.drop_before(sch.entries[0].t_end + 0.01)
         ts = np.sort(rng.uniform(0.0, sch.t_end + 0.5, 300))
         z = sch.support_heights(ts)
         for t, zt in zip(ts, z):
