@@ -637,7 +637,7 @@ class MpcPlan:
         end attitude (computed on first use). Built on the first read, after unpickling."""
         c = self.__dict__.get("_read_cache")
         if c is None:
-            c = (self.t_knots.tolist(), self.dt.tolist(), {})
+            c = (self.t_knots.tolist(), self.dt.tolist(), {}, np.concatenate([self.p_WC, self.v_WC, self.w_B], axis=1))
             object.__setattr__(self, "_read_cache", c)
         return c
 
@@ -646,17 +646,16 @@ class MpcPlan:
 
         Outside [t0, t0 + horizon] the first / last knot is held.
         """
-        tk, dtk, logs = self._reads()
+        tk, dtk, logs, pvw = self._reads()
         k = min(max(bisect.bisect_right(tk, t) - 1, 0), len(dtk) - 1)
         dt = dtk[k]
         s = min(max((t - tk[k]) / dt, 0.0), 1.0) if dt > 0 else 0.0
-        lerp = lambda a: (1.0 - s) * a[k] + s * a[k + 1]  # noqa: E731
+        x = (1.0 - s) * pvw[k] + s * pvw[k + 1]      # p, v, w at once (the same per-element arithmetic)
         phi = logs.get(k)
         if phi is None:
             phi = logs[k] = so3_log(self.R_WB[k].T @ self.R_WB[k + 1])
         R = self.R_WB[k] @ so3_exp(s * phi)
-        return PlanSample(float(t), self.f_W[k].copy(), self.contact[k].copy(), lerp(self.p_WC), R,
-                          lerp(self.v_WC), lerp(self.w_B))
+        return PlanSample(float(t), self.f_W[k].copy(), self.contact[k].copy(), x[0:3], R, x[3:6], x[6:9])
 
 
 # --------------------------------------------------------------------------
