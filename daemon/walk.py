@@ -278,6 +278,7 @@ class TerrainMemory:
         self.behind = behind
         self.fuse = fuse
         self._lines: deque[tuple[float, HeightMapLine]] = deque()
+        self._floats: deque[tuple] = deque()   # per line (ox, oy, cos, sin, res, size, heights) as floats
         # the lines as rows of arrays for heights_at_xy, oldest first in rows [lo, hi): a new
         # line writes one row (rebuilding the stack of ~80 lines at each query took ~0.15 ms of
         # a planner query in the control tick)
@@ -288,14 +289,19 @@ class TerrainMemory:
 
     def clear(self) -> None:
         self._lines.clear()
+        self._floats.clear()
         self._lo = self._hi = 0
         self._version += 1
 
     def add(self, t: float, line: HeightMapLine) -> None:
         self._version += 1
         self._lines.append((t, line))
+        self._floats.append((float(line.origin_W[0]), float(line.origin_W[1]), math.cos(line.yaw),
+                             math.sin(line.yaw), float(line.resolution), int(line.heights.size),
+                             line.heights.tolist()))
         while self._lines and self._lines[0][0] < t - self.keep_s:
             self._lines.popleft()
+            self._floats.popleft()
             self._lo += 1
         self._push(line)
 
@@ -328,10 +334,13 @@ class TerrainMemory:
 
     def height_at_xy(self, x: float, y: float) -> float:
         vals = []
-        for _, line in reversed(self._lines):
-            s = line.along(x, y)
-            if -0.5 * line.resolution <= s < (line.heights.size - 0.5) * line.resolution:
-                vals.append(line.height_at(s))
+        # each line's HeightMapLine.along / height_at on Python floats (`_floats`): the same
+        # operations, without numpy scalars (a point read ~20 lines: 31 -> ~10 us; the footholds
+        # of a re-plan read a few points in the control tick)
+        for ox, oy, c, s_, res, n, h in reversed(self._floats):
+            s = (x - ox) * c + (y - oy) * s_
+            if -0.5 * res <= s < (n - 0.5) * res:
+                vals.append(h[min(max(int(math.floor(s / res + 0.5)), 0), n - 1)])
                 if len(vals) == self.fuse or not math.isfinite(vals[0]):
                     break
         if vals:
@@ -348,7 +357,7 @@ class TerrainMemory:
         """`height_at_xy` at many points at once (the same rule and result per point; the test
         compares the two). The lines are read newest first in blocks (lines × points), the first
         block of `fuse` + 2 lines, then the rest for the points not yet covered `fuse` times.
-        Both forms are kept: one point costs ~20 µs in the scalar loop (footholds, swing
+        Both forms are kept: one point costs ~10 µs in the scalar loop (footholds, swing
         clearance samples) against ~0.3 ms here, a whole planner line 0.4 ms here against
         several ms in the loop."""
         x, y = np.asarray(x, float).ravel(), np.asarray(y, float).ravel()
