@@ -347,7 +347,10 @@ class ContactSchedule:
 
     def contact_points_W(self, t: float) -> np.ndarray:
         """(4, 3) world positions of the contact points at time t, m (targets for feet in swing)."""
-        return self._points(self.feet_at(t)[1])
+        entry = self._entry_at(t)
+        if entry is None:
+            return self._points(self.feet_at(t)[1])
+        return entry.tables(self.geometry)[0][entry.knot(t)].copy()   # (the knot's row of its table)
 
     def _points(self, feet: tuple[Foothold, Foothold]) -> np.ndarray:
         return np.concatenate([self.geometry.points_W(feet[0]), self.geometry.points_W(feet[1])])

@@ -133,9 +133,10 @@ def _random_schedule(rng, n_actions=6):
 
 
 def test_schedule_bulk_reads_equal_the_per_time_queries():
-    """window() and support_heights() (built inside the control tick, so written for speed) give
-    bit for bit what the per-time queries define: contact_at / contact_points_W / action_at at each
-    knot's midpoint, and the mean z of the points down (NaN in flight), before, in and past the queue."""
+    """window(), support_heights() and contact_points_W() (read inside the control tick from
+    per-entry tables, so written for speed) give bit for bit what the per-time queries define:
+    contact_at / the points of feet_at's footholds / action_at at each knot's midpoint, and the mean
+    z of the points down (NaN in flight), before, in and past the queue."""
     rng = np.random.default_rng(5)
     for n_case in range(20):
         sch = _random_schedule(rng)
@@ -150,7 +151,9 @@ def test_schedule_bulk_reads_equal_the_per_time_queries():
         for t, zt in zip(ts, z):
             c = sch.contact_at(t)
             if c.any():
-                assert zt == float(sch.contact_points_W(t)[c, 2].mean())
+                pts = np.concatenate([sch.geometry.points_W(f) for f in sch.feet_at(t)[1]])
+                assert zt == float(pts[c, 2].mean())
+                assert np.array_equal(sch.contact_points_W(t), pts)
             else:
                 assert math.isnan(zt)
         assert np.isnan(z).any() and np.isfinite(z).any()            # flights and stances both met
@@ -160,7 +163,8 @@ def test_schedule_bulk_reads_equal_the_per_time_queries():
         for k in range(len(tk) - 1):
             tm = 0.5 * (tk[k] + tk[k + 1])
             assert np.array_equal(w.contact[k], sch.contact_at(tm))
-            assert np.array_equal(w.p_W[k], sch.contact_points_W(tm))
+            feet_pts = np.concatenate([sch.geometry.points_W(f) for f in sch.feet_at(tm)[1]])
+            assert np.array_equal(w.p_W[k], feet_pts) and np.array_equal(sch.contact_points_W(tm), feet_pts)
             a = sch.action_at(tm)
             assert w.v_des[k] == (0.0 if a is None else a.v_des)
         # support height per boundary: the mean z of each knot's points down, interpolated in time

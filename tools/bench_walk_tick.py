@@ -29,6 +29,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import gc
+import os
 import sys
 import time
 
@@ -144,9 +145,14 @@ class _ProcessPhysics:
 
 def bench_walk_tick(robot: str = "tello", seconds: float = 10.0, *, speed: float = 0.5, course: str = "flat_12",
                     seed: int = 0, warmup_s: float = 0.5, mpc_worker: str = "process", physics: str = "process",
-                    json_out: str | None = None, progress=None) -> dict:
+                    rt_priority: int = 0, lock_memory: bool = False, json_out: str | None = None,
+                    progress=None) -> dict:
     """Run the walk controller for `seconds` of real time (module docstring); return the figures
-    (and write them, with the machine line, to `json_out`). progress: optional callable(t_s)."""
+    (and write them, with the machine line, to `json_out`). progress: optional callable(t_s).
+    rt_priority, lock_memory: the daemon's real-time requests (`bgloco daemon --rt-priority N
+    --lock-memory`, as the systemd unit runs it) for the timed loop's process, asked for after the
+    MPC worker and the physics process have started (they keep the normal scheduler); each
+    request's outcome is in the figures ("realtime")."""
     from bgloco import robots
     from bgloco.daemon.controller import robot_facts_from_robot
     from bgloco.daemon.realtime import freeze_heap, limit_blas_threads
@@ -161,6 +167,8 @@ def bench_walk_tick(robot: str = "tello", seconds: float = 10.0, *, speed: float
         raise ValueError(f"--speed {speed}: must be > 0 m/s")
     if physics not in ("process", "inline"):
         raise ValueError(f"--physics {physics!r}: use 'process' or 'inline'")
+    if not 0 <= rt_priority <= 99:
+        raise ValueError(f"--rt-priority {rt_priority}: must be 0 (off) or 1..99")
     rob = robots.load(robot)       # (a bad robot or course name is an error here, not in the child)
     resolve(course, seed)
     limit_blas_threads(1)          # as the daemon does (daemon.app.run)
@@ -181,10 +189,15 @@ def bench_walk_tick(robot: str = "tello", seconds: float = 10.0, *, speed: float
     ticks = 0
     x = x0 = 0.0
     solve_cpu: list[float] = []
+    rt_lines: list[str] = []
     try:
         inp, x0 = phys.start()
         x = x0
         ctrl.reset(inp)
+        if rt_priority or lock_memory:     # as the daemon does before its loop (daemon.realtime.apply)
+            from bgloco.daemon.realtime import RealtimeConfig, apply
+
+            rt_lines = apply(RealtimeConfig(fifo_priority=rt_priority, lock_memory=lock_memory))
         freeze_heap()         # what the daemon does before its loop (no cyclic-GC pause in a tick)
         t_next = pc()
         for k in range(n):
@@ -215,6 +228,8 @@ def bench_walk_tick(robot: str = "tello", seconds: float = 10.0, *, speed: float
                 break
     finally:
         gc.unfreeze()
+        if rt_priority and any("granted" in line for line in rt_lines):
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))   # back to the normal scheduler
         solve_cpu = list(getattr(ctrl.mpc, "solve_cpu_s", []))
         ctrl.close()
         phys.close()
@@ -223,7 +238,8 @@ def bench_walk_tick(robot: str = "tello", seconds: float = 10.0, *, speed: float
     tick = stats_ms(wall)
     figures = {
         "robot": robot, "course": course, "seed": seed, "speed_mps": speed, "seconds": seconds,
-        "warmup_s": warmup_s, "mpc_worker": mpc_worker, "physics": physics, "ticks_timed": int(wall.size),
+        "warmup_s": warmup_s, "mpc_worker": mpc_worker, "physics": physics, "realtime": rt_lines,
+        "ticks_timed": int(wall.size),
         "tick_wall": tick, "tick_cpu": stats_ms(cpu),
         "ticks_over_2ms": int(np.sum(wall > 2e-3)),
         "start_lateness": stats_ms(np.maximum(late, 0.0)),
@@ -240,6 +256,8 @@ def bench_walk_tick(robot: str = "tello", seconds: float = 10.0, *, speed: float
 
 def _print(r: dict) -> None:
     w, c = r["tick_wall"], r["tick_cpu"]
+    for line in r.get("realtime", []):
+        print(f"  {line}")
     print(f"{r['robot']} walk tick, real time, MPC {r['mpc_worker']}, physics {r['physics']} ({r['ticks_timed']} ticks after "
           f"{r['warmup_s']} s; {r['machine']['description']}; 1e7-addition loop {r['python_loop_1e7_s']:.2f} s)")
     print(f"  wall  median {w['median_ms']:.3f}  p99 {w['p99_ms']:.3f}  max {w['max_ms']:.3f} ms; "
@@ -264,6 +282,11 @@ def _add_args(p) -> None:
                    help="process: the real-time worker (default); sync: solves inside the tick, for comparison")
     p.add_argument("--physics", choices=("process", "inline"), default="process",
                    help="process: the emulator in its own process (default, as on a robot); inline: in this one")
+    p.add_argument("--rt-priority", type=int, default=0, metavar="N",
+                   help="SCHED_FIFO priority 1..99 for the timed loop, as `bgloco daemon --rt-priority` (the "
+                        "systemd unit: 80); default 0, the normal scheduler")
+    p.add_argument("--lock-memory", action="store_true", help="mlockall the loop's process, as the daemon's "
+                                                              "--lock-memory")
     p.add_argument("--json", dest="json_out", metavar="OUT", help="write the figures here")
 
 
@@ -282,7 +305,8 @@ def _run(a) -> int:
 
 def _bench(a) -> dict:
     return bench_walk_tick(a.robot, a.seconds, speed=a.speed, course=a.course, seed=a.seed, mpc_worker=a.mpc,
-                           physics=a.physics, json_out=a.json_out,
+                           physics=a.physics, rt_priority=a.rt_priority, lock_memory=a.lock_memory,
+                           json_out=a.json_out,
                            progress=lambda t: print(f"\r  {t:5.1f} / {a.seconds:.0f} s", end="", file=sys.stderr,
                                                     flush=True))
 
