@@ -370,19 +370,19 @@ class ContactSchedule:
         contact = np.ones((n, 4), dtype=bool)
         p_W = np.zeros((n, 4, 3))
         v_des = np.zeros(n)
-        # (the MPC request is built inside a control tick: the knots of each entry read from its
-        # tables at once, SequenceEntry.tables)
-        i, k = self._locate(0.5 * (t_knots[:-1] + t_knots[1:]))
-        inside = k >= 0
-        for e in np.unique(i[inside]).tolist():
-            sel = inside & (i == e)
-            entry = self._entries[e]
-            contact[sel] = entry.sequence.contact[k[sel]]
-            p_W[sel] = entry.tables(self.geometry)[0][k[sel]]
-            v_des[sel] = entry.action.v_des
-        for e in np.unique(i[~inside]).tolist():      # outside the queue: all down on the last feet
-            feet = self._outside_feet(e)
-            p_W[~inside & (i == e)] = np.concatenate([self.geometry.points_W(feet[0]), self.geometry.points_W(feet[1])])
+        # (the MPC request is built inside a control tick: each knot's row read from its entry's
+        # table, SequenceEntry.tables)
+        tl = t_knots.tolist()
+        for n_k in range(n):
+            t_mid = 0.5 * (tl[n_k] + tl[n_k + 1])
+            entry = self._entry_at(t_mid)
+            if entry is None:                # outside the queue: all down on the last feet
+                p_W[n_k] = self._points(self.feet_at(t_mid)[1])
+                continue
+            k = entry.knot(t_mid)
+            contact[n_k] = entry.sequence.contact[k]
+            p_W[n_k] = entry.tables(self.geometry)[0][k]
+            v_des[n_k] = entry.action.v_des
         support_z = _support_height(t_knots, contact, p_W)
         covered = self.covers(float(t_knots[0]), float(t_knots[-1] - t_knots[0]))
         return ContactWindow(_frozen(t_knots), _frozen(contact, bool), _frozen(p_W), _frozen(v_des),
