@@ -197,6 +197,8 @@ class ContactSchedule:
         self._t_first = float(t_start)
         self._entries: list[SequenceEntry] = []
         self._starts: list[float] = []
+        self._version = 0           # changes with the queue (append, drop_*, retarget_last)
+        self._phases: dict[int, tuple[int, list[SwingPhase]]] = {}   # swing_phases per foot, per version
 
     # -- queue ------------------------------------------------------------
     @property
@@ -226,6 +228,7 @@ class ContactSchedule:
                               GAITS[action.gait])
         self._entries.append(entry)
         self._starts.append(t)
+        self._version += 1
         return entry
 
     def drop_after(self, t: float) -> int:
@@ -236,6 +239,7 @@ class ContactSchedule:
             self._entries.pop()
             self._starts.pop()
             n += 1
+        self._version += n > 0
         return n
 
     def retarget_last(self, foot: int, foothold: Foothold) -> SequenceEntry:
@@ -247,6 +251,7 @@ class ContactSchedule:
         e = self._entries[-1]
         target = tuple(foothold if f == foot else e.target[f] for f in range(2))
         self._entries[-1] = SequenceEntry(e.action, e.t_start, e.start, target, e.sequence)
+        self._version += 1
         return self._entries[-1]
 
     def drop_before(self, t: float) -> None:
@@ -256,6 +261,7 @@ class ContactSchedule:
             self._starts.pop(0)
             self._initial = entry.target
             self._t_first = entry.t_end
+            self._version += 1
 
     def covers(self, t: float, horizon: float) -> bool:
         """True when the queued sequences cover [t, t + horizon] (the paper's re-plan rule)."""
@@ -389,9 +395,14 @@ class ContactSchedule:
                              _frozen(support_z), covered)
 
     def swing_phases(self, foot: int) -> list[SwingPhase]:
-        """All queued swings of `foot` (0 left, 1 right), in time order."""
-        return [SwingPhase(foot, e.liftoff_time(foot), e.touchdown_time(foot), e.start[foot], e.target[foot])
-                for e in self._entries]
+        """All queued swings of `foot` (0 left, 1 right), in time order (a new list; the phases are
+        made once per change of the queue: the control tick asks for them several times)."""
+        c = self._phases.get(foot)
+        if c is None or c[0] != self._version:
+            c = self._phases[foot] = (self._version, [
+                SwingPhase(foot, e.liftoff_time(foot), e.touchdown_time(foot), e.start[foot], e.target[foot])
+                for e in self._entries])
+        return list(c[1])
 
     def swing_phase(self, foot: int, t: float) -> SwingPhase | None:
         """The swing of `foot` in progress at t, else the next one to come, else None."""

@@ -506,6 +506,7 @@ class WalkController:
         self._com_hist: deque[tuple[float, float, float]] = deque(maxlen=200)
         self._hm_utime = None
         self._prefetch_line = False     # a scan arrived since the planner line was read ahead
+        self._pending_request: MpcRequest | None = None   # built this tick, sent at its end (step)
         self.schedule: ContactSchedule | None = None
         self.plan: MpcPlan | None = None
         self._next_solve = 0.0
@@ -780,7 +781,14 @@ class WalkController:
         # the reference is built on the solver's side (ReferenceSpec: off the tick in real time)
         ref = ReferenceSpec(tk, ref_from, window.v_des, float(op.yaw_rate), self.com_height, ground,
                             *self._landing_limits(tk), q_f=self._flight_force_weight(tk))
-        self.mpc.submit(MpcRequest(t, state, window, ref))
+        req = MpcRequest(t, state, window, ref)
+        if self.mpc.asynchronous:
+            # sent at the end of the tick (`step`): the worker's solve then runs beside the idle
+            # time before the next tick, not beside this tick's WBIC (which it slowed by a third on
+            # this 2-core machine); the plan arrives a fraction of a tick later
+            self._pending_request = req
+        else:
+            self.mpc.submit(req)
         self._solve_contact = np.array(contact_now, bool)
 
     def _ground_ref(self, tk: np.ndarray, window) -> np.ndarray:
@@ -946,7 +954,11 @@ class WalkController:
         # with the worker process this also waits for its start-up (imports)
         op = inputs.operator
         self._cover_horizon(inputs.t, est, op)
+        self._pending_request = None
         self._solve_mpc(inputs.t, est, op, np.ones(self.wbc.num_contacts, bool))
+        if self._pending_request is not None:
+            req, self._pending_request = self._pending_request, None
+            self.mpc.submit(req)
         self.plan = self.mpc.wait(30.0) if self.mpc.asynchronous else self.mpc.poll()
         self._next_solve = inputs.t + self.config.mpc_period
 
@@ -1004,6 +1016,16 @@ class WalkController:
         return contact, early, late
 
     def step(self, inputs: ControllerInputs) -> JointCommand:
+        """One control tick: the joint command from this tick's inputs (`_step`); an MPC request
+        built in it goes to the worker last."""
+        try:
+            return self._step(inputs)
+        finally:
+            if self._pending_request is not None:
+                req, self._pending_request = self._pending_request, None
+                self.mpc.submit(req)
+
+    def _step(self, inputs: ControllerInputs) -> JointCommand:
         c = self.config
         t = inputs.t
         op = inputs.operator

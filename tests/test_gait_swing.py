@@ -262,3 +262,24 @@ def test_swing_clears_highest_terrain_under_it():
     assert (tr.t_liftoff, tr.t_touchdown) == pytest.approx((0.0, 0.3)) and tr.z_apex == pytest.approx(0.15)
     with pytest.raises(ValueError):
         plan_swing([0, 0, 0], [1, 0, 0], 1.0, 1.0, 0.05)
+
+
+def test_swing_phases_follow_every_change_of_the_queue():
+    """swing_phases is kept between changes of the queue: a re-target, a drop at either end and an
+    append each show in the next read, and a caller's list is its own."""
+    rng = np.random.default_rng(9)
+    sch = _random_schedule(rng)
+    n = len(sch.entries)
+    first = sch.swing_phases(1)
+    first.clear()                                         # the caller's copy
+    assert len(sch.swing_phases(1)) == n
+    last = sch.entries[-1]
+    moved = Foothold(last.target[1].p_W + [0.1, 0.0, 0.0], last.target[1].yaw)
+    sch.retarget_last(1, moved)
+    assert np.array_equal(sch.swing_phases(1)[-1].target.p_W, moved.p_W)
+    assert sch.drop_after(sch.entries[-2].t_start + 1e-3) == 1
+    assert len(sch.swing_phases(0)) == len(sch.swing_phases(1)) == n - 1
+    sch.append(BgAction(0.4, 0.2, 0.3, Gait.WALK), *last.target)
+    assert len(sch.swing_phases(1)) == n and sch.swing_phases(1)[-1].t_liftoff == sch.entries[-1].liftoff_time(1)
+    sch.drop_before(sch.entries[0].t_end + 1e-3)
+    assert len(sch.swing_phases(0)) == n - 1
