@@ -197,8 +197,9 @@ def patches(line: HeightMapLine, z_ref: float, flat_tol: float, gap_depth: float
 
     segs: list[tuple[int, int, float]] = []       # (first sample, end sample, height)
     start = 0
+    hl = h.tolist()                               # (the same comparisons on Python floats)
     for i in range(1, h.size + 1):
-        if i == h.size or not (abs(h[i] - h[i - 1]) <= flat_tol):
+        if i == h.size or not (abs(hl[i] - hl[i - 1]) <= flat_tol):
             z = height(start, i)
             if (merge_tol > 0.0 and segs and not is_gap(z) and not is_gap(segs[-1][2])
                     and abs(z - segs[-1][2]) <= merge_tol):
@@ -247,6 +248,17 @@ class ScriptedPlanner:
         self.heel = float(heel)
         self.config = config
         self.last_reason = ""      # which rule fixed the last action (for logs and tests)
+        self._patches_of: tuple | None = None   # (line, z_ref, patches) of the last query
+
+    def _patches(self, line: HeightMapLine, z_ref: float) -> list[Patch]:
+        """`patches` of the line, kept for the next query with the same line and reference height
+        (the walk controller re-plans from each new MPC prediction on the same terrain line, which
+        it keeps until the next scan)."""
+        c = self.config
+        memo = self._patches_of
+        if memo is None or memo[0] is not line or memo[1] != z_ref or memo[2] is not c:
+            memo = self._patches_of = (line, z_ref, c, patches(line, z_ref, c.flat_tol, c.gap_depth, c.merge_tol))
+        return list(memo[3])
 
     def _obstacle(self, ps: list[Patch]) -> tuple[Gait, Patch, Patch] | None:
         """The next leap or jump obstacle ahead of the stance patch (rules 5, 6): (gait, the
@@ -342,7 +354,7 @@ class ScriptedPlanner:
         if heightmap is not None:
             # along-line coordinate of H's origin: H x = line s - s0
             s0 = heightmap.along(o[0], o[1])
-            ps = patches(heightmap, float(o[2]), c.flat_tol, c.gap_depth, c.merge_tol)
+            ps = self._patches(heightmap, float(o[2]))
             ps = [Patch(p.x0 - s0, p.x1 - s0, p.z, p.gap) for p in ps]
             stance = patch_at(ps, 0.0)
             p_l = patch_at(ps, x_l)
