@@ -103,20 +103,12 @@ class SwingTrajectory:
                            np.array([a_xy[0], a_xy[1], az]))
 
 
-def terrain_samples_xy(p_start_W: np.ndarray, p_target_W: np.ndarray, n_samples: int = 25) -> np.ndarray:
-    """(n_samples, 2) x, y of the points `highest_terrain` reads, evenly from start to target, m."""
-    s = np.linspace(0.0, 1.0, n_samples)[:, None]
-    return (1.0 - s) * np.asarray(p_start_W, float)[:2] + s * np.asarray(p_target_W, float)[:2]
-
-
 def highest_terrain(p_start_W: np.ndarray, p_target_W: np.ndarray, terrain: Callable[[float, float], float],
                     n_samples: int = 25) -> float:
-    """Highest terrain z on the straight line between two points (world), m; non-finite samples skipped.
-
-    A terrain that reads many points at once can give `plan_swing` the maximum itself, over
-    `terrain_samples_xy` (the same points)."""
+    """Highest terrain z on the straight line between two points (world), m; non-finite samples skipped."""
     best = -math.inf
-    for x, y in terrain_samples_xy(p_start_W, p_target_W, n_samples).tolist():
+    for s in np.linspace(0.0, 1.0, n_samples):
+        x, y = (1.0 - s) * p_start_W[:2] + s * p_target_W[:2]
         z = float(terrain(x, y))
         if math.isfinite(z):
             best = max(best, z)

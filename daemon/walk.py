@@ -74,7 +74,7 @@ from .mpc import GRAVITY, MpcPlan, MpcSettings, SrbState, rotz, yaw_of
 from .mpc_worker import MpcModel, MpcRequest, ProcessMpc, ReferenceSpec, SyncMpc
 from .planner import PLANNERS, PlannerObs, ScriptedPlannerConfig
 from .schedule import ContactSchedule, ContactWindow, FootGeometry, Foothold
-from .swing import SwingTrajectory, plan_swing, terrain_samples_xy
+from .swing import SwingTrajectory, plan_swing
 from .tasks import WbcModel, wbc_model_from_robot
 from .wbic import Wbic, WbicConfig, WbicOutput, WbicTargets
 
@@ -903,22 +903,16 @@ class WalkController:
             if self._flight_action_at(phase.t_liftoff + 1e-6):    # leap / jump: long swings
                 clearance += self.config.swing_clearance_flight
             traj = plan_swing(p0, target, phase.t_liftoff, phase.t_touchdown, clearance,
-                              terrain_max=self._swing_terrain_max(p0, target, est))
+                              terrain=self._swing_terrain(est))
             d = est.p_W_contacts[2 * foot] - est.p_W_contacts[2 * foot + 1]
             self._swings[foot] = cached = (phase.t_liftoff, traj, math.atan2(d[1], d[0]))
         return cached[1], phase
 
-    def _swing_terrain_max(self, p0: np.ndarray, p1: np.ndarray, est) -> float | None:
-        """The highest terrain under a swing from p0 to p1 (swing.highest_terrain's rule and points),
-        in the estimate's frame, m; None without a height map. All points in one
-        `heights_at_xy` read (bit for bit the per-point value): a swing starts on the tick of a
-        lift-off, which also re-solves the MPC, and 25 single-point reads took ~0.35 ms of it."""
+    def _swing_terrain(self, est):
+        off = self._z_offset(est)
         if self.terrain.newest is None:
             return None
-        xy = terrain_samples_xy(p0, p1)
-        z = self.terrain.heights_at_xy(xy[:, 0], xy[:, 1]) + self._z_offset(est)
-        z = z[np.isfinite(z)]
-        return float(z.max()) if z.size else -math.inf
+        return lambda x, y: self.terrain.height_at_xy(x, y) + off
 
     def _z_offset(self, est: EstimatorOutput) -> float:
         """Estimator z minus planned z of the feet standing now (height-map frame -> estimate)."""

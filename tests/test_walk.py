@@ -466,26 +466,6 @@ def test_terrain_memory_fuses_scans_by_median():
         TerrainMemory(2.0, fuse=0)
 
 
-def test_swing_terrain_max_is_the_highest_terrain_of_the_per_point_rule():
-    """The swing apex reads the terrain under the swing in one `heights_at_xy` call: the same
-    maximum as swing.highest_terrain over the per-point rule (fused scans, NaNs, points off the
-    scans), in the estimate's frame."""
-    from types import SimpleNamespace
-    from bgloco.daemon.swing import highest_terrain
-    rng = np.random.default_rng(11)
-    mem = TerrainMemory(2.0, fuse=3)
-    for k in range(20):
-        h = 0.05 * rng.standard_normal(30)
-        h[rng.random(30) < 0.15] = np.nan
-        mem.add(0.025 * k, HeightMapLine(np.array([0.02 * k, 0.0]), 0.05, 0.05, h))
-    stub = SimpleNamespace(terrain=mem, _z_offset=lambda est: 0.013)
-    for _ in range(50):
-        p0, p1 = rng.uniform(-0.3, 2.0, 3), rng.uniform(-0.3, 2.0, 3)
-        got = WalkController._swing_terrain_max(stub, p0, p1, None)
-        assert got == highest_terrain(p0, p1, lambda x, y: mem.height_at_xy(x, y) + 0.013)
-    assert WalkController._swing_terrain_max(SimpleNamespace(terrain=TerrainMemory(1.0)), p0, p1, None) is None
-
-
 def test_terrain_memory_vector_reads_and_the_planner_line_are_fused():
     """`heights_at_xy` gives `height_at_xy`'s value at every point (scans along two headings, NaNs,
     fuse 1, 3 and 10, points inside, between and outside the scans); `line_for` carries the fused
