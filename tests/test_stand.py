@@ -242,3 +242,11 @@ def test_bench_tick_writes_json(tmp_path):
             st = data["tello"][clock][s]
             assert st["n"] == 60 and 0 < st["median_ms"] <= st["p99_ms"] <= st["max_ms"]
     assert data["tello"]["last_wbic_qp_status"] == QP_STATUS_SOLVED
+    assert res["period_ms"] == 0.0 and res["realtime"] == []
+    # paced on the daemon's 2 ms period: 80 ticks take at least 79 periods
+    import time
+    t0 = time.perf_counter()
+    paced = bench_tick("tello", n_ticks=60, warmup=20, paced=True)
+    assert paced["period_ms"] == 2.0 and time.perf_counter() - t0 >= 79 * 0.002
+    with pytest.raises(ValueError, match="rt-priority 100"):
+        bench_tick("tello", n_ticks=10, warmup=5, rt_priority=100)

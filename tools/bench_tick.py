@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import gc
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -30,6 +31,7 @@ import numpy as np
 
 TARGET_P99_MS = 1.0
 TARGET_MAX_MS = 2.0
+PERIOD_S = 0.002             # the daemon's control period (a paced run: --rt-priority)
 STAGES = ("estimator", "forces", "wbic", "encode", "tick")
 
 
@@ -60,14 +62,24 @@ def _stats(a_s: np.ndarray) -> dict:
     return stats_ms(a_s)
 
 
-def _loop(inputs, est, wbic, dist, ctrl, contact, msg, wall, cpu, pc, tt):
+def _loop(inputs, est, wbic, dist, ctrl, contact, msg, wall, cpu, pc, tt, period: float = 0.0):
     """The timed ticks (StandController.step, stage by stage, plus the encode); fills wall and
     cpu (n, 5) in s; returns (ticks whose force distribution needed the QP, ticks whose WBIC
-    needed proxsuite (not the closed-form fast path), last WbicOutput)."""
+    needed proxsuite (not the closed-form fast path), last WbicOutput). period > 0: each tick
+    starts on a deadline `period` s after the last (sleep, then a short spin: the daemon's loop)."""
     qp_count = 0
     wbic_qp_count = 0
     out = None
+    t_next = pc()
     for k, inp in enumerate(inputs):
+        if period > 0.0:
+            t_next += period
+            while True:
+                rest = t_next - pc()
+                if rest <= 0.0:
+                    break
+                if rest > 2e-4:
+                    time.sleep(rest - 1e-4)
         w0, c0 = pc(), tt()
         e = est.step(inp.t, inp.q, inp.qd, inp.imu_quat, inp.imu_gyro, inp.imu_accel, contact)
         w1, c1 = pc(), tt()
@@ -96,13 +108,20 @@ def _loop(inputs, est, wbic, dist, ctrl, contact, msg, wall, cpu, pc, tt):
 
 
 def bench_tick(robot: str, n_ticks: int = 30000, json_out: str | Path | None = None, *,
-               warmup: int = 500, seed: int = 0, disable_gc: bool = True) -> dict:
+               warmup: int = 500, seed: int = 0, disable_gc: bool = True, rt_priority: int = 0,
+               lock_memory: bool = False, paced: bool | None = None) -> dict:
     """Time `n_ticks` control ticks of `robot` (a robot name); returns (and, with `json_out`,
     merges into that JSON file under the robot's name) per-stage wall and CPU statistics.
 
     `disable_gc`: run the timed loop with Python's cyclic garbage collector frozen and off
     (what a real-time loop does: the tick makes no reference cycles, so reference counting
-    frees everything, and a generation-2 scan would otherwise land in some tick)."""
+    frees everything, and a generation-2 scan would otherwise land in some tick).
+    `rt_priority` (1..99), `lock_memory`: the daemon's real-time requests (`bgloco daemon
+    --rt-priority N --lock-memory`, as the systemd unit runs it; daemon.realtime.apply) for the
+    timed loop, which then runs paced on the daemon's 2 ms period (back to back, a SCHED_FIFO loop
+    would hold its core until the kernel's real-time throttling stopped it); the scheduler is given
+    back after the loop. Each request's outcome is in the figures ("realtime"). `paced`: run on
+    the 2 ms period (None: when `rt_priority` is set)."""
     from bgloco import robots
     from bgloco.daemon.controller import robot_facts_from_robot
     from bgloco.daemon.realtime import freeze_heap
@@ -123,16 +142,26 @@ def bench_tick(robot: str, n_ticks: int = 30000, json_out: str | Path | None = N
     est, wbic, dist = ctrl.estimator, ctrl.wbic, ctrl.dist
     contact = ctrl._contact
     pc, tt = time.perf_counter, time.thread_time
+    if not 0 <= rt_priority <= 99:
+        raise ValueError(f"--rt-priority {rt_priority}: must be 0 (off) or 1..99")
+    rt_lines: list[str] = []
+    if rt_priority or lock_memory:
+        from bgloco.daemon.realtime import RealtimeConfig, apply
+
+        rt_lines = apply(RealtimeConfig(fifo_priority=rt_priority, lock_memory=lock_memory))
+    period = PERIOD_S if (bool(rt_priority) if paced is None else paced) else 0.0
     gc_was_enabled = gc.isenabled()
     if disable_gc:
         freeze_heap()
         gc.disable()
     try:
-        qp_used, wbic_qp_used, out = _loop(inputs, est, wbic, dist, ctrl, contact, msg, wall, cpu, pc, tt)
+        qp_used, wbic_qp_used, out = _loop(inputs, est, wbic, dist, ctrl, contact, msg, wall, cpu, pc, tt, period)
     finally:
         if gc_was_enabled:
             gc.enable()
         gc.unfreeze()
+        if rt_priority and any("granted" in line for line in rt_lines):
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))   # back to the normal scheduler
 
     wall, cpu = wall[warmup:], cpu[warmup:]
     tick = _stats(wall[:, 4])
@@ -146,6 +175,8 @@ def bench_tick(robot: str, n_ticks: int = 30000, json_out: str | Path | None = N
         "force_qp_ticks": int(qp_used),
         "wbic_proxsuite_ticks": int(wbic_qp_used),
         "gc_disabled": bool(disable_gc),
+        "realtime": rt_lines,
+        "period_ms": period * 1e3,      # 0: ticks back to back
         "last_wbic_qp_status": int(out.qp_status),
         "machine": machine(),
     }
@@ -159,7 +190,10 @@ def bench_tick(robot: str, n_ticks: int = 30000, json_out: str | Path | None = N
 
 
 def _print(result: dict) -> None:
-    print(f"{result['robot']} (nv {result['nv']}, {result['n_ticks']} ticks; {result['machine']['description']})")
+    for line in result.get("realtime", []):
+        print(f"  {line}")
+    paced = f", paced {result['period_ms']:.0f} ms" if result.get("period_ms") else ""
+    print(f"{result['robot']} (nv {result['nv']}, {result['n_ticks']} ticks{paced}; {result['machine']['description']})")
     for clock in ("wall", "cpu"):
         for s in STAGES:
             st = result[clock][s]
@@ -168,9 +202,14 @@ def _print(result: dict) -> None:
           f"{'met' if result['target']['met_wall'] else 'NOT met'}; ticks over 2 ms: {result['overruns_2ms']}")
 
 
-def run(*, robots_: list[str], n_ticks: int, json_out: str | None) -> int:
-    for r in robots_:
-        _print(bench_tick(r, n_ticks, json_out))
+def run(*, robots_: list[str], n_ticks: int, json_out: str | None, rt_priority: int = 0,
+        lock_memory: bool = False, paced: bool | None = None) -> int:
+    try:
+        for r in robots_:
+            _print(bench_tick(r, n_ticks, json_out, rt_priority=rt_priority, lock_memory=lock_memory, paced=paced))
+    except ValueError as exc:
+        print(f"bgloco bench tick: {exc}", file=sys.stderr)
+        return 2
     return 0
 
 
@@ -178,7 +217,9 @@ def register(subparsers) -> None:
     """Adds `tick` to `bgloco bench`'s sub-commands (tools/bench_cmd.py's BENCH_MODULES)."""
     p = subparsers.add_parser("tick", help="control tick: estimator + WBIC + joint_command_t encode")
     _add_args(p)
-    p.set_defaults(func=lambda a: run(robots_=a.robot or _all_robots(), n_ticks=a.ticks, json_out=a.json_out))
+    p.set_defaults(func=lambda a: run(robots_=a.robot or _all_robots(), n_ticks=a.ticks, json_out=a.json_out,
+                                      rt_priority=a.rt_priority, lock_memory=a.lock_memory,
+                                      paced=True if a.paced else None))
 
 
 def _add_args(p) -> None:
@@ -186,6 +227,12 @@ def _add_args(p) -> None:
     p.add_argument("--ticks", type=int, default=30000, help="timed ticks per robot (default 30000)")
     p.add_argument("--json", dest="json_out", default="out/bench_tick.json", metavar="OUT",
                    help="merge the figures into this JSON file (default out/bench_tick.json)")
+    p.add_argument("--rt-priority", type=int, default=0, metavar="N",
+                   help="SCHED_FIFO priority 1..99 for the timed loop, as `bgloco daemon --rt-priority` (the "
+                        "systemd unit: 80); the loop then runs paced on the daemon's 2 ms period")
+    p.add_argument("--lock-memory", action="store_true", help="mlockall, as the daemon's --lock-memory")
+    p.add_argument("--paced", action="store_true", help="run the ticks on the daemon's 2 ms period (as with "
+                                                        "--rt-priority) instead of back to back")
 
 
 def _all_robots() -> list[str]:
@@ -197,7 +244,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="bench_tick", description=__doc__.splitlines()[0])
     _add_args(parser)
     a = parser.parse_args(argv)
-    return run(robots_=a.robot or _all_robots(), n_ticks=a.ticks, json_out=a.json_out)
+    return run(robots_=a.robot or _all_robots(), n_ticks=a.ticks, json_out=a.json_out, rt_priority=a.rt_priority,
+               lock_memory=a.lock_memory, paced=True if a.paced else None)
 
 
 if __name__ == "__main__":
