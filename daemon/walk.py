@@ -277,8 +277,8 @@ class TerrainMemory:
         self.keep_s = keep_s
         self.behind = behind
         self.fuse = fuse
-        self._lines: deque[tuple[float, HeightMapLine]] = deque()
-        self._floats: deque[tuple] = deque()   # per line (ox, oy, cos, sin, res, size, heights) as floats
+        # (t, line, the line's (ox, oy, cos, sin, res, size, heights) as Python floats: height_at_xy)
+        self._lines: deque[tuple[float, HeightMapLine, tuple]] = deque()
         # the lines as rows of arrays for heights_at_xy, oldest first in rows [lo, hi): a new
         # line writes one row (rebuilding the stack of ~80 lines at each query took ~0.15 ms of
         # a planner query in the control tick)
@@ -289,19 +289,16 @@ class TerrainMemory:
 
     def clear(self) -> None:
         self._lines.clear()
-        self._floats.clear()
         self._lo = self._hi = 0
         self._version += 1
 
     def add(self, t: float, line: HeightMapLine) -> None:
         self._version += 1
-        self._lines.append((t, line))
-        self._floats.append((float(line.origin_W[0]), float(line.origin_W[1]), math.cos(line.yaw),
-                             math.sin(line.yaw), float(line.resolution), int(line.heights.size),
-                             line.heights.tolist()))
+        self._lines.append((t, line, (float(line.origin_W[0]), float(line.origin_W[1]), math.cos(line.yaw),
+                                      math.sin(line.yaw), float(line.resolution), int(line.heights.size),
+                                      line.heights.tolist())))
         while self._lines and self._lines[0][0] < t - self.keep_s:
             self._lines.popleft()
-            self._floats.popleft()
             self._lo += 1
         self._push(line)
 
@@ -334,10 +331,10 @@ class TerrainMemory:
 
     def height_at_xy(self, x: float, y: float) -> float:
         vals = []
-        # each line's HeightMapLine.along / height_at on Python floats (`_floats`): the same
-        # operations, without numpy scalars (a point read ~20 lines: 31 -> ~10 us; the footholds
+        # each line's HeightMapLine.along / height_at on the Python floats kept with it: the same
+        # operations, without numpy scalars (a point read ~20 lines: 31 -> ~12 us; the footholds
         # of a re-plan read a few points in the control tick)
-        for ox, oy, c, s_, res, n, h in reversed(self._floats):
+        for _, _, (ox, oy, c, s_, res, n, h) in reversed(self._lines):
             s = (x - ox) * c + (y - oy) * s_
             if -0.5 * res <= s < (n - 0.5) * res:
                 vals.append(h[min(max(int(math.floor(s / res + 0.5)), 0), n - 1)])
@@ -950,9 +947,7 @@ class WalkController:
         self._cover_horizon(inputs.t, est, op)
         self._pending_request = None
         self._solve_mpc(inputs.t, est, op, np.ones(self.wbc.num_contacts, bool))
-        if self._pending_request is not None:
-            req, self._pending_request = self._pending_request, None
-            self.mpc.submit(req)
+        self._send_pending_request()
         self.plan = self.mpc.wait(30.0) if self.mpc.asynchronous else self.mpc.poll()
         self._next_solve = inputs.t + self.config.mpc_period
 
@@ -1015,9 +1010,13 @@ class WalkController:
         try:
             return self._step(inputs)
         finally:
-            if self._pending_request is not None:
-                req, self._pending_request = self._pending_request, None
-                self.mpc.submit(req)
+            self._send_pending_request()
+
+    def _send_pending_request(self) -> None:
+        """Submit the MPC request `_solve_mpc` held back (asynchronous mode), if any."""
+        if self._pending_request is not None:
+            req, self._pending_request = self._pending_request, None
+            self.mpc.submit(req)
 
     def _step(self, inputs: ControllerInputs) -> JointCommand:
         c = self.config

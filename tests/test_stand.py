@@ -250,3 +250,21 @@ def test_bench_tick_writes_json(tmp_path):
     assert paced["period_ms"] == 2.0 and time.perf_counter() - t0 >= 79 * 0.002
     with pytest.raises(ValueError, match="rt-priority 100"):
         bench_tick("tello", n_ticks=10, warmup=5, rt_priority=100)
+
+
+def test_realtime_requests_give_the_scheduler_back():
+    """tools.benchmarks.RealtimeRequests (the benches' --rt-priority / --lock-memory): a bad priority
+    is refused when made; nothing asked, nothing applied; a granted SCHED_FIFO lasts the block only."""
+    import os
+
+    from bgloco.tools.benchmarks import RealtimeRequests
+
+    with pytest.raises(ValueError, match="--rt-priority 100: must be 0"):
+        RealtimeRequests(100)
+    with RealtimeRequests(0) as lines:
+        assert lines == []
+    with RealtimeRequests(10) as lines:
+        assert len(lines) == 1 and "SCHED_FIFO priority 10" in lines[0]
+        if "granted" in lines[0]:
+            assert os.sched_getscheduler(0) & ~getattr(os, "SCHED_RESET_ON_FORK", 0) == os.SCHED_FIFO
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER

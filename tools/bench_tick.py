@@ -22,12 +22,13 @@ from __future__ import annotations
 import argparse
 import gc
 import json
-import os
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
+
+from bgloco.tools.benchmarks import RealtimeRequests, wait_until
 
 TARGET_P99_MS = 1.0
 TARGET_MAX_MS = 2.0
@@ -74,12 +75,7 @@ def _loop(inputs, est, wbic, dist, ctrl, contact, msg, wall, cpu, pc, tt, period
     for k, inp in enumerate(inputs):
         if period > 0.0:
             t_next += period
-            while True:
-                rest = t_next - pc()
-                if rest <= 0.0:
-                    break
-                if rest > 2e-4:
-                    time.sleep(rest - 1e-4)
+            wait_until(t_next, pc)
         w0, c0 = pc(), tt()
         e = est.step(inp.t, inp.q, inp.qd, inp.imu_quat, inp.imu_gyro, inp.imu_accel, contact)
         w1, c1 = pc(), tt()
@@ -129,6 +125,7 @@ def bench_tick(robot: str, n_ticks: int = 30000, json_out: str | Path | None = N
     from bgloco.messages import bglcm, joint_order_hash
     from bgloco.tools.benchmarks import machine
 
+    rt = RealtimeRequests(rt_priority, lock_memory)    # (a bad priority is an error here, first)
     rob = robots.load(robot)
     ctrl = StandController(robot_facts_from_robot(rob), rob)
     inputs = _inputs(rob, n_ticks + warmup, seed)
@@ -142,26 +139,19 @@ def bench_tick(robot: str, n_ticks: int = 30000, json_out: str | Path | None = N
     est, wbic, dist = ctrl.estimator, ctrl.wbic, ctrl.dist
     contact = ctrl._contact
     pc, tt = time.perf_counter, time.thread_time
-    if not 0 <= rt_priority <= 99:
-        raise ValueError(f"--rt-priority {rt_priority}: must be 0 (off) or 1..99")
-    rt_lines: list[str] = []
-    if rt_priority or lock_memory:
-        from bgloco.daemon.realtime import RealtimeConfig, apply
-
-        rt_lines = apply(RealtimeConfig(fifo_priority=rt_priority, lock_memory=lock_memory))
     period = PERIOD_S if (bool(rt_priority) if paced is None else paced) else 0.0
     gc_was_enabled = gc.isenabled()
-    if disable_gc:
-        freeze_heap()
-        gc.disable()
-    try:
-        qp_used, wbic_qp_used, out = _loop(inputs, est, wbic, dist, ctrl, contact, msg, wall, cpu, pc, tt, period)
-    finally:
-        if gc_was_enabled:
-            gc.enable()
-        gc.unfreeze()
-        if rt_priority and any("granted" in line for line in rt_lines):
-            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))   # back to the normal scheduler
+    with rt as rt_lines:
+        if disable_gc:
+            freeze_heap()
+            gc.disable()
+        try:
+            qp_used, wbic_qp_used, out = _loop(inputs, est, wbic, dist, ctrl, contact, msg, wall, cpu, pc, tt,
+                                               period)
+        finally:
+            if gc_was_enabled:
+                gc.enable()
+            gc.unfreeze()
 
     wall, cpu = wall[warmup:], cpu[warmup:]
     tick = _stats(wall[:, 4])

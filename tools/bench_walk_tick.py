@@ -29,7 +29,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import gc
-import os
 import sys
 import time
 
@@ -159,7 +158,7 @@ def bench_walk_tick(robot: str = "tello", seconds: float = 10.0, *, speed: float
     from bgloco.daemon.walk import WalkController, walk_config_from_env
     from bgloco.messages import bglcm, joint_order_hash
     from bgloco.sim_harness.courses import resolve
-    from bgloco.tools.benchmarks import stats_ms, write_json
+    from bgloco.tools.benchmarks import RealtimeRequests, stats_ms, wait_until, write_json
 
     if seconds <= warmup_s:
         raise ValueError(f"--seconds {seconds}: must exceed the {warmup_s} s warm-up")
@@ -167,8 +166,7 @@ def bench_walk_tick(robot: str = "tello", seconds: float = 10.0, *, speed: float
         raise ValueError(f"--speed {speed}: must be > 0 m/s")
     if physics not in ("process", "inline"):
         raise ValueError(f"--physics {physics!r}: use 'process' or 'inline'")
-    if not 0 <= rt_priority <= 99:
-        raise ValueError(f"--rt-priority {rt_priority}: must be 0 (off) or 1..99")
+    rt = RealtimeRequests(rt_priority, lock_memory)    # (a bad priority is an error here, first)
     rob = robots.load(robot)       # (a bad robot or course name is an error here, not in the child)
     resolve(course, seed)
     limit_blas_threads(1)          # as the daemon does (daemon.app.run)
@@ -189,47 +187,36 @@ def bench_walk_tick(robot: str = "tello", seconds: float = 10.0, *, speed: float
     ticks = 0
     x = x0 = 0.0
     solve_cpu: list[float] = []
-    rt_lines: list[str] = []
     try:
         inp, x0 = phys.start()
         x = x0
         ctrl.reset(inp)
-        if rt_priority or lock_memory:     # as the daemon does before its loop (daemon.realtime.apply)
-            from bgloco.daemon.realtime import RealtimeConfig, apply
-
-            rt_lines = apply(RealtimeConfig(fifo_priority=rt_priority, lock_memory=lock_memory))
-        freeze_heap()         # what the daemon does before its loop (no cyclic-GC pause in a tick)
-        t_next = pc()
-        for k in range(n):
-            t_next += PERIOD_S
-            while True:       # sleep to 0.1 ms before the deadline, then spin (the loop's wait)
-                rest = t_next - pc()
-                if rest <= 0.0:
+        with rt:              # the daemon's real-time requests, as before its loop (if asked for)
+            freeze_heap()     # what the daemon does before its loop (no cyclic-GC pause in a tick)
+            t_next = pc()
+            for k in range(n):
+                t_next += PERIOD_S
+                wait_until(t_next, pc)
+                late[k] = pc() - t_next
+                w0, c0 = pc(), tt()
+                cmd = ctrl.step(inp)
+                msg.seq, msg.mode = k, int(cmd.mode)
+                msg.q_des, msg.qd_des = cmd.q_des.tolist(), cmd.qd_des.tolist()
+                msg.kp, msg.kd, msg.tau_ff = cmd.kp.tolist(), cmd.kd.tolist(), cmd.tau_ff.tolist()
+                data = msg.encode()
+                wall[k], cpu[k] = pc() - w0, tt() - c0
+                if ctrl.plan is not None:
+                    age[k] = inp.t - ctrl.plan.t0
+                phys.send(data)
+                ticks = k + 1
+                if progress is not None and k % 500 == 0:
+                    progress(k * PERIOD_S)
+                inp, x, fail = phys.recv()
+                if fail is not None:
+                    fell = {"t_s": fail[0], "reason": fail[1]}
                     break
-                if rest > 2e-4:
-                    time.sleep(rest - 1e-4)
-            late[k] = pc() - t_next
-            w0, c0 = pc(), tt()
-            cmd = ctrl.step(inp)
-            msg.seq, msg.mode = k, int(cmd.mode)
-            msg.q_des, msg.qd_des = cmd.q_des.tolist(), cmd.qd_des.tolist()
-            msg.kp, msg.kd, msg.tau_ff = cmd.kp.tolist(), cmd.kd.tolist(), cmd.tau_ff.tolist()
-            data = msg.encode()
-            wall[k], cpu[k] = pc() - w0, tt() - c0
-            if ctrl.plan is not None:
-                age[k] = inp.t - ctrl.plan.t0
-            phys.send(data)
-            ticks = k + 1
-            if progress is not None and k % 500 == 0:
-                progress(k * PERIOD_S)
-            inp, x, fail = phys.recv()
-            if fail is not None:
-                fell = {"t_s": fail[0], "reason": fail[1]}
-                break
     finally:
         gc.unfreeze()
-        if rt_priority and any("granted" in line for line in rt_lines):
-            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))   # back to the normal scheduler
         solve_cpu = list(getattr(ctrl.mpc, "solve_cpu_s", []))
         ctrl.close()
         phys.close()
@@ -238,7 +225,7 @@ def bench_walk_tick(robot: str = "tello", seconds: float = 10.0, *, speed: float
     tick = stats_ms(wall)
     figures = {
         "robot": robot, "course": course, "seed": seed, "speed_mps": speed, "seconds": seconds,
-        "warmup_s": warmup_s, "mpc_worker": mpc_worker, "physics": physics, "realtime": rt_lines,
+        "warmup_s": warmup_s, "mpc_worker": mpc_worker, "physics": physics, "realtime": rt.lines,
         "ticks_timed": int(wall.size),
         "tick_wall": tick, "tick_cpu": stats_ms(cpu),
         "ticks_over_2ms": int(np.sum(wall > 2e-3)),

@@ -71,4 +71,43 @@ def write_json(path: str | Path | None, figures: dict) -> dict:
     return figures
 
 
-__all__ = ["machine", "stats_ms", "write_json", "statistics"]
+def wait_until(t: float, clock=None) -> None:
+    """Block until `clock()` (default time.perf_counter) reaches t, s: sleep to 0.1 ms before it,
+    then spin (the paced benches' loop wait: a plain sleep wakes up to ~0.1 ms late)."""
+    import time
+
+    clock = clock or time.perf_counter
+    while True:
+        rest = t - clock()
+        if rest <= 0.0:
+            return
+        if rest > 2e-4:
+            time.sleep(rest - 1e-4)
+
+
+class RealtimeRequests:
+    """`with RealtimeRequests(rt_priority, lock_memory) as lines:` the daemon's real-time requests
+    (`bgloco daemon --rt-priority N --lock-memory`, daemon.realtime.apply) for a timed loop; `lines`
+    says what was granted (for the figures). On exit a granted SCHED_FIFO goes back to the normal
+    scheduler (the memory lock stays: the process ends soon after). A priority other than 0 (off)
+    or 1..99 is a ValueError naming the option, when made (before the bench's set-up)."""
+
+    def __init__(self, rt_priority: int = 0, lock_memory: bool = False):
+        if not 0 <= rt_priority <= 99:
+            raise ValueError(f"--rt-priority {rt_priority}: must be 0 (off) or 1..99")
+        self.rt_priority, self.lock_memory = rt_priority, lock_memory
+        self.lines: list[str] = []
+
+    def __enter__(self) -> list[str]:
+        if self.rt_priority or self.lock_memory:
+            from bgloco.daemon.realtime import RealtimeConfig, apply
+
+            self.lines[:] = apply(RealtimeConfig(fifo_priority=self.rt_priority, lock_memory=self.lock_memory))
+        return self.lines
+
+    def __exit__(self, *exc) -> None:
+        if self.rt_priority and any("SCHED_FIFO" in ln and "granted" in ln for ln in self.lines):
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+
+__all__ = ["machine", "stats_ms", "write_json", "statistics", "wait_until", "RealtimeRequests"]
