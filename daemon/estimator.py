@@ -57,6 +57,12 @@ barely moves the estimate. Replayed open loop on a recorded Tello walk (scale 0.
 cuts the velocity error from 0.109 to 0.037 m/s RMS and the 12 s height drift from +33 to
 -8 mm; in closed loop the walking tuning still relies on the unweighted estimate (it falls
 with it), so it is off by default.
+Opt-in (`landing_speed_max` > 0), after a flight only: over `landing_window` from the first
+contact flag that follows at least `landing_flight_min` without one, a flagged point with
+s_k above the limit is not used as a contact yet (no velocity row, swing process noise). The
+flight leaves the velocity well known from the accelerometer and p, v strongly correlated; a
+landing foot flagged down while it still falls, held fixed, moved the base height estimate by
+5-15 cm within a few ticks (Tello's leap and jump landings).
 State, covariance and the filter's model matrices are allocated at construction (only the
 products' small numpy temporaries are made per tick); the gain comes from a Cholesky
 factorisation of the innovation covariance (Eigen's LLT via eigenpy); one pinocchio Data
@@ -118,6 +124,14 @@ class EstimatorConfig:
     contact_speed_scale: float = 0.0   # m/s; > 0: a contact point's velocity row is weighted by
     #   1 / (1 + (s_k / scale)^2), s_k = |v_prior + u_k| its world speed under the prior (a foot
     #   still landing or rolling is not a fixed point); 0: every point in contact counts fully
+    landing_speed_max: float = 0.0     # m/s; > 0: over `landing_window` after a flight (no point flagged in
+    #   contact for at least `landing_flight_min`), a point flagged in contact whose world speed under
+    #   the prior s_k exceeds this is taken as not yet down (no velocity row, swing process noise). After
+    #   a flight the accelerometer-integrated velocity is good (Tello, 0.2 s leap: 2 cm/s) and a landing
+    #   foot flagged down while it still falls or reaches down (1-4 m/s) would be held fixed: the base
+    #   height estimate then moved 5-15 cm in a few ticks; 0: off
+    landing_flight_min: float = 0.05   # s, the shortest span without a contact flag that counts as a flight
+    landing_window: float = 0.1        # s, from the first contact flag after a flight
 
 
 @dataclass(frozen=True)
@@ -320,6 +334,8 @@ class StateEstimator:
         self.P[np.diag_indices(self.nx)] = d
         self._t_prev = float(t)
         self._t_last_contact = float(t)
+        self._t_last_flag = float(t)
+        self._landing_until = -math.inf
         self._gb_e = (0.0, 0.0, 0.0)
         self._gb_P = (c.quat_noise ** 2, 0.0, c.gyro_bias_init ** 2)
         self._gb_l = (0.0, 0.0, 0.0)
@@ -360,6 +376,12 @@ class StateEstimator:
             imu_gyro = imu_gyro - self._gb
         R_WI, R_WB, quat, w_B = self._attitude(imu_quat, imu_gyro)
         _, _, r_WI = self._leg_kinematics(quat, w_B, q_joints, qd_joints)
+        if c.landing_speed_max > 0.0 and contact.any():
+            if t - self._t_last_flag >= c.landing_flight_min:       # the first flag after a flight
+                self._landing_until = float(t) + c.landing_window
+            self._t_last_flag = float(t)
+            if t < self._landing_until:
+                contact = self._landed(contact)
         self._set_contact_pattern(contact)
 
         # --- predict -------------------------------------------------------------------
@@ -450,6 +472,14 @@ class StateEstimator:
         r = 1.0 - k0
         self._gb_e = (r * ex, r * ey, r * ez)
         self._gb_P = (r * p00, r * p01, p11 - k1 * p01)
+
+    def _landed(self, contact: np.ndarray) -> np.ndarray:
+        """landing_speed_max: `contact` without the points whose world speed under the prior,
+        s_k = |v_prior + u_k|, exceeds the limit (this tick's kinematics; not yet down)."""
+        vmax2 = self.config.landing_speed_max ** 2
+        v = self.x[3:6]
+        s2 = ((self._u_W + v) ** 2).sum(axis=1)
+        return contact & (s2 <= vmax2)
 
     def _weigh_velocity_rows(self, x: np.ndarray) -> None:
         """contact_speed_scale: the velocity measurement is the weighted mean of −u_k over the

@@ -53,8 +53,10 @@ platforms, by simple rules on the height map.
    `edge_margin` + `leap_extra`; the leap is taken once x_L is within `leap_reach` of the
    stance foot (else the walk rules above step on, and a step into the gap is moved back to
    the edge; the right step that ends within `leap_approach_window` of the edge is moved to
-   the edge, the take-off spot). The right foot lands `leap_right_ahead` further at 0.6 s; v_des carries the CoM
-   to `leap_land_behind` before x_L at the left touch-down (0.4 s): v = (x_L - behind - x_c)
+   the edge, the take-off spot, and with `leap_gather` > 0 the left foot of that step lands at
+   most `leap_gather` behind it: the trailing leg then starts the leap less stretched). The
+   right foot lands `leap_right_ahead` further at 0.6 s; v_des carries the CoM to
+   `leap_land_behind` before x_L at the left touch-down (0.4 s): v = (x_L - behind - x_c)
    / `leap_time_over`, capped by `leap_speed_max` (the rate limit then brings the speed back
    down over the next actions); the shortened approach step before it runs at
    `leap_approach_speed` (the kinematic reach needs the CoM well ahead at take-off).
@@ -146,6 +148,7 @@ class ScriptedPlannerConfig:
     leap_approach_speed: float = 0.8  # before a leap: v_des of the (shortened) approach steps, m/s
     leap_approach_window: float = 0.25  # a right step ending this close before the gap's edge goes to the edge, m
     leap_speed_max: float = 1.2  # leap: cap of v_des, m/s
+    leap_gather: float = 0.0     # take-off step: the left foot lands at most this far behind the right, m (0: off)
     jump_height_min: float = 0.12  # a level change this high onto / off a long patch is jumped, m
     jump_reach: float = 0.34     # jump: farthest landing (both feet) from the stance foot, m
     jump_extra: float = 0.03     # jump: land this far past the heel margin on the new level, m
@@ -431,6 +434,8 @@ class ScriptedPlanner:
                     # the last step before a leap ends at the edge (take off from there)
                     x_r = edge
                     x_l = min(x_l, edge)
+                    if c.leap_gather > 0.0:
+                        x_l = max(x_l, edge - c.leap_gather)
                     self.last_reason = "moved"
                 if x_l > edge or x_r > edge:
                     x_l, x_r = min(x_l, edge), min(x_r, edge)

@@ -56,6 +56,9 @@ class SwingTrajectory:
     """Foot reference point from p_start_W to p_target_W (world, m) over [t_liftoff, t_touchdown] (s).
 
     z_apex: apex height, world z, m.
+    xy_end: the horizontal (x, y) part runs over the first `xy_end` of the swing (0 < xy_end <= 1)
+        and holds the target after it: a foot that lands early (a leap's landing) is already over its
+        foothold. 1: over the whole swing.
     """
 
     p_start_W: np.ndarray
@@ -63,10 +66,13 @@ class SwingTrajectory:
     t_liftoff: float
     t_touchdown: float
     z_apex: float
+    xy_end: float = 1.0
 
     def __post_init__(self):
         if not self.t_touchdown > self.t_liftoff:
             raise ValueError(f"touchdown {self.t_touchdown} not after liftoff {self.t_liftoff}")
+        if not 0.0 < self.xy_end <= 1.0:
+            raise ValueError(f"xy_end {self.xy_end} not in (0, 1]")
         for name in ("p_start_W", "p_target_W"):
             a = np.array(getattr(self, name), dtype=float).reshape(3)
             a.setflags(write=False)
@@ -91,7 +97,12 @@ class SwingTrajectory:
             p = self.p_start_W if s <= 0.0 else self.p_target_W
             return SwingSample(p.copy(), np.zeros(3), np.zeros(3))
         c, dc, ddc = self._xy
-        p_xy, v_xy, a_xy = bezier(c, s), bezier(dc, s) / T, bezier(ddc, s) / T ** 2
+        Th = T * self.xy_end                  # duration of the horizontal part
+        sh = s / self.xy_end
+        if sh < 1.0:
+            p_xy, v_xy, a_xy = bezier(c, sh), bezier(dc, sh) / Th, bezier(ddc, sh) / Th ** 2
+        else:
+            p_xy, v_xy, a_xy = self.p_target_W[:2], np.zeros(2), np.zeros(2)
         # z: half-phase u in [0, 1] on each segment, du/ds = 2
         if s < 0.5:
             (c, dc, ddc), u = self._z_up, 2.0 * s
@@ -117,7 +128,7 @@ def highest_terrain(p_start_W: np.ndarray, p_target_W: np.ndarray, terrain: Call
 
 def plan_swing(p_start_W: np.ndarray, p_target_W: np.ndarray, t_liftoff: float, t_touchdown: float,
                clearance: float, terrain: Callable[[float, float], float] | None = None,
-               terrain_max: float | None = None) -> SwingTrajectory:
+               terrain_max: float | None = None, xy_end: float = 1.0) -> SwingTrajectory:
     """Swing from p_start_W to p_target_W (world, m) with apex `clearance` (m) over the highest of
     the endpoints and the terrain under the swing (a callable (x, y) -> z, and/or a known maximum)."""
     p0 = np.asarray(p_start_W, dtype=float)
@@ -127,7 +138,7 @@ def plan_swing(p_start_W: np.ndarray, p_target_W: np.ndarray, t_liftoff: float, 
         top = max(top, highest_terrain(p0, p1, terrain))
     if terrain_max is not None and math.isfinite(terrain_max):
         top = max(top, terrain_max)
-    return SwingTrajectory(p0, p1, float(t_liftoff), float(t_touchdown), top + clearance)
+    return SwingTrajectory(p0, p1, float(t_liftoff), float(t_touchdown), top + clearance, float(xy_end))
 
 
 def swing_for_phase(phase: SwingPhase, clearance: float, terrain: Callable[[float, float], float] | None = None

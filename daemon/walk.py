@@ -168,6 +168,8 @@ class WalkConfig:
                                      # 50 ms of zero reference force while a foot was late)
     mpc_actual_contact: bool = False  # the MPC's first knot uses this tick's contact flags (and
                                      # re-solves at once when they change)
+    swing_xy_end_flight: float = 1.0  # a swing that ends a flight (leap / jump landing) is over its foothold after
+                                      # this fraction of the swing (swing.SwingTrajectory.xy_end; 1: at its end)
     mpc_estimator_z: bool = False    # MPC height reference and planned points shifted by the
                                      # estimate's z offset (follow the estimator's z drift)
     max_tilt: float = 0.8            # torso tilt beyond which the walk gives up (damp), rad
@@ -466,6 +468,9 @@ class WalkController:
             raise ValueError(f"walk: unknown planner {c.planner!r}; known: {list(WALK_PLANNERS)}")
         if c.mpc_worker not in ("sync", "process"):
             raise ValueError(f"walk: mpc_worker must be 'sync' or 'process', got {c.mpc_worker!r}")
+        if not 0.0 < c.swing_xy_end_flight <= 1.0:
+            raise ValueError(f"walk: swing_xy_end_flight must be in (0, 1] (fraction of the landing swing), "
+                             f"got {c.swing_xy_end_flight!r}")
         self.robot = robot
         self.wbc: WbcModel = wbc_model_from_robot(robot_model)
         # the WBIC's normal-force bound is not below the MPC's (so the MPC's forces are feasible)
@@ -900,7 +905,8 @@ class WalkController:
             if self._flight_action_at(phase.t_liftoff + 1e-6):    # leap / jump: long swings
                 clearance += self.config.swing_clearance_flight
             traj = plan_swing(p0, target, phase.t_liftoff, phase.t_touchdown, clearance,
-                              terrain=self._swing_terrain(est))
+                              terrain=self._swing_terrain(est),
+                              xy_end=self.config.swing_xy_end_flight if self._ends_flight(phase) else 1.0)
             d = est.p_W_contacts[2 * foot] - est.p_W_contacts[2 * foot + 1]
             self._swings[foot] = cached = (phase.t_liftoff, traj, math.atan2(d[1], d[0]))
         return cached[1], phase

@@ -279,3 +279,43 @@ def test_contact_speed_weighting_discounts_a_point_that_is_not_still():
     assert figures[0.0, "lying"] > 0.05, f"the false contact barely matters: the test would be vacuous {figures}"
     assert figures[0.05, "lying"] < 0.4 * figures[0.0, "lying"] and figures[0.05, "lying"] < 0.03, figures
     assert figures[0.05, "honest"] < 0.03 and figures[0.05, "honest"] < 1.1 * figures[0.0, "honest"], figures
+
+
+def test_landing_speed_max_holds_a_landing_foot_that_still_moves_off_the_filter():
+    """`landing_speed_max`: after a flight (no contact flag for >= landing_flight_min), a point
+    flagged down whose world speed under the prior exceeds the limit is not yet used (no velocity
+    row, not reported in contact) during `landing_window`, so a foot flagged down while it still
+    reaches down (here the right knee flexing at 8 rad/s on a robot standing still) does not pull
+    the velocity estimate; once the window is over the flagged points are used again. With the
+    option off the same input drags the estimate off."""
+    robot = robots.load("tello")
+    wbc = wbc_model_from_robot(robot)
+    qj, still = np.array(robot.q_nominal, float), np.zeros(wbc.nj)
+    moving = still.copy()
+    moving[wbc.joint_names.index("right_knee")] = 8.0
+    quat, gyro, acc = [1, 0, 0, 0], np.zeros(3), np.array([0.0, 0.0, 9.81])
+    both, none = np.ones(4, bool), np.zeros(4, bool)
+
+    def landing(config):
+        est = StateEstimator(wbc, config)
+        est.reset(0.0, qj, still, quat, gyro, both)
+        t, outs = 0.0, {}
+        for name, t_end, contact, qd in (("stand", 0.5, both, still), ("flight", 0.7, none, still),
+                                         ("landing", 0.8, both, moving), ("settle", 1.4, both, still)):
+            while t < t_end - 1e-9:
+                t += DT
+                out = est.step(t, qj, qd, quat, gyro, acc, contact)
+                outs.setdefault(name, []).append(out)
+        return outs
+
+    on = landing(EstimatorConfig(landing_speed_max=0.3, landing_window=0.3))
+    off = landing(EstimatorConfig())
+    speed = lambda outs: max(float(np.linalg.norm(o.v_WB)) for o in outs["landing"])  # noqa: E731
+    assert speed(off) > 0.3, f"the moving foot barely matters: the test would be vacuous ({speed(off):.3f})"
+    assert speed(on) < 0.05, speed(on)
+    assert all(o.contact.tolist() == [True, True, False, False] for o in on["landing"])
+    assert all(o.contact.all() for o in off["landing"])
+    # the window (0.3 s from the first flag at 0.702 s) is over: all flagged points are used again
+    late = [o for o in on["settle"] if o.t > 1.01]
+    assert late and all(o.contact.all() for o in late)
+    assert float(np.linalg.norm(on["settle"][-1].v_WB)) < 0.02

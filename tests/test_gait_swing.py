@@ -252,6 +252,36 @@ def test_swing_endpoints_velocities_exact_and_derivatives_consistent():
     assert traj.evaluate(2.15).p_W[2] == pytest.approx(0.23)          # apex at mid-swing
 
 
+def test_swing_xy_end_reaches_the_foothold_early_and_leaves_z_unchanged():
+    """xy_end = 0.8 (a leap's landing swing): x, y are at the target with zero velocity from 80 %
+    of the swing on (an early touch-down lands on the foothold); before that the horizontal part
+    is the same quintic on the shorter time (p, v, a consistent); z is the full-swing curve."""
+    p0, p1 = np.array([0.0, -0.1, 0.0]), np.array([0.8, -0.05, 0.0])
+    full = plan_swing(p0, p1, 2.0, 2.4, clearance=0.1)
+    early = plan_swing(p0, p1, 2.0, 2.4, clearance=0.1, xy_end=0.8)
+    for t in (2.32, 2.35, 2.399):
+        smp = early.evaluate(t)
+        assert np.allclose(smp.p_W[:2], p1[:2], atol=1e-15) and np.allclose(smp.v_W[:2], 0.0, atol=1e-15)
+        assert np.allclose(smp.a_W[:2], 0.0, atol=1e-12)
+    assert early.evaluate(2.32 - 1e-7).p_W[:2] == pytest.approx(p1[:2], abs=1e-9)
+    # the horizontal part at phase s of the shorter swing equals the full swing's at s / 0.8
+    for t in (2.05, 2.16, 2.3):
+        s = (t - 2.0) / 0.4
+        ref = full.evaluate(2.0 + 0.4 * s / 0.8)
+        smp = early.evaluate(t)
+        assert np.allclose(smp.p_W[:2], ref.p_W[:2], atol=1e-12)
+        assert np.allclose(smp.v_W[:2], ref.v_W[:2] / 0.8, atol=1e-9)
+        assert np.allclose(smp.a_W[:2], ref.a_W[:2] / 0.8 ** 2, atol=1e-7)
+        assert smp.p_W[2] == full.evaluate(t).p_W[2] and smp.v_W[2] == full.evaluate(t).v_W[2]
+    h = 1e-6
+    for t in (2.1, 2.25, 2.31):
+        a, b, m = early.evaluate(t - h), early.evaluate(t + h), early.evaluate(t)
+        assert np.allclose(m.v_W, (b.p_W - a.p_W) / (2 * h), atol=1e-6)
+    for bad in (0.0, -0.1, 1.2):
+        with pytest.raises(ValueError, match="xy_end"):
+            plan_swing(p0, p1, 2.0, 2.4, clearance=0.1, xy_end=bad)
+
+
 def test_swing_clears_highest_terrain_under_it():
     box = lambda x, y: 0.3 if 0.15 < x < 0.25 else 0.0  # noqa: E731  an obstacle under the swing
     traj = plan_swing([0.0, 0.0, 0.0], [0.4, 0.0, 0.0], 0.0, 0.4, clearance=0.05, terrain=box)

@@ -78,6 +78,25 @@ def test_far_gap_is_approached_with_a_step_to_its_edge():
     assert a.step_x_right == pytest.approx(x_gap - TOE - pl.config.edge_margin, abs=RES)
 
 
+def test_leap_gather_brings_the_left_foot_up_to_the_take_off_spot():
+    """`leap_gather`: on the take-off step (the right foot to the gap's edge) the left foot lands at
+    most that far behind it: at the leap the trailing leg then starts less stretched (Tello's hip
+    pitch had reached its extension stop at the leap's lift-off, 27 cm behind the CoM); 0 keeps
+    the walking step; no foot goes past the edge."""
+    from bgloco.daemon.planner import ScriptedPlannerConfig
+    x_gap = 0.40
+    line = _line(_terrain([(x_gap, -1.0), (x_gap + 0.3, 0.0)]))
+    base = ScriptedPlanner(TOE, HEEL).plan(_obs(), line)
+    pl = ScriptedPlanner(TOE, HEEL, ScriptedPlannerConfig(leap_gather=0.05))
+    a = pl.plan(_obs(), line)
+    edge = x_gap - TOE - pl.config.edge_margin
+    assert a.gait == base.gait == Gait.WALK
+    assert a.step_x_right == pytest.approx(edge, abs=RES) and a.step_x_right == base.step_x_right
+    assert base.step_x_left < a.step_x_right - 0.05 - 1e-6, "the walking step is already gathered: vacuous"
+    assert a.step_x_left == pytest.approx(a.step_x_right - 0.05, abs=1e-9)
+    assert a.step_x_left + TOE + pl.config.edge_margin <= x_gap + RES
+
+
 def test_narrow_gap_is_stepped_over():
     """A gap a walking stride crosses is not leapt."""
     pl = ScriptedPlanner(TOE, HEEL)

@@ -735,3 +735,10 @@ def test_bench_walk_tick_runs_the_mpc_in_its_worker_and_writes_json(tmp_path):
     assert data["mpc_solves"] > 20 and data["plan_age"]["max_ms"] < 200.0
     assert data["fell"] is None and data["distance_m"] > 0.2
     assert "description" in data["machine"] and data["python_loop_1e7_s"] > 0
+
+
+@pytest.mark.parametrize("bad", [0.0, -0.2, 1.5])
+def test_swing_xy_end_flight_out_of_range_is_a_clear_error(bad):
+    robot = _robot("tello")
+    with pytest.raises(ValueError, match=r"swing_xy_end_flight must be in \(0, 1\]"):
+        WalkController(robot_facts_from_robot(robot), robot, replace(WalkConfig(), swing_xy_end_flight=bad))
