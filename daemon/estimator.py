@@ -404,7 +404,7 @@ class StateEstimator:
         H, y, nc = self._H, self._y, self.nc
         y[0:3 * nc] = self._r_W.reshape(-1)
         if c.contact_speed_scale > 0.0 and self._any_contact:
-            self._weigh_velocity_rows(x)
+            self._weigh_velocity_rows()
         y[3 * nc:] = self._vel_weights @ self._u_W   # -mean of u_k over the contact points
         PHt = P @ H.T
         S = H @ PHt
@@ -477,25 +477,26 @@ class StateEstimator:
         """landing_speed_max: `contact` without the points whose world speed under the prior,
         s_k = |v_prior + u_k|, exceeds the limit (this tick's kinematics; not yet down)."""
         vmax2 = self.config.landing_speed_max ** 2
-        v = self.x[3:6]
-        s2 = ((self._u_W + v) ** 2).sum(axis=1)
-        return contact & (s2 <= vmax2)
+        return contact & (np.array(self._prior_speeds2()) <= vmax2)
 
-    def _weigh_velocity_rows(self, x: np.ndarray) -> None:
+    def _prior_speeds2(self) -> list[float]:
+        """s_k^2 = |v_prior + u_k|^2 per contact point: its world speed under the prior, squared
+        (m^2/s^2; this tick's kinematics u_k, the state's base velocity)."""
+        vx, vy, vz = self.x[3:6].tolist()
+        return [(vx + ux) ** 2 + (vy + uy) ** 2 + (vz + uz) ** 2 for ux, uy, uz in self._u_W.tolist()]
+
+    def _weigh_velocity_rows(self) -> None:
         """contact_speed_scale: the velocity measurement is the weighted mean of −u_k over the
         points in contact, w_k = 1 / (1 + (s_k / scale)^2) with s_k = |v_prior + u_k|, and its
         variance sigma^2 / sum(w) (n points of weight 1: the unweighted case)."""
         c, nc = self.config, self.nc
         inv = 1.0 / c.contact_speed_scale ** 2
-        vx, vy, vz = x[3:6].tolist()
-        u = self._u_W.tolist()
+        s2 = self._prior_speeds2()
         w = [0.0] * nc
         total = 0.0
         for k, on in enumerate(self._pattern):
             if on:
-                ux, uy, uz = u[k]
-                s2 = (vx + ux) ** 2 + (vy + uy) ** 2 + (vz + uz) ** 2
-                w[k] = 1.0 / (1.0 + s2 * inv)
+                w[k] = 1.0 / (1.0 + s2[k] * inv)
                 total += w[k]
         for k in range(nc):
             self._vel_weights[k] = -w[k] / total

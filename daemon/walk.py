@@ -896,7 +896,8 @@ class WalkController:
             p0 = 0.5 * (est.p_W_contacts[2 * foot] + est.p_W_contacts[2 * foot + 1])
             # aim slightly below the foothold so that the foot lands on time (tracking lag)
             depth = self.config.swing_td_depth
-            if self._ends_flight(phase):
+            lands_flight = self._ends_flight(phase)
+            if lands_flight:
                 depth += self.config.swing_td_depth_flight
             target = phase.target.p_W + np.array([0.0, 0.0, self._z_offset(est) - depth])
             clearance = self.config.swing_clearance
@@ -906,7 +907,7 @@ class WalkController:
                 clearance += self.config.swing_clearance_flight
             traj = plan_swing(p0, target, phase.t_liftoff, phase.t_touchdown, clearance,
                               terrain=self._swing_terrain(est),
-                              xy_end=self.config.swing_xy_end_flight if self._ends_flight(phase) else 1.0)
+                              xy_end=self.config.swing_xy_end_flight if lands_flight else 1.0)
             d = est.p_W_contacts[2 * foot] - est.p_W_contacts[2 * foot + 1]
             self._swings[foot] = cached = (phase.t_liftoff, traj, math.atan2(d[1], d[0]))
         return cached[1], phase
