@@ -233,6 +233,53 @@ def test_daemon_cmd_sigterm_writes_summary(tmp_path):
     assert len(heard) >= 5
 
 
+PARENT = """
+import subprocess, sys, time
+from bgloco.tools.lifetime import child_env
+p = subprocess.Popen([sys.executable, "-m", "bgloco.tools.daemon_cmd", "--robot", "tello",
+                      "--mode", "lockstep", "--lcm-url", sys.argv[1], "--quiet"],
+                     env=child_env(), start_new_session=True, stdin=subprocess.DEVNULL)
+print(p.pid, flush=True)
+time.sleep(600)
+"""
+
+
+def _gone(pid: int) -> bool:
+    """The process has exited (absent, or a zombie no one has reaped yet)."""
+    try:
+        return Path(f"/proc/{pid}/status").read_text().split("State:")[1].split()[0] == "Z"
+    except (FileNotFoundError, IndexError):
+        return True
+
+
+@needs_robot
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="PR_SET_PDEATHSIG is Linux's")
+def test_daemon_stops_when_its_parent_is_killed():
+    """A daemon started with tools.lifetime.child_env (as `bgloco sim` starts it, in a session of
+    its own) stops when its parent is SIGKILLed, instead of publishing on as an orphan."""
+    import os
+    import random
+    import signal
+
+    url = f"udpm://239.255.76.67:{random.randint(20000, 60000)}?ttl=0"
+    parent = subprocess.Popen([sys.executable, "-c", PARENT, url], stdout=subprocess.PIPE, text=True)
+    child = int(parent.stdout.readline())
+    try:
+        time.sleep(3.0)                                  # past the daemon's imports and start-up
+        assert not _gone(child), "the daemon should be running while its parent lives"
+        parent.kill()
+        parent.wait(10)
+        deadline = time.monotonic() + 30
+        while not _gone(child) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert _gone(child), "the daemon outlived its SIGKILLed parent"
+    finally:
+        if not _gone(child):
+            os.kill(child, signal.SIGKILL)
+        if parent.poll() is None:
+            parent.kill()
+
+
 def harness_available() -> bool:
     """`bgloco harness` (bgloco.tools.harness_cmd with the MuJoCo harness) can be imported."""
     try:

@@ -29,6 +29,7 @@ from pathlib import Path
 import pytest
 
 from bgloco.daemon.controller import CONTROLLERS
+from bgloco.tools.lifetime import child_env
 
 BGLOCO = Path(sys.executable).with_name("bgloco")
 SOAK_MINUTES = float(os.environ.get("BGLOCO_SOAK_MINUTES", "30"))
@@ -51,7 +52,7 @@ def vm_rss_kb(pid: int) -> int | None:
 def test_soak_lockstep_standing_no_fall_no_rss_growth(tmp_path):
     url = f"udpm://239.255.76.67:{random.SystemRandom().randint(20000, 60000)}?ttl=0"
     wall_s = SOAK_MINUTES * 60.0
-    env = dict(os.environ, LCM_DEFAULT_URL=url)
+    env = child_env(dict(os.environ, LCM_DEFAULT_URL=url))   # the children stop if pytest is killed
     d_out, h_out = open(tmp_path / "daemon.out", "wb"), open(tmp_path / "harness.out", "wb")
     daemon = subprocess.Popen([sys.executable, "-m", "bgloco.tools.daemon_cmd", "--robot", "tello",
                                "--mode", "lockstep", "--controller", CONTROLLER, "--lcm-url", url,

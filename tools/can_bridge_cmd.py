@@ -75,6 +75,8 @@ def main(args) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         previous[sig] = signal.signal(sig, on_signal)
     try:
+        from bgloco.tools.lifetime import exit_with_parent
+        exit_with_parent("bgloco can-bridge")          # started by `bgloco sim`: stop when it dies
         summary = run(config, stop=stop)
     except BusBudgetError as exc:
         print(f"bgloco can-bridge: refused: {exc}", file=sys.stderr)

@@ -19,7 +19,7 @@ import signal
 import sys
 import threading
 
-from bgloco.tools import typed_config
+from bgloco.tools import lifetime, typed_config
 
 
 def _config(args) -> "DaemonConfig":  # noqa: F821
@@ -76,6 +76,7 @@ def main(args) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         previous[sig] = signal.signal(sig, on_signal)
     try:
+        lifetime.exit_with_parent("bgloco daemon")     # started by `bgloco sim`: stop when it dies
         summary = app.run(config, stop=stop)
     except LcmUnavailable as exc:
         print(f"bgloco daemon: {exc}", file=sys.stderr)

@@ -114,6 +114,8 @@ def _main(args) -> int:
         if args.print_config:
             print(json.dumps(typed_config.to_dict(config), indent=2))
             return 0
+        from bgloco.tools.lifetime import exit_with_parent
+        exit_with_parent("bgloco harness")             # started by `bgloco sim`: stop when it dies
         summary = harness.run(config)
     except (ValueError, RuntimeError, CourseError, LcmUnavailable) as exc:  # ConfigError, RobotModelError: ValueErrors
         print(f"bgloco harness: error: {exc}", file=sys.stderr)

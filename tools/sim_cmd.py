@@ -55,6 +55,7 @@ from typing import Literal
 
 import numpy as np
 
+from bgloco.tools.lifetime import child_env
 from bgloco.tools.typed_config import to_dict
 
 
@@ -601,7 +602,7 @@ def run(config: SimConfig, *, stop: threading.Event | None = None, out=sys.stder
     """Run one simulation (see the module docstring); returns the merged summary."""
     stop = stop or threading.Event()
     url = config.lcm_url or private_url()
-    env = dict(os.environ, LCM_DEFAULT_URL=url)
+    env = child_env(dict(os.environ, LCM_DEFAULT_URL=url))   # the children stop if this process dies
     if config.planner:
         env["BGLOCO_WALK_PLANNER"] = config.planner     # daemon/walk.py: walk_config_from_env
     work = Path(tempfile.mkdtemp(prefix="bgloco_sim_"))
