@@ -7,6 +7,7 @@ import subprocess
 import sys
 
 import lcm
+import numpy as np
 import pytest
 
 from bgloco.tools import log_tools
@@ -163,8 +164,8 @@ def test_plot_writes_every_figure_and_names_what_is_missing(tmp_path):
                         str(tmp_path / "png")], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     pngs = sorted((tmp_path / "png").glob("log_*.png"))
-    assert [p.name for p in pngs] == ["log_com.png", "log_footsteps.png", "log_forces.png",
-                                      "log_tick_time.png"]
+    assert [p.name for p in pngs] == ["log_com.png", "log_crossing.png", "log_footsteps.png",
+                                      "log_forces.png", "log_tick_time.png"]
     for p in pngs:
         assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and p.stat().st_size > 20_000
     # the latency the figure reports comes from the receive times: 0.30-0.36 ms here
@@ -180,3 +181,55 @@ def test_plot_and_export_missing_file(tmp_path):
     r = subprocess.run([sys.executable, "-m", "bgloco.tools.log_cmd", "plot", str(tmp_path / "nope")],
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "no log file" in r.stderr
+
+
+def test_contact_runs_are_the_true_spans_of_a_flag():
+    """The crossing figure's contact bars: one (start, end) per run of True, ending at the next
+    sample's time (a contact held over the whole last sample interval)."""
+    t = np.array([0.0, 0.1, 0.2, 0.3, 0.4, 0.5])
+    assert log_tools._runs(t, [False, True, True, False, True, True]) == [(0.1, 0.3), (0.4, 0.5)]
+    assert log_tools._runs(t, [True, False, False, False, False, True]) == [(0.0, 0.1), (0.5, 0.5)]
+    assert log_tools._runs(t, [False] * 6) == []
+    assert log_tools._runs(np.zeros(0), []) == []
+
+
+def test_crossing_figure_draws_the_planned_and_actual_contacts(tmp_path):
+    """Per toe/heel point one row of planned contact spans (MPC plan knot 0), per foot one of
+    actual ones (truth), drawn at the CoM's x; a span with no planned contact is shaded."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from bgloco.messages import bglcm
+
+    def rec(msg, utime):
+        msg.utime = utime
+        return (utime, bglcm.__dict__[type(msg).__name__].decode(msg.encode()))
+
+    truth, plans = [], []
+    for k in range(100):                               # CoM x = t (1 m/s); left foot down for t < 0.5
+        m = bglcm.sim_truth_t()
+        m.nq, m.qpos, m.nv, m.qvel = 0, [], 0, []
+        m.p_WCoM, m.v_WCoM, m.foot_contact = [0.01 * k, 0.0, 0.6], [1.0, 0.0, 0.0], [k < 50, True]
+        truth.append(rec(m, 10_000 * k))
+        if k % 10 == 0:
+            p = bglcm.mpc_plan_t()
+            p.num_knots, p.num_contacts, p.t_knot = 1, 4, [0.0]
+            p.p_WCoM = p.rpy_WB = p.v_WCoM = p.w_B = [[0.0, 0.0, 0.6]]
+            p.f_W = [[[0.0] * 3] * 4]
+            p.contact = [[k < 50, k < 50, k < 30, k < 30]]   # flight from t = 0.5 s
+            plans.append(rec(p, 10_000 * k))
+    fig = log_tools._crossing_figure(plt, "t", None, "no course", truth, [], plans, [], {})
+    ax = fig.axes[3]
+    bars = {lab.get_text(): None for lab in ax.get_yticklabels()}
+    assert list(bars) == ["right (actual)", "left (actual)", "R heel (plan)", "R toe (plan)",
+                          "L heel (plan)", "L toe (plan)"]
+    rows = sorted(ax.collections, key=lambda c: -c.get_paths()[0].vertices[:, 1].mean())
+    spans = [[(round(p.vertices[:, 0].min(), 3), round(p.vertices[:, 0].max(), 3)) for p in c.get_paths()]
+             for c in rows]
+    assert spans[0] == [(0.0, 0.5)] and spans[2] == [(0.0, 0.3)]          # L toe plan; R toe plan
+    assert spans[4] == [(0.0, 0.5)] and spans[5] == [(0.0, 0.99)]         # left, right actual
+    shaded = [p for p in ax.patches if p.get_facecolor()[3] < 0.5]
+    assert len(shaded) == 1 and shaded[0].get_x() == pytest.approx(0.5)   # the flight span
+    plt.close(fig)

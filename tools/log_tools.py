@@ -257,7 +257,7 @@ def _cell(v):
 
 
 # ============================================================================ plots
-PLOTS = ("com", "forces", "footsteps", "tick_time")
+PLOTS = ("com", "forces", "footsteps", "crossing", "tick_time")
 """The figures `plot_log` writes, as `<prefix><name>.png`."""
 
 
@@ -347,6 +347,9 @@ def plot_log(path: str | Path, out_dir: str | Path, prefix: str = "log_", dpi: i
       ground truth (forward kinematics of BG_SIM_TRUTH.qpos on the robot's MJCF), their
       touchdowns (BG_SIM_TRUTH.foot_contact rising edges), the CoM path, and the policy's
       chosen footholds (BG_POLICY step_x_*) where present;
+    - crossing: one obstacle crossing over the course's x (`_crossing_figure`): footsteps over
+      the terrain profile with the planner's gait per action, CoM height, forward speed with
+      the planner's v_des, and the contact schedule (planned per toe/heel point, actual per foot);
     - tick_time: histogram of the daemon's tick runtime (BG_STATUS.last_runtime, sampled
       at the status rate) and of the state -> command latency from the logger's receive
       times (BG_JOINT_STATE seq matched to BG_JOINT_COMMAND.state_seq: every tick).
@@ -538,6 +541,9 @@ def plot_log(path: str | Path, out_dir: str | Path, prefix: str = "log_", dpi: i
     _figure_note(fig, missing)
     save(fig, "footsteps")
 
+    # ------------------------------------------------------------------ crossing
+    save(_crossing_figure(plt, title, course, how, truth, est, plan_ok, policy, feet), "crossing")
+
     # ------------------------------------------------------------------ tick time
     fig, axes = plt.subplots(1, 2, figsize=(13, 4.8))
     fig.suptitle(f"Daemon tick time\n{title}", fontsize=10)
@@ -577,6 +583,151 @@ def plot_log(path: str | Path, out_dir: str | Path, prefix: str = "log_", dpi: i
     fig.tight_layout()
     save(fig, "tick_time")
     return written
+
+
+
+_GAIT_NAMES = {0: "walk", 1: "leap", 2: "jump"}     # policy_t.GAIT_*
+_GAIT_COLORS = {0: "tab:green", 1: "tab:purple", 2: "tab:orange"}
+
+
+def _runs(t: np.ndarray, flag: np.ndarray) -> list[tuple[float, float]]:
+    """(t_start, t_end) of each run of True in flag (k,) sampled at t (k,); a run ends at the
+    next sample's time (or its own last sample)."""
+    out = []
+    if not t.size:
+        return out
+    f = np.r_[False, np.asarray(flag, bool), False]
+    starts = np.flatnonzero(f[1:-1] & ~f[:-2])
+    ends = np.flatnonzero(f[1:-1] & ~f[2:])
+    for a, b in zip(starts, ends):
+        out.append((float(t[a]), float(t[min(b + 1, t.size - 1)])))
+    return out
+
+
+def _crossing_figure(plt, title, course, how, truth, est, plan_ok, policy, feet):
+    """One crossing on a common x axis (world x, m: time series are drawn at the truth CoM's x
+    at their time): (1) the terrain profile, the soles' paths and touchdowns, the CoM path and
+    the gait of each planner action at the CoM's x when it was chosen; (2) CoM height (truth,
+    estimate, MPC knot 0); (3) forward CoM speed (truth, estimate) and the planner's v_des;
+    (4) the contact schedule: planned per toe/heel point (MPC plan, knot 0), actual per foot
+    (BG_SIM_TRUTH.foot_contact). Spans with no planned contact (flight) are shaded in all."""
+    fig, axes = plt.subplots(4, 1, figsize=(13, 10), sharex=True,
+                             gridspec_kw=dict(height_ratios=[2.2, 1, 1, 1.1]))
+    fig.suptitle(f"One crossing: footsteps, CoM height and speed, contact schedule\n{title}", fontsize=10)
+    missing = []
+    if not truth:
+        for ax in axes:
+            _missing_note(ax, ["BG_SIM_TRUTH (ground truth, the figure's x axis): not in this log"])
+        _figure_note(fig, ["BG_SIM_TRUTH"])
+        return fig
+    tt, p_t = _series(truth, lambda m: m.p_WCoM)
+    _, v_t = _series(truth, lambda m: m.v_WCoM)
+    _, fc = _series(truth, lambda m: [float(c) for c in m.foot_contact])
+
+    def at_x(t):
+        return np.interp(t, tt, p_t[:, 0])
+
+    x_lo, x_hi = float(p_t[:, 0].min()) - 0.4, float(p_t[:, 0].max()) + 0.4
+    # (1) footsteps over the terrain profile
+    ax = axes[0]
+    z_bot = -0.3
+    if course is not None:
+        xs = np.linspace(x_lo, x_hi, 3000)
+        hs = course.height_at(xs)
+        rims = course.support_height_at(xs)
+        z_bot = float(rims.min()) - 0.2
+        ax.fill_between(xs, np.maximum(hs, z_bot), z_bot, color="0.85", label="terrain")
+        ax.plot(xs, np.maximum(hs, z_bot), color="0.4", lw=1.0)
+        gaps = course.is_gap(xs)
+        if np.any(gaps):
+            ax.fill_between(xs, z_bot, rims, where=gaps, color="tab:red", alpha=0.25, label="gap")
+        for o in course.obstacles:
+            if o.x_end > x_lo and o.x_start < x_hi:
+                ax.text(0.5 * (o.x_start + o.x_end), z_bot + 0.02, o.kind, ha="center", va="bottom",
+                        fontsize=8, color="0.3")
+    else:
+        missing.append(f"terrain: {how}")
+    ax.plot(p_t[:, 0], p_t[:, 2], color="k", lw=1.2, label="CoM (truth)")
+    for side, color, mk in (("left", "tab:blue", "v"), ("right", "tab:red", "^")):
+        f = feet.get(side)
+        if f is None:
+            continue
+        ax.plot(f["p"][:, 0], f["p"][:, 2], color=color, lw=0.9, alpha=0.8, label=f"{side} sole")
+        td = f["touchdowns"]
+        if len(td):
+            ax.plot(f["p"][td, 0], f["p"][td, 2] + 0.03, mk, color=color, ms=7, ls="none",
+                    label=f"{side} touchdowns ({len(td)})")
+    if not feet:
+        missing.append("feet (forward kinematics of the truth)")
+    z_top = float(p_t[:, 2].max()) + 0.12
+    if policy:
+        for t, m in sorted(((m.utime * 1e-6, m) for _t, m in policy), key=lambda p: p[0]):
+            x = float(at_x(t))
+            if x_lo <= x <= x_hi:
+                ax.axvline(x, color=_GAIT_COLORS.get(m.gait, "0.5"), lw=0.6, alpha=0.5)
+                ax.text(x, z_top - 0.02, _GAIT_NAMES.get(m.gait, str(m.gait)), rotation=90, fontsize=7,
+                        ha="right", va="top", color=_GAIT_COLORS.get(m.gait, "0.5"))
+    else:
+        missing.append("BG_POLICY (the planner's actions)")
+    ax.set_ylim(z_bot, z_top)
+    ax.set_ylabel("z [m]")
+    ax.legend(fontsize=7, loc="lower right", ncol=3, framealpha=0.9)
+    # (2) CoM height, (3) forward speed
+    te, p_e = _series(est, lambda m: m.p_WCoM)
+    _, v_e = _series(est, lambda m: m.v_WCoM)
+    ax = axes[1]
+    ax.plot(p_t[:, 0], p_t[:, 2], color="k", lw=1.2, label="truth")
+    if te.size:
+        ax.plot(at_x(te), p_e[:, 2], color="tab:blue", lw=0.9, label="estimate")
+    else:
+        missing.append("BG_ESTIMATE")
+    if plan_ok:
+        tp, p_p = _series(plan_ok, lambda m: m.p_WCoM[0])
+        ax.plot(at_x(tp), p_p[:, 2], color="tab:orange", lw=0.9, ls="--", label="MPC plan (knot 0)")
+    ax.set_ylabel("CoM z [m]")
+    ax.legend(fontsize=7, loc="best")
+    ax = axes[2]
+    ax.plot(p_t[:, 0], v_t[:, 0], color="k", lw=1.2, label="truth")
+    if te.size:
+        ax.plot(at_x(te), v_e[:, 0], color="tab:blue", lw=0.9, label="estimate")
+    if policy:
+        tq, vq = _series(policy, lambda m: m.v_des)
+        ax.step(at_x(tq), vq, where="post", color="tab:green", lw=1.0, label="planner v_des")
+    ax.set_ylabel("CoM v_x [m/s]")
+    ax.legend(fontsize=7, loc="best")
+    # (4) contact schedule
+    ax = axes[3]
+    names = ("L toe", "L heel", "R toe", "R heel")
+    rows = []
+    if plan_ok:
+        tp, cp = _series(plan_ok, lambda m: [float(c) for c in m.contact[0]])
+        for k, name in enumerate(names):
+            rows.append((f"{name} (plan)", _runs(tp, cp[:, k] > 0.5), "tab:blue" if k < 2 else "tab:red"))
+        flight = _runs(tp, cp.max(axis=1) < 0.5)
+    else:
+        missing.append("BG_MPC_PLAN (the planned contacts)")
+        flight = []
+    for k, side in enumerate(("left", "right")):
+        rows.append((f"{side} (actual)", _runs(tt, fc[:, k] > 0.5), "0.3"))
+    for i, (label, runs, color) in enumerate(rows):
+        y = len(rows) - 1 - i
+        ax.broken_barh([(at_x(a), max(at_x(b) - at_x(a), 1e-3)) for a, b in runs], (y - 0.35, 0.7),
+                       color=color, alpha=0.75)
+    ax.set_yticks(range(len(rows)))
+    ax.set_yticklabels([r[0] for r in reversed(rows)], fontsize=7)
+    ax.set_ylim(-0.6, len(rows) - 0.4)
+    ax.set_xlabel("x [m] (world; time series at the CoM's x)")
+    for a in axes:
+        for t0, t1 in flight:
+            a.axvspan(at_x(t0), at_x(t1), color="tab:purple", alpha=0.12, lw=0)
+        a.grid(alpha=0.3)
+    if flight:
+        axes[3].text(0.01, 1.02, f"shaded: no planned contact (flight), {len(flight)} span(s)",
+                     transform=axes[3].transAxes, fontsize=7, color="tab:purple")
+    axes[0].set_xlim(x_lo, x_hi)
+    fig.tight_layout(rect=(0, 0.04, 1, 1))
+    _figure_note(fig, missing)
+    return fig
 
 
 def _state_command_latency(data: LogData) -> np.ndarray:
