@@ -68,7 +68,7 @@ f_r^MPC (world frame, N), in three stages:
    contact forces gives back qdd (tested).
 
 The joint command for the firmware integrates qdd over one tick from the current state:
-qd_des = qd + qdd dt, q_des = q + qd dt + qdd dt^2 / 2, with small joint gains
+qd_des = qd + qdd dt, q_des = q + qd dt + qdd dt^2 / 2 (within the joint's range), with small joint gains
 (`joint_kp`, `joint_kd`) as real WBIC deployments use, and tau_ff = tau (clipped to
 the torque limits).
 """
@@ -324,6 +324,9 @@ class Wbic:
         self._kp = np.full(wbc.nj, c.joint_kp)   # joint_command's constant gains (JointCommand copies)
         self._kd = np.full(wbc.nj, c.joint_kd)
         self._tau_min = -np.asarray(wbc.tau_max)
+        # joint position limits in config order (the MJCF ranges pinocchio read; unbounded: +-inf)
+        self._q_lo = np.asarray(model.lowerPositionLimit[wbc.q_index], float).copy()
+        self._q_hi = np.asarray(model.upperPositionLimit[wbc.q_index], float).copy()
         self._l_pat = self._l_W_off.copy()
         self._u_pat = self._u_W_off.copy()
 
@@ -565,13 +568,15 @@ class Wbic:
         """The firmware command from a WBIC result and the current joint state.
 
         q_joints, qd_joints: (nj,) rad, rad/s, config order. Integrates qdd over one tick
-        (dt): qd_des = qd + qdd dt, q_des = q + qd dt + qdd dt^2/2; gains joint_kp/joint_kd;
-        tau_ff = tau clipped to +-tau_max.
+        (dt): qd_des = qd + qdd dt, q_des = q + qd dt + qdd dt^2/2, clipped to the joint's range
+        (the task recursion knows no joint limits: a swing leg flexing fast asks for a q_des past
+        its stop, which the firmware cannot reach and the daemon's safety check vetoes); gains
+        joint_kp/joint_kd; tau_ff = tau clipped to +-tau_max.
         """
         dt = self.config.dt
         qdd_j = out.qdd[self.wbc.v_index]
         qd_des = qd_joints + qdd_j * dt
-        q_des = q_joints + qd_joints * dt + 0.5 * dt * dt * qdd_j
+        q_des = np.minimum(np.maximum(q_joints + qd_joints * dt + 0.5 * dt * dt * qdd_j, self._q_lo), self._q_hi)
         # np.clip's Python wrapper costs twice the two ufuncs it amounts to
         tau_ff = np.minimum(np.maximum(out.tau, self._tau_min), self.wbc.tau_max)
         return JointCommand(q_des=q_des, qd_des=qd_des, kp=self._kp, kd=self._kd, tau_ff=tau_ff,

@@ -151,7 +151,8 @@ def test_stairs_are_not_jumped():
 def _crossed(course, seconds):
     log = run_walking("tello", seconds, course=course, speed=0.5)
     v = log["verdict"]
-    print(f"tello {course}: verdict {v}, x {log['x'][-1] - log['x'][0]:.2f} m, t {log['t'][-1]:.1f} s")
+    print(f"tello {course}: verdict {v}, x {log['x'][-1] - log['x'][0]:.2f} m, t {log['t'][-1]:.1f} s, "
+          f"{len(log['vetoes'])} safety vetoes {log['vetoes'][:2]}")
     return v
 
 

@@ -20,6 +20,7 @@ from bgloco.daemon.controller import (CONTROLLERS, Controller, OperatorRequest,
 from bgloco.daemon.footholds import HeightMapLine
 from bgloco.daemon.gait import BgAction, Gait
 from bgloco.daemon.planner import PlannerObs, ScriptedPlanner, patches
+from bgloco.daemon.safety import SafetyChecker
 from bgloco.daemon.schedule import Foothold
 from bgloco.daemon.walk import TerrainMemory, WalkConfig, WalkController
 from bgloco.messages import bglcm, joint_order_hash
@@ -56,13 +57,20 @@ def run_walking(name, seconds, *, course="flat", speed=0.5, yaw_rate=0.0, config
 
     op0 = OperatorRequest(nominal_speed=speed, yaw_rate=yaw_rate)
     ctrl.reset(inputs(op0))
+    # the daemon's post-check (bgloco.daemon.safety): a command it would veto is replaced by the
+    # damping command here too, and recorded (log["vetoes"]: (t, why))
+    safety = SafetyChecker(robot_facts_from_robot(robot))
     log = {"t": [], "x": [], "y": [], "z": [], "yaw": [], "vx_head": [], "v_des": [], "tilt": [],
-           "v_err": [], "vx_est": [], "vx_true": [], "verdict": None, "early": 0, "late": 0, "qp_failed": 0}
+           "v_err": [], "vx_est": [], "vx_true": [], "verdict": None, "early": 0, "late": 0, "qp_failed": 0, "vetoes": []}
     n = int(round(seconds / 0.002))
     try:
         for k in range(n):
             op = operator_at(k * 0.002) if operator_at else op0
             cmd = ctrl.step(inputs(op))
+            why = safety.post_check(cmd, getattr(ctrl, "foot_targets", None))
+            if why:
+                log["vetoes"].append((k * 0.002, why))
+                cmd = safety.veto(why)
             msg.seq, msg.mode = k, int(cmd.mode)
             msg.q_des, msg.qd_des = cmd.q_des.tolist(), cmd.qd_des.tolist()
             msg.kp, msg.kd, msg.tau_ff = cmd.kp.tolist(), cmd.kd.tolist(), cmd.tau_ff.tolist()
@@ -625,9 +633,10 @@ def test_process_worker_gives_the_same_plan_as_the_tick():
 
 def test_tello_steps_and_walks_slowly_from_estimated_state():
     """Tello walks 2.5 s at 0.3 m/s on flat ground in MuJoCo: no fall, moves forward, upright,
-    contact sequence follows the 0.6 s walk gait."""
+    contact sequence follows the 0.6 s walk gait; no command the daemon's safety check vetoes."""
     log = run_walking("tello", 2.5, speed=0.3)
     assert not _failed(log), log["verdict"]
+    assert not log["vetoes"], log["vetoes"][:3]
     assert log["t"][-1] >= 2.49
     assert log["x"][-1] - log["x"][0] > 0.3, f"moved {log['x'][-1] - log['x'][0]:.2f} m"
     assert log["tilt"].max() < 0.2
@@ -647,6 +656,7 @@ def test_walks_10m_flat(name):
     print(f"{name}: distance {dist:.2f} m in {log['t'][-1]:.1f} s, speed RMS {rms:.3f} m/s, "
           f"early {log['early']} late {log['late']} ticks")
     assert not _failed(log), log["verdict"]
+    assert not log["vetoes"], log["vetoes"][:3]
     assert dist >= 10.0
     assert rms < 0.1
 

@@ -366,6 +366,34 @@ def test_joint_command_integrates_one_tick(robot):
     assert np.all(np.abs(cmd.tau_ff) <= wbc.tau_max + 1e-12)
 
 
+def test_joint_command_keeps_q_des_within_the_joint_range(robot):
+    """A joint at (or past) its stop moving outwards gets q_des at the stop, not past it (the
+    daemon's safety check vetoes a q_des outside the range: a swing leg flexing fast in flight
+    had the walk controller reset mid-air); inside the range q_des is the integrated one."""
+    rng = np.random.default_rng(9)
+    wbc = wbc_model_from_robot(robot)
+    wbic = Wbic(wbc, WbicConfig(dt=0.002))
+    q, v = random_state(robot, rng)
+    contact = np.ones(4, bool)
+    v = contact_consistent(wbc, q, v, contact)
+    prime(wbic, q, v)
+    out = wbic.step(q, v, contact, np.tile([0, 0, wbc.mass * 9.81 / 4], (4, 1)), make_targets(wbic, rng))
+    from bgloco.daemon.controller import robot_facts_from_robot
+    facts = robot_facts_from_robot(robot)                 # the limits the safety check uses
+    lo, hi = np.asarray(facts.q_min, float), np.asarray(facts.q_max, float)
+    qj = np.clip(q[wbc.q_index], lo, hi)
+    qdj = np.zeros(wbc.nj)
+    qj[0], qdj[0] = hi[0] - 0.01, 30.0           # 0.06 rad past the upper stop in one tick
+    qj[1], qdj[1] = lo[1] + 0.01, -30.0          # and past the lower one
+    cmd = wbic.joint_command(out, qj, qdj)
+    assert cmd.q_des[0] == hi[0] and cmd.q_des[1] == lo[1]
+    assert np.all(cmd.q_des >= lo) and np.all(cmd.q_des <= hi)
+    qddj = out.qdd[wbc.v_index]
+    free = np.abs(qdj) == 0
+    inside = free & (qj + 0.002 * qdj + 2e-6 * qddj > lo) & (qj + 0.002 * qdj + 2e-6 * qddj < hi)
+    np.testing.assert_allclose(cmd.q_des[inside], (qj + 2e-6 * qddj)[inside])
+
+
 def test_reduced_line_foot_contact_rows_span_the_same_space(robot):
     """The 5-rows-per-foot contact Jacobian (one dependent heel row dropped) has full row rank
     and the same row space as the 6-row stack: same N_0, same qdd_0."""
