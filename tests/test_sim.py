@@ -410,3 +410,36 @@ def test_eval_per_terrain_breakdown_counts_where_runs_failed():
     assert t["stairs_up"] == {"passed": 2, "failed_at": 2, "not_reached": 1}
     assert t["platform_up"] == {"passed": 2, "failed_at": 0, "not_reached": 3}
     assert t["flat"] == {"failed_at": 2}
+
+
+def test_exit_with_parent_contract(monkeypatch):
+    """No variable: nothing asked; a malformed one: an error naming it; a dead parent: SIGTERM
+    at once; a live one that is not the direct parent (a wrapper between): asked, no signal."""
+    import os
+    import signal
+
+    from bgloco.tools import lifetime
+
+    monkeypatch.delenv(lifetime.PARENT_PID_ENV, raising=False)
+    assert lifetime.exit_with_parent("t") is False
+    monkeypatch.setenv(lifetime.PARENT_PID_ENV, "abc")
+    with pytest.raises(ValueError, match="BGLOCO_PARENT_PID"):
+        lifetime.exit_with_parent("t")
+    if not sys.platform.startswith("linux"):
+        return
+    got = []
+    old = signal.signal(signal.SIGTERM, lambda s, f: got.append(s))
+    try:
+        dead = subprocess.Popen([sys.executable, "-c", "pass"])
+        dead.wait()
+        monkeypatch.setenv(lifetime.PARENT_PID_ENV, str(dead.pid))
+        assert lifetime.exit_with_parent("t") is True
+        assert got == [signal.SIGTERM]
+        got.clear()
+        monkeypatch.setenv(lifetime.PARENT_PID_ENV, str(os.getpid()))    # alive, not our parent
+        assert lifetime.exit_with_parent("t") is True
+        assert got == []
+    finally:
+        import ctypes
+        ctypes.CDLL(None).prctl(1, 0, 0, 0, 0)                         # this pytest: no death signal
+        signal.signal(signal.SIGTERM, old)

@@ -30,8 +30,9 @@ def child_env(env: dict | None = None) -> dict:
 def exit_with_parent(name: str) -> bool:
     """When $BGLOCO_PARENT_PID names this process's parent: SIGTERM on the parent's death.
 
-    Returns whether the request was made. A parent already gone (the pid differs from
-    getppid(), the child having been re-parented) sends SIGTERM to this process at once.
+    Returns whether the request was made. A parent already gone (no process with that pid)
+    sends SIGTERM to this process at once. Between the named parent and this process a wrapper
+    may sit (`timeout`, `nice`): the request then follows the wrapper, the direct parent.
     A malformed value is an error naming it. The death signal is reset by exec and setuid;
     on a non-Linux system this does nothing."""
     text = os.environ.get(PARENT_PID_ENV)
@@ -50,6 +51,18 @@ def exit_with_parent(name: str) -> bool:
         print(f"{name}: cannot ask to stop with the parent process ({os.strerror(err)}); runs on",
               file=sys.stderr)
         return False
-    if os.getppid() != parent:       # the parent died before the request: stop now
+    if os.getppid() != parent and not _alive(parent):    # it died before the request: stop now
         os.kill(os.getpid(), signal.SIGTERM)
+    return True
+
+
+def _alive(pid: int) -> bool:
+    """Whether a process `pid` exists (a wrapper such as `timeout` between the named parent and
+    this process is not a dead parent)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
     return True
