@@ -349,7 +349,8 @@ class Daemon:
             return
         request = ModeRequest(msg.mode_request)
         self._operator = OperatorRequest(mode_request=request, nominal_speed=msg.nominal_speed,
-                                         yaw_rate=msg.yaw_rate, carry=bool(msg.carry))
+                                         yaw_rate=msg.yaw_rate, carry=bool(msg.carry),
+                                         carry_kg=float(msg.carry_kg))
         self.safety.operator_request(request)
         if request != ModeRequest.NONE:
             self.message = f"operator requested {request.name}"

@@ -86,6 +86,7 @@ class OperatorRequest:
     nominal_speed: float = 0.0                    # nominal forward speed, m/s, along the heading
     yaw_rate: float = 0.0                         # commanded yaw rate, rad/s, about world +z
     carry: bool = False                           # hands hold a box
+    carry_kg: float = 0.0                         # ... of this mass, kg (0: not modelled)
 
 
 @dataclass(frozen=True)

@@ -769,6 +769,22 @@ class ConvexMpc:
             for kind in ("roll", "roll_jac", "steps_jac"):
                 self._eval(kind, n)
 
+    def set_mass_properties(self, mass: float, inertia_B) -> None:
+        """The single body's mass (kg) and inertia about its CoM (3, 3, body frame, kg m^2) for the
+        next solves (a carried box changes them); the compiled model takes them as parameters,
+        so nothing is rebuilt. The normal-force bounds stay in newtons."""
+        mass = float(mass)
+        I_B = np.array(inertia_B, dtype=float).reshape(3, 3)
+        if not (math.isfinite(mass) and mass > 0) or np.any(np.linalg.eigvalsh(0.5 * (I_B + I_B.T)) <= 0):
+            raise ValueError(f"mass {mass!r} and inertia must be positive (definite)")
+        if mass == self.mass and np.array_equal(I_B, self.I_B):
+            return
+        self.mass, self.I_B = mass, I_B
+        self.I_B_inv = np.linalg.inv(I_B)
+        self.f_scale = mass * GRAVITY
+        self._par = np.concatenate([[mass], I_B.ravel(), self.I_B_inv.ravel()])
+        self._prev = None                    # its forces were scaled for the other mass
+
     # -- time grid ----------------------------------------------------------
     def knot_times(self, t0: float) -> np.ndarray:
         """(N+1,) knot boundaries from t0 to t0 + horizon, s, inner ones on the gait grid.

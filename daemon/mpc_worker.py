@@ -63,8 +63,12 @@ class MpcRequest:
     state: SrbState
     window: ContactWindow
     reference: MpcReference | ReferenceSpec
+    mass_properties: tuple | None = None   # (mass kg, inertia_B (9,) row-major): the body's for this solve
+                                           # (a carried box); None: as the solver has them
 
     def solve_with(self, mpc: ConvexMpc) -> MpcPlan:
+        if self.mass_properties is not None:
+            mpc.set_mass_properties(self.mass_properties[0], self.mass_properties[1])
         ref = self.reference.build() if isinstance(self.reference, ReferenceSpec) else self.reference
         return mpc.solve(self.t0, self.state, self.window, ref)
 

@@ -39,7 +39,8 @@ Per tick at time t (the joint state's time):
    `swing_clearance_flight` in a leap / jump) above the
    highest terrain under the swing.
 6. WBIC: contact > orientation > CoM > swing feet > hands (operator carry) > posture,
-   then the joint command (Wbic.joint_command).
+   then the joint command (Wbic.joint_command). A carried box of the operator's `carry_kg` is in
+   the controller's own pinocchio model (estimator, WBIC) and in the MPC's single body (`_carry`).
 
 Config: `WalkConfig` (typed). When the daemon builds the controller with the robot facts only:
 the defaults, then the robot's tuning robots/<name>/walk.toml (per-robot gains, weights,
@@ -472,7 +473,9 @@ class WalkController:
             raise ValueError(f"walk: swing_xy_end_flight must be in (0, 1] (fraction of the landing swing), "
                              f"got {c.swing_xy_end_flight!r}")
         self.robot = robot
-        self.wbc: WbcModel = wbc_model_from_robot(robot_model)
+        # its own copy of the pinocchio model: a carried box is added to its inertias (`_carry`),
+        # and `robots.load` shares one model among all its users in a process
+        self.wbc: WbcModel = replace(wbc_model_from_robot(robot_model), model=pin.Model(robot_model.pin_model))
         # the WBIC's normal-force bound is not below the MPC's (so the MPC's forces are feasible)
         wcfg = replace(c.wbic, friction_mu=c.mu,
                        fz_max=max(c.wbic.fz_max, c.f_max_factor * float(robot_model.srbd.mass) * GRAVITY))
@@ -502,6 +505,12 @@ class WalkController:
         self._queries: deque[PlannerQuery] = deque(maxlen=64)   # for BG_POLICY (monitor.py)
         mpc_model = MpcModel(float(srbd.mass), tuple(np.asarray(srbd.I_C_B, float).ravel()), c.mu, 0.0,
                              c.f_max_factor * float(srbd.mass) * GRAVITY, c.mpc)
+        # a carried box (operator carry_kg): none yet; the hands' bodies' own inertias to restore
+        self._carry_kg = 0.0
+        self._mass_props = (float(srbd.mass), tuple(np.asarray(srbd.I_C_B, float).ravel()))
+        self._q_pin_nominal = q_nom
+        self._hand_inertias = {int(model.frames[f].parentJoint): model.inertias[int(model.frames[f].parentJoint)].copy()
+                               for f in self.wbc.hand_frame_ids}
         self.mpc = ProcessMpc(mpc_model) if c.mpc_worker == "process" else SyncMpc(mpc_model)
         self.horizon = c.mpc.horizon
         self.terrain = TerrainMemory(c.terrain_memory_s, fuse=c.terrain_fuse)
@@ -783,7 +792,7 @@ class WalkController:
         # the reference is built on the solver's side (ReferenceSpec: off the tick in real time)
         ref = ReferenceSpec(tk, ref_from, window.v_des, float(op.yaw_rate), self.com_height, ground,
                             *self._landing_limits(tk), q_f=self._flight_force_weight(tk))
-        req = MpcRequest(t, state, window, ref)
+        req = MpcRequest(t, state, window, ref, mass_properties=self._mass_props)
         if self.mpc.asynchronous:
             # sent at the end of the tick (`step`): the worker's solve then runs beside the idle
             # time before the next tick, not beside this tick's WBIC (which it slowed by a third on
@@ -886,6 +895,31 @@ class WalkController:
             out = np.maximum(out, c.com_height_drop_flight * s)
         return out
 
+    def _carry(self, kg: float) -> None:
+        """Model a box of `kg` held between the hands (the operator's carry request), 0: none.
+
+        Half its mass as a point at each hand frame of the pinocchio model that the estimator and
+        the WBIC share: their CoM, mass matrix and gravity then include it (without it, 2 kg on
+        Tello's 18 made the stance legs short of 20 N and the body sank until it fell, at 1.5 m).
+        The MPC's single body becomes the robot with the box at the nominal pose (mass, inertia)."""
+        kg = max(float(kg), 0.0)
+        if kg == self._carry_kg:
+            return
+        model = self.wbc.model
+        for jid, inertia in self._hand_inertias.items():
+            model.inertias[jid] = inertia.copy()
+        if kg > 0.0:
+            share = kg / len(self.wbc.hand_frame_ids)
+            for f in self.wbc.hand_frame_ids:
+                frame = model.frames[f]
+                model.inertias[frame.parentJoint] = model.inertias[frame.parentJoint] + pin.Inertia(
+                    share, np.asarray(frame.placement.translation), np.zeros((3, 3)))
+        from bgloco.robots.model import srbd_params
+        srbd = srbd_params(model, self._q_pin_nominal, self.wbc.base_frame_id)
+        self.mass = float(srbd.mass)
+        self._mass_props = (self.mass, tuple(np.asarray(srbd.I_C_B, float).ravel()))
+        self._carry_kg = kg
+
     def _swing_target(self, foot: int, t: float, est: EstimatorOutput):
         """(p, v, a) of the sole midpoint of `foot` in planned swing at t, else None."""
         phase = self.schedule.swing_phase(foot, t)
@@ -927,6 +961,8 @@ class WalkController:
         if inputs.num_joints != self.wbc.nj:
             raise ValueError(f"walk: {inputs.num_joints} joints in the inputs, robot has {self.wbc.nj}")
         contact = np.ones(self.wbc.num_contacts, bool)
+        op = inputs.operator
+        self._carry(op.carry_kg if op.carry else 0.0)
         est = self.estimator.reset(inputs.t, inputs.q, inputs.qd, inputs.imu_quat, inputs.imu_gyro, contact)
         self.last_estimate = est
         left, right = self._footholds_from_estimate(est)
@@ -1029,6 +1065,7 @@ class WalkController:
         c = self.config
         t = inputs.t
         op = inputs.operator
+        self._carry(op.carry_kg if op.carry else 0.0)
         contact, early, late = self._contact_flags(t, self.last_estimate)
         contact_est = contact
         if c.flight_est_release > 0.0 and contact.any() and not early[0] and not early[1] \

@@ -41,6 +41,7 @@ _LIMITS = {
     ("joint_command_t", "kd"): (0.0, math.inf),
     ("heightmap_t", "resolution"): (1e-6, math.inf),
     ("heightmap_t", "num_samples"): (1, 100000),
+    ("operator_t", "carry_kg"): (0.0, 20.0),
 }
 # (type, field) of unit quaternions (w, x, y, z), checked to |norm - 1| <= 1e-3.
 _QUATERNIONS = {("imu_t", "quat"), ("estimate_t", "quat_WB")}

@@ -234,20 +234,7 @@ class Robot:
         self.q_pin_nominal = _frozen(self.mj_to_pin(qpos, np.zeros(m.nv))[0])
 
     def _srbd(self) -> SrbdParams:
-        pm = self.pin_model
-        data = pm.createData()
-        q = np.array(self.q_pin_nominal)
-        pin.ccrba(pm, data, q, np.zeros(pm.nv))
-        mass = float(data.Ig.mass)
-        I_C_W = np.array(data.Ig.inertia)  # about the CoM, world axes
-        p_WC = np.array(data.com[0])
-        pin.framesForwardKinematics(pm, data, q)
-        oMb = data.oMf[self.pin_torso_frame_id]
-        R_WB = np.array(oMb.rotation)
-        I_C_B = R_WB.T @ I_C_W @ R_WB
-        p_BC = R_WB.T @ (p_WC - np.array(oMb.translation))
-        return SrbdParams(mass=mass, I_C_B=_frozen(0.5 * (I_C_B + I_C_B.T)), Iyy=float(I_C_B[1, 1]),
-                          p_BC=_frozen(p_BC), com_height=float(p_WC[2]))
+        return srbd_params(self.pin_model, self.q_pin_nominal, self.pin_torso_frame_id)
 
     # ------------------------------------------------------------------ conversions
     def velocity_transform(self, qpos: np.ndarray) -> np.ndarray:
@@ -338,6 +325,25 @@ class Robot:
             lines.append(f"  {j.name:<22}{j.q_nominal:8.3f}{j.q_min:8.3f}{j.q_max:8.3f}{j.tau_max:9.1f}"
                          f"{j.qd_max:8.2f}{j.armature:8.4f}{j.kp:7.0f}{j.kd:6.1f}")
         return "\n".join(lines)
+
+
+def srbd_params(pm, q_pin, torso_frame_id: int) -> SrbdParams:
+    """The single rigid body of pinocchio model `pm` in configuration `q_pin`: total mass, inertia
+    about the CoM in the torso frame `torso_frame_id`'s axes (composite rigid-body inertia), CoM in
+    the torso frame and CoM height. A carried box added to the model's inertias is part of it."""
+    data = pm.createData()
+    q = np.array(q_pin)
+    pin.ccrba(pm, data, q, np.zeros(pm.nv))
+    mass = float(data.Ig.mass)
+    I_C_W = np.array(data.Ig.inertia)  # about the CoM, world axes
+    p_WC = np.array(data.com[0])
+    pin.framesForwardKinematics(pm, data, q)
+    oMb = data.oMf[torso_frame_id]
+    R_WB = np.array(oMb.rotation)
+    I_C_B = R_WB.T @ I_C_W @ R_WB
+    p_BC = R_WB.T @ (p_WC - np.array(oMb.translation))
+    return SrbdParams(mass=mass, I_C_B=_frozen(0.5 * (I_C_B + I_C_B.T)), Iyy=float(I_C_B[1, 1]),
+                      p_BC=_frozen(p_BC), com_height=float(p_WC[2]))
 
 
 _CACHE: dict[str, Robot] = {}

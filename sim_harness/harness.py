@@ -475,6 +475,8 @@ class Harness:
         msg.mode_request = _MODE_REQUEST[ev.mode]
         msg.motor_request = msg.MOTOR_REQUEST_NONE
         msg.nominal_speed, msg.yaw_rate, msg.carry = float(ev.speed), float(ev.yaw_rate), bool(ev.carry)
+        # the operator knows the box the harness put between the hands
+        msg.carry_kg = float(self.config.carry_box_kg) if ev.carry else 0.0
         return msg.encode()
 
     def _due_operator(self) -> list[tuple[str, bytes]]:

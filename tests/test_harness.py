@@ -442,6 +442,7 @@ def test_scripted_operator_and_survive_goal():
     assert (first.mode_request, first.nominal_speed, first.yaw_rate, first.carry) == (
         first.MODE_REQUEST_WALK, 0.5, 0.2, False)
     assert (last.mode_request, last.carry, last.utime) == (last.MODE_REQUEST_STAND, True, 50000)
+    assert first.carry_kg == last.carry_kg == 0.0              # no box in this harness: not modelled
     # the second request precedes the IMU of the period at t = 50 ms
     i = ops[-1][0]
     assert resp.recorded[i + 1][0] == channels.IMU
@@ -457,7 +458,7 @@ def test_carry_box_implies_the_carry_request():
                                 lcm_url=_url(), carry_box_kg=2.0)
     _, resp = _run_with_responder(cfg)
     ops = [bglcm.operator_t.decode(d) for ch, d in resp.recorded if ch == channels.OPERATOR]
-    assert ops and all(o.carry for o in ops)
+    assert ops and all(o.carry and o.carry_kg == 2.0 for o in ops)   # the operator names the box's mass
 
 
 def test_fast_encoders_match_the_generated_encode():

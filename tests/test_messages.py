@@ -68,6 +68,10 @@ def random_message(cls, rng):
     for field in ("kp", "kd"):
         if cls.__name__ == "joint_command_t":
             setattr(msg, field, [abs(x) for x in getattr(msg, field)])
+    from bgloco.messages.validate import _LIMITS
+    for (tname, field), (lo, hi) in _LIMITS.items():       # scalar fields with a physical range
+        if tname == cls.__name__ and isinstance(getattr(msg, field), float):
+            setattr(msg, field, float(rng.uniform(lo, hi if math.isfinite(hi) else lo + 1.0)))
     return msg
 
 

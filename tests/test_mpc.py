@@ -222,6 +222,23 @@ def test_standing_plan_supports_weight_and_holds_pose():
     assert f[1, 2] > f[0, 2] and f[1, 2] * 0.04 == pytest.approx(f[0, 2] * 0.08, rel=0.05)
 
 
+def test_mass_properties_change_the_force_that_holds_the_body():
+    """set_mass_properties (a carried box): the standing plan then holds the new weight, and
+    the old one again after the box is put down; bad values are refused."""
+    mpc = make_mpc()
+    sch = ContactSchedule(Foothold([0.0, 0.1, 0.0], 0.0), Foothold([0.0, -0.1, 0.0], 0.0), 10.0)
+    state = M.SrbState([0.0, 0.0, H_COM], np.eye(3), [0, 0, 0], [0, 0, 0])
+    for mass in (MASS + 2.0, MASS):
+        mpc.set_mass_properties(mass, INERTIA * mass / MASS)
+        plan = solve(mpc, sch, 0.0, state, v_des=0.0)
+        assert plan.status == "solved"
+        np.testing.assert_allclose(plan.f_W[:-1, :, 2].sum(axis=1), mass * 9.81, rtol=0.01)
+        assert np.abs(plan.p_WC - state.p_WC).max() < 2e-3
+    for bad in ((0.0, INERTIA), (float("nan"), INERTIA), (MASS, -INERTIA)):
+        with pytest.raises(ValueError, match="positive"):
+            mpc.set_mass_properties(*bad)
+
+
 @pytest.mark.parametrize("gait", [Gait.WALK, Gait.LEAP, Gait.JUMP])
 def test_forces_satisfy_friction_bounds_and_schedule(gait):
     mpc = make_mpc()

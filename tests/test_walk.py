@@ -631,6 +631,34 @@ def test_process_worker_gives_the_same_plan_as_the_tick():
         proc.close()
 
 
+def test_carried_box_is_in_the_walk_controllers_model_and_mpc():
+    """The operator's carry_kg: half the box at each hand frame of the controller's own model
+    (total mass +kg, the CoM moved towards the hands), the MPC's body as heavy; put down, the
+    model is the robot's again; the model `robots.load` shares is never changed."""
+    robot = _robot("tello")
+    ctrl = WalkController(robot_facts_from_robot(robot), robot, None)
+    try:
+        model, q = ctrl.wbc.model, np.array(robot.q_pin_nominal)
+        m0 = sum(i.mass for i in model.inertias)
+        com0 = pin.centerOfMass(model, model.createData(), q).copy()
+        hands = pin.Data(model)
+        pin.framesForwardKinematics(model, hands, q)
+        p_hands = np.mean([hands.oMf[f].translation for f in ctrl.wbc.hand_frame_ids], axis=0)
+        ctrl._carry(2.0)
+        assert sum(i.mass for i in model.inertias) == pytest.approx(m0 + 2.0)
+        com = pin.centerOfMass(model, model.createData(), q)
+        np.testing.assert_allclose(com, (m0 * com0 + 2.0 * p_hands) / (m0 + 2.0), atol=1e-12)
+        assert ctrl.mass == pytest.approx(m0 + 2.0) and ctrl._mass_props[0] == pytest.approx(m0 + 2.0)
+        assert sum(i.mass for i in robot.pin_model.inertias) == pytest.approx(m0)   # the shared one
+        ctrl._carry(0.0)
+        assert sum(i.mass for i in model.inertias) == pytest.approx(m0)
+        np.testing.assert_allclose(pin.centerOfMass(model, model.createData(), q), com0, atol=1e-12)
+        assert ctrl._mass_props[0] == pytest.approx(robot.srbd.mass)
+        np.testing.assert_allclose(ctrl._mass_props[1], np.asarray(robot.srbd.I_C_B).ravel(), atol=1e-12)
+    finally:
+        ctrl.close()
+
+
 def test_tello_steps_and_walks_slowly_from_estimated_state():
     """Tello walks 2.5 s at 0.3 m/s on flat ground in MuJoCo: no fall, moves forward, upright,
     contact sequence follows the 0.6 s walk gait; no command the daemon's safety check vetoes."""
