@@ -40,22 +40,25 @@ def _robot(name):
 
 
 def run_walking(name, seconds, *, course="flat", speed=0.5, yaw_rate=0.0, config=None, seed=0,
-                stop_x=None, operator_at=None, scene=None):
+                stop_x=None, operator_at=None, scene=None, carry_box_kg=0.0):
     """Closed loop at 500 Hz on the Emulator (0.5 ms physics). Returns a dict of logs.
 
     config: WalkConfig (None: the controller's own, with the robot's walk.toml tuning).
     operator_at: optional callable t -> OperatorRequest (overrides speed / yaw_rate).
-    scene: optional SceneConfig (e.g. wider ground for turning)."""
+    scene: optional SceneConfig (e.g. wider ground for turning).
+    carry_box_kg > 0: a box of that mass between the hands, and the operator's carry request naming it."""
     robot = _robot(name)
     ctrl = WalkController(robot_facts_from_robot(robot), robot, config)
     kw = {} if scene is None else {"scene_config": scene}
+    if carry_box_kg > 0:
+        kw["carry_box_kg"] = carry_box_kg
     emu = Emulator(robot, course if isinstance(course, Course) else resolve(course), seed=seed, take_every=4, **kw)
     msg = bglcm.joint_command_t()
     msg.joint_order_hash = joint_order_hash(robot.joint_names)
     msg.num_joints = robot.n_joints
     inputs = InputsReader(emu).inputs
 
-    op0 = OperatorRequest(nominal_speed=speed, yaw_rate=yaw_rate)
+    op0 = OperatorRequest(nominal_speed=speed, yaw_rate=yaw_rate, carry=carry_box_kg > 0, carry_kg=carry_box_kg)
     ctrl.reset(inputs(op0))
     # the daemon's post-check (bgloco.daemon.safety): a command it would veto is replaced by the
     # damping command here too, and recorded (log["vetoes"]: (t, why))
@@ -687,6 +690,18 @@ def test_walks_10m_flat(name):
     assert not log["vetoes"], log["vetoes"][:3]
     assert dist >= 10.0
     assert rms < 0.1
+
+
+@pytest.mark.slow
+def test_tello_walks_carrying_a_box():
+    """A 2 kg box held in both hands (the operator's carry request names its mass): Tello walks
+    7 m of flat ground at 0.5 m/s from estimated state without a fall, the box held."""
+    log = run_walking("tello", 20.0, course=FLAT_12M, speed=0.5, stop_x=7.0, carry_box_kg=2.0)
+    dist = log["x"][-1] - log["x"][0]
+    print(f"tello with a 2 kg box: {dist:.2f} m in {log['t'][-1]:.1f} s, {log['verdict']}")
+    assert not _failed(log), log["verdict"]
+    assert not log["vetoes"], log["vetoes"][:3]
+    assert dist >= 6.9
 
 
 @pytest.mark.slow
