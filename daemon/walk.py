@@ -509,8 +509,8 @@ class WalkController:
         self._carry_kg = 0.0
         self._mass_props = (float(srbd.mass), tuple(np.asarray(srbd.I_C_B, float).ravel()))
         self._q_pin_nominal = q_nom
-        self._hand_inertias = {int(model.frames[f].parentJoint): model.inertias[int(model.frames[f].parentJoint)].copy()
-                               for f in self.wbc.hand_frame_ids}
+        hand_bodies = {int(model.frames[f].parentJoint) for f in self.wbc.hand_frame_ids}
+        self._hand_inertias = {j: model.inertias[j].copy() for j in hand_bodies}
         self.mpc = ProcessMpc(mpc_model) if c.mpc_worker == "process" else SyncMpc(mpc_model)
         self.horizon = c.mpc.horizon
         self.terrain = TerrainMemory(c.terrain_memory_s, fuse=c.terrain_fuse)

@@ -58,7 +58,8 @@ def run_walking(name, seconds, *, course="flat", speed=0.5, yaw_rate=0.0, config
     msg.num_joints = robot.n_joints
     inputs = InputsReader(emu).inputs
 
-    op0 = OperatorRequest(nominal_speed=speed, yaw_rate=yaw_rate, carry=carry_box_kg > 0, carry_kg=carry_box_kg)
+    op0 = OperatorRequest(nominal_speed=speed, yaw_rate=yaw_rate, carry=carry_box_kg > 0,
+                          carry_kg=carry_box_kg)
     ctrl.reset(inputs(op0))
     # the daemon's post-check (bgloco.daemon.safety): a command it would veto is replaced by the
     # damping command here too, and recorded (log["vetoes"]: (t, why))

@@ -33,8 +33,8 @@ def exit_with_parent(name: str) -> bool:
     Returns whether the request was made. A parent already gone (no process with that pid)
     sends SIGTERM to this process at once. Between the named parent and this process a wrapper
     may sit (`timeout`, `nice`): the request then follows the wrapper, the direct parent.
-    A malformed value is an error naming it. The death signal is reset by exec and setuid;
-    on a non-Linux system this does nothing."""
+    A malformed value is an error naming it. The request is this process's own: its children
+    (fork clears it) and a set-user-ID exec do not keep it. On a non-Linux system: nothing."""
     text = os.environ.get(PARENT_PID_ENV)
     if not text:
         return False
