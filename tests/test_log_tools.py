@@ -233,3 +233,32 @@ def test_crossing_figure_draws_the_planned_and_actual_contacts(tmp_path):
     shaded = [p for p in ax.patches if p.get_facecolor()[3] < 0.5]
     assert len(shaded) == 1 and shaded[0].get_x() == pytest.approx(0.5)   # the flight span
     plt.close(fig)
+
+
+def test_feet_from_truth_with_a_carried_box():
+    """A carried box adds its free joint (7 qpos) after the robot's: the feet come from the
+    robot's part, the same as without the box; any other size is named as missing."""
+    try:
+        from bgloco import robots
+        robot = robots.load("tello")
+    except Exception as exc:  # the robot loader is another engineer's
+        pytest.skip(f"tello unavailable: {exc}")
+    from bgloco.messages import bglcm
+
+    plain, boxed, odd = [], [], []
+    for k in range(5):
+        m = bglcm.sim_truth_t.decode(_truth_msg(robot, k, x=0.01 * k))
+        plain.append((k, m))
+        b = bglcm.sim_truth_t.decode(_truth_msg(robot, k, x=0.01 * k))
+        b.qpos = list(b.qpos) + [0.3, 0.0, 0.5, 1.0, 0.0, 0.0, 0.0]
+        b.nq = len(b.qpos)
+        boxed.append((k, b))
+        o = bglcm.sim_truth_t.decode(_truth_msg(robot, k))
+        o.qpos, o.nq = list(o.qpos) + [0.0], len(o.qpos) + 1
+        odd.append((k, o))
+    a = log_tools._feet_from_truth(plain, "tello", [])
+    b = log_tools._feet_from_truth(boxed, "tello", [])
+    np.testing.assert_array_equal(a["left"]["p"], b["left"]["p"])
+    np.testing.assert_array_equal(a["right"]["touchdowns"], b["right"]["touchdowns"])
+    missing = []
+    assert log_tools._feet_from_truth(odd, "tello", missing) == {} and "nq" in missing[0]

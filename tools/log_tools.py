@@ -773,9 +773,11 @@ def _feet_from_truth(truth, robot_name: str, missing: list[str]) -> dict:
     except Exception as exc:  # noqa: BLE001 - reported in the figure
         missing.append(f"feet: robot {robot_name!r} not loadable ({exc})")
         return {}
-    if truth[0][1].nq != model.nq:
-        missing.append(f"feet: truth has nq = {truth[0][1].nq}, the robot model {model.nq} (carry box?)")
+    extra = truth[0][1].nq - model.nq
+    if extra not in (0, 7):
+        missing.append(f"feet: truth has nq = {truth[0][1].nq}, the robot model {model.nq}")
         return {}
+    # extra == 7: a carried box's free joint, after the robot's in the scene (sim_harness/scene.py)
     order = sorted(range(len(truth)), key=lambda i: truth[i][1].utime)
     sites = {side: (robot.mj_site_id[getattr(feet, side).toe], robot.mj_site_id[getattr(feet, side).heel])
              for side in ("left", "right")}
@@ -783,7 +785,7 @@ def _feet_from_truth(truth, robot_name: str, missing: list[str]) -> dict:
     contact = np.zeros((len(order), 2), dtype=bool)
     for j, i in enumerate(order):
         m = truth[i][1]
-        data.qpos[:] = m.qpos
+        data.qpos[:] = m.qpos[:model.nq]
         mujoco.mj_kinematics(model, data)
         for side, (a, b) in sites.items():
             pos[side][j] = 0.5 * (data.site_xpos[a] + data.site_xpos[b])
