@@ -707,11 +707,9 @@ class ConvexMpc:
         """mass: kg. inertia_B: (3,3) about the CoM, body frame, kg m^2. mu: friction
         coefficient. f_min, f_max: normal-force bounds when in contact, N, scalar or
         (4,) per contact point (gait.CONTACT_POINTS order)."""
-        self.mass = float(mass)
-        self.I_B = np.array(inertia_B, dtype=float).reshape(3, 3)
-        if self.mass <= 0 or np.any(np.linalg.eigvalsh(self.I_B) <= 0):
-            raise ValueError("mass and inertia must be positive (definite)")
-        self.I_B_inv = np.linalg.inv(self.I_B)
+        self.mass = 0.0
+        self._prev: MpcPlan | None = None
+        self.set_mass_properties(mass, inertia_B)   # mass, I_B, I_B_inv, f_scale, _par
         self.mu = float(mu)
         self.f_min = np.broadcast_to(np.asarray(f_min, dtype=float), (NUM_POINTS,)).copy()
         self.f_max = np.broadcast_to(np.asarray(f_max, dtype=float), (NUM_POINTS,)).copy()
@@ -719,7 +717,6 @@ class ConvexMpc:
             raise ValueError(f"need 0 <= f_min < f_max, got {self.f_min}, {self.f_max}")
         self.settings = s = settings
         self.n_max = int(math.ceil(s.horizon / s.knot_dt - 1e-9)) + 1
-        self.f_scale = self.mass * GRAVITY  # decision variable u = f / (m g)
         self._q_diag = np.concatenate([s.q_p, s.q_rot, s.q_v, s.q_w]).astype(float)
         # different along / across weights: position and velocity errors in the heading frame (a
         # world-frame weight of 300 along x and 50 along y turned a walk on a circle into a spiral)
@@ -760,8 +757,6 @@ class ConvexMpc:
                 lo = np.concatenate([lo, np.full(j, -_INF)])
                 hi = np.concatenate([hi, np.full(j, _INF)])
             self._pool[j] = (qp, C, lo, hi)
-        self._prev: MpcPlan | None = None
-        self._par = np.concatenate([[self.mass], self.I_B.ravel(), self.I_B_inv.ravel()])
         self._evals: dict[tuple[str, int], _Evaluator] = {}   # the compiled model (_horizon_function)
         # built now for the knot counts `knot_times` gives (a build takes ~0.15 s; in a solve it
         # would be a deadline miss); other counts (a window of fewer knots) on first use
@@ -772,7 +767,8 @@ class ConvexMpc:
     def set_mass_properties(self, mass: float, inertia_B) -> None:
         """The single body's mass (kg) and inertia about its CoM (3, 3, body frame, kg m^2) for the
         next solves (a carried box changes them); the compiled model takes them as parameters,
-        so nothing is rebuilt. The normal-force bounds stay in newtons."""
+        so nothing is rebuilt. The normal-force bounds stay in newtons. The constructor sets the
+        robot's with it."""
         mass = float(mass)
         I_B = np.array(inertia_B, dtype=float).reshape(3, 3)
         if not (math.isfinite(mass) and mass > 0) or np.any(np.linalg.eigvalsh(0.5 * (I_B + I_B.T)) <= 0):
@@ -781,7 +777,7 @@ class ConvexMpc:
             return
         self.mass, self.I_B = mass, I_B
         self.I_B_inv = np.linalg.inv(I_B)
-        self.f_scale = mass * GRAVITY
+        self.f_scale = mass * GRAVITY        # decision variable u = f / (m g)
         self._par = np.concatenate([[mass], I_B.ravel(), self.I_B_inv.ravel()])
         self._prev = None                    # its forces were scaled for the other mass
 

@@ -492,19 +492,7 @@ def plot_log(path: str | Path, out_dir: str | Path, prefix: str = "log_", dpi: i
     z_bot = -0.3
     if course is not None:
         x_hi = max(x_hi, course.length + 0.3)
-        xs = np.linspace(x_lo, x_hi, 4000)
-        hs = course.height_at(xs)
-        rims = course.support_height_at(xs)
-        z_bot = float(rims.min()) - 0.25
-        hs_clip = np.maximum(hs, z_bot)
-        ax.fill_between(xs, hs_clip, z_bot, color="0.85", label="terrain")
-        ax.plot(xs, hs_clip, color="0.4", lw=1.0)
-        gaps = course.is_gap(xs)
-        if np.any(gaps):
-            ax.fill_between(xs, z_bot, rims, where=gaps, color="tab:red", alpha=0.25, label="gap")
-        for o in course.obstacles:
-            ax.text(0.5 * (o.x_start + o.x_end), z_bot + 0.02, o.kind, ha="center", va="bottom",
-                    fontsize=8, color="0.3")
+        z_bot = _draw_terrain(ax, course, x_lo, x_hi, 4000, below=0.25)
         ax.text(0.99, 0.97, f"course {course.name} ({course.length:.2f} m): {how}", transform=ax.transAxes,
                 ha="right", va="top", fontsize=8, color="0.35")
     else:
@@ -512,15 +500,7 @@ def plot_log(path: str | Path, out_dir: str | Path, prefix: str = "log_", dpi: i
     if truth:
         ax.plot(p_t[:, 0], p_t[:, 2], color="k", lw=1.2, label="CoM (truth)")
         ax.plot(p_t[0, 0], p_t[0, 2], "o", color="k", ms=4)
-    for side, color, mk, dx in (("left", "tab:blue", "v", -0.01), ("right", "tab:red", "^", 0.01)):
-        f = feet.get(side)
-        if f is None:
-            continue
-        ax.plot(f["p"][:, 0], f["p"][:, 2], color=color, lw=0.9, alpha=0.8, label=f"{side} sole (truth)")
-        td = f["touchdowns"]
-        if len(td):
-            ax.plot(f["p"][td, 0] + dx, f["p"][td, 2] + 0.03, mk, color=color, ms=8, ls="none",
-                    label=f"{side} touchdowns ({len(td)})")
+    _draw_feet(ax, feet, " (truth)", dx=0.01, ms=8)
     if not truth:
         missing.append("BG_SIM_TRUTH (feet, contacts): not in this log")
     if policy:
@@ -586,6 +566,39 @@ def plot_log(path: str | Path, out_dir: str | Path, prefix: str = "log_", dpi: i
 
 
 
+def _draw_terrain(ax, course, x_lo: float, x_hi: float, n: int, below: float) -> float:
+    """The course's height profile over [x_lo, x_hi] (n samples), gaps shaded, obstacles named;
+    returns the plot's bottom (`below` under the lowest rim)."""
+    xs = np.linspace(x_lo, x_hi, n)
+    rims = course.support_height_at(xs)
+    z_bot = float(rims.min()) - below
+    hs = np.maximum(course.height_at(xs), z_bot)
+    ax.fill_between(xs, hs, z_bot, color="0.85", label="terrain")
+    ax.plot(xs, hs, color="0.4", lw=1.0)
+    gaps = course.is_gap(xs)
+    if np.any(gaps):
+        ax.fill_between(xs, z_bot, rims, where=gaps, color="tab:red", alpha=0.25, label="gap")
+    for o in course.obstacles:
+        if o.x_end > x_lo and o.x_start < x_hi:
+            ax.text(0.5 * (o.x_start + o.x_end), z_bot + 0.02, o.kind, ha="center", va="bottom",
+                    fontsize=8, color="0.3")
+    return z_bot
+
+
+def _draw_feet(ax, feet: dict, suffix: str, dx: float, ms: float) -> None:
+    """Each foot's sole path and its touchdowns (`_feet_from_truth`), the left's markers shifted
+    by -dx and the right's by +dx so that coincident ones stay apart."""
+    for side, color, mk, sx in (("left", "tab:blue", "v", -dx), ("right", "tab:red", "^", dx)):
+        f = feet.get(side)
+        if f is None:
+            continue
+        ax.plot(f["p"][:, 0], f["p"][:, 2], color=color, lw=0.9, alpha=0.8, label=f"{side} sole{suffix}")
+        td = f["touchdowns"]
+        if len(td):
+            ax.plot(f["p"][td, 0] + sx, f["p"][td, 2] + 0.03, mk, color=color, ms=ms, ls="none",
+                    label=f"{side} touchdowns ({len(td)})")
+
+
 _GAIT_NAMES = {0: "walk", 1: "leap", 2: "jump"}     # policy_t.GAIT_*
 _GAIT_COLORS = {0: "tab:green", 1: "tab:purple", 2: "tab:orange"}
 
@@ -632,31 +645,11 @@ def _crossing_figure(plt, title, course, how, truth, est, plan_ok, policy, feet)
     ax = axes[0]
     z_bot = -0.3
     if course is not None:
-        xs = np.linspace(x_lo, x_hi, 3000)
-        hs = course.height_at(xs)
-        rims = course.support_height_at(xs)
-        z_bot = float(rims.min()) - 0.2
-        ax.fill_between(xs, np.maximum(hs, z_bot), z_bot, color="0.85", label="terrain")
-        ax.plot(xs, np.maximum(hs, z_bot), color="0.4", lw=1.0)
-        gaps = course.is_gap(xs)
-        if np.any(gaps):
-            ax.fill_between(xs, z_bot, rims, where=gaps, color="tab:red", alpha=0.25, label="gap")
-        for o in course.obstacles:
-            if o.x_end > x_lo and o.x_start < x_hi:
-                ax.text(0.5 * (o.x_start + o.x_end), z_bot + 0.02, o.kind, ha="center", va="bottom",
-                        fontsize=8, color="0.3")
+        z_bot = _draw_terrain(ax, course, x_lo, x_hi, 3000, below=0.2)
     else:
         missing.append(f"terrain: {how}")
     ax.plot(p_t[:, 0], p_t[:, 2], color="k", lw=1.2, label="CoM (truth)")
-    for side, color, mk in (("left", "tab:blue", "v"), ("right", "tab:red", "^")):
-        f = feet.get(side)
-        if f is None:
-            continue
-        ax.plot(f["p"][:, 0], f["p"][:, 2], color=color, lw=0.9, alpha=0.8, label=f"{side} sole")
-        td = f["touchdowns"]
-        if len(td):
-            ax.plot(f["p"][td, 0], f["p"][td, 2] + 0.03, mk, color=color, ms=7, ls="none",
-                    label=f"{side} touchdowns ({len(td)})")
+    _draw_feet(ax, feet, "", dx=0.0, ms=7)
     if not feet:
         missing.append("feet (forward kinematics of the truth)")
     z_top = float(p_t[:, 2].max()) + 0.12
