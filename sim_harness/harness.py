@@ -133,8 +133,9 @@ class HarnessConfig:
         if abs(steps - round(steps)) > 1e-6 or round(steps) < 1:
             raise ValueError(f"control_period {self.control_period} s is not a whole number of "
                              f"{self.scene.timestep} s physics steps")
-        if self.carry_box_kg < 0:
-            raise ValueError("carry_box_kg must be >= 0")
+        if not 0.0 <= self.carry_box_kg <= 20.0:
+            raise ValueError(f"carry_box_kg = {self.carry_box_kg!r}: must be 0..20 kg (the operator message "
+                             "names the box's mass, and the daemon takes 0..20 kg: operator_t.carry_kg)")
         if self.truth_every < 0:
             raise ValueError("truth_every must be >= 1, or 0 (auto)")
         if self.video:

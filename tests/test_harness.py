@@ -453,6 +453,12 @@ def test_scripted_operator_and_survive_goal():
     assert not summary2.success and summary2.reason == "timeout"
 
 
+@pytest.mark.parametrize("kg", [-1.0, 20.5])
+def test_carry_box_outside_what_the_operator_message_takes_is_refused(kg):
+    with pytest.raises(ValueError, match="carry_box_kg .*0..20 kg"):
+        harness.HarnessConfig(robot="tello", course="flat", carry_box_kg=kg)
+
+
 def test_carry_box_implies_the_carry_request():
     cfg = harness.HarnessConfig(robot="tello", course="flat", seed=1, mode="lockstep", duration=0.02,
                                 lcm_url=_url(), carry_box_kg=2.0)
