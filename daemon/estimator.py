@@ -26,6 +26,8 @@ base origin):
 
     r_W_k = p_W_k - p_WB            every point (ties a contact point to the base)
     -u_W_k = v_WB                   points in contact only (their world velocity is zero)
+    p_W_k,z = h_k                   opt-in (`terrain_z_noise` > 0): points in contact whose terrain
+                                    height h_k (the height map under them) the caller gives
 
 The gyro's bias is removed first, estimated against the IMU's own orientation: the
 quaternion is what the position rows use (through R_WB), the rate what the velocity rows use
@@ -132,6 +134,9 @@ class EstimatorConfig:
     #   height estimate then moved 5-15 cm in a few ticks; 0: off
     landing_flight_min: float = 0.05   # s, the shortest span without a contact flag that counts as a flight
     landing_window: float = 0.1        # s, from the first contact flag after a flight
+    terrain_z_noise: float = 0.0       # m per tick; > 0: a point in contact with a terrain height given
+    #   (`step(..., terrain_z=)`, the height map under it) measures its own z with this noise: the base
+    #   height is then tied to the map instead of drifting with every touch-down; 0: off
 
 
 @dataclass(frozen=True)
@@ -220,7 +225,9 @@ class StateEstimator:
         self.nc = nc
         nx = 9 + 3 * nc                                   # p, v, contact points, bias
         self.nx = nx
-        self.ny = 3 * nc + 3                              # r_k per point, one merged velocity row block
+        # r_k per point, one merged velocity row block; with terrain_z_noise, z_k per point
+        self.ny = 3 * nc + 3 + (nc if config.terrain_z_noise > 0.0 else 0)
+        self._i_z = 3 * nc + 3                            # first terrain-height row
         self._i_b = 6 + 3 * nc                            # index of the bias block
         self.x = np.zeros(nx)
         self.P = np.eye(nx)
@@ -232,7 +239,8 @@ class StateEstimator:
             r = slice(3 * k, 3 * k + 3)
             self._H_full[r, 0:3] = -np.eye(3)                        # r_k = p_k - p
             self._H_full[r, 6 + 3 * k:9 + 3 * k] = np.eye(3)
-        self._H_full[3 * nc:, 3:6] = np.eye(3)                       # -mean_k u_k = v
+        self._H_full[3 * nc:3 * nc + 3, 3:6] = np.eye(3)             # -mean_k u_k = v
+        self._z_rows = np.zeros(nc, bool)                            # terrain rows in use in _H now
         self._y = np.zeros(self.ny)
         self._q = np.zeros(model.nq)
         self._v = np.zeros(model.nv)
@@ -345,12 +353,15 @@ class StateEstimator:
         self._initialized = True
         return self._output(t, R_WB, quat, w_B, q_joints, qd_joints, contact, EstimatorHealth.OK)
 
-    def step(self, t: float, q_joints, qd_joints, imu_quat, imu_gyro, imu_accel, contact) -> EstimatorOutput:
+    def step(self, t: float, q_joints, qd_joints, imu_quat, imu_gyro, imu_accel, contact,
+             terrain_z=None) -> EstimatorOutput:
         """One tick.
 
         t: time, s. q_joints, qd_joints: (nj,) rad, rad/s, config order.
         imu_quat: (4,) IMU orientation in world (w, x, y, z). imu_gyro: (3,) rad/s, IMU frame.
         imu_accel: (3,) specific force, m/s^2, IMU frame. contact: (4,) bool per point (plan).
+        terrain_z: None, or (4,) the terrain height under each point, m, world (NaN: unknown);
+            used with `terrain_z_noise` > 0 for the points in contact.
         """
         if not self._initialized:
             raise RuntimeError("StateEstimator.step before reset")
@@ -405,7 +416,11 @@ class StateEstimator:
         y[0:3 * nc] = self._r_W.reshape(-1)
         if c.contact_speed_scale > 0.0 and self._any_contact:
             self._weigh_velocity_rows()
-        y[3 * nc:] = self._vel_weights @ self._u_W   # -mean of u_k over the contact points
+        y[3 * nc:3 * nc + 3] = self._vel_weights @ self._u_W   # -mean of u_k over the contact points
+        if terrain_z is not None and c.terrain_z_noise > 0.0:
+            self._set_terrain_rows(terrain_z)
+        elif self._z_rows.any():
+            self._set_terrain_rows(None)
         PHt = P @ H.T
         S = H @ PHt
         S.reshape(-1)[::self.ny + 1] += self._r_diag   # S's diagonal (a strided view)
@@ -500,7 +515,30 @@ class StateEstimator:
                 total += w[k]
         for k in range(nc):
             self._vel_weights[k] = -w[k] / total
-        self._r_diag[3 * nc:] = c.kin_velocity_noise ** 2 / total
+        self._r_diag[3 * nc:3 * nc + 3] = c.kin_velocity_noise ** 2 / total
+
+    def _set_terrain_rows(self, terrain_z) -> None:
+        """Terrain-height rows z_k = terrain_z[k] for the points in contact with a finite height;
+        the others' rows are zeroed (None: all). The height map is the only absolute height the
+        robot has: the leg kinematics tie the base to the contact points, and each touch-down
+        (a point flagged down a few mm before it settles) moves both up a little (+1 cm per 4 s
+        on flat ground, about 1 cm per stair climbed, in closed-loop Tello runs)."""
+        i0, y, H, r = self._i_z, self._y, self._H, self._r_diag
+        var = self.config.terrain_z_noise ** 2
+        pattern = self._pattern
+        for k in range(self.nc):
+            z = math.nan if terrain_z is None or not pattern[k] else float(terrain_z[k])
+            if z == z:                                       # finite (NaN != NaN)
+                y[i0 + k] = z
+                if not self._z_rows[k]:
+                    H[i0 + k, 8 + 3 * k] = 1.0
+                    r[i0 + k] = var
+                    self._z_rows[k] = True
+            elif self._z_rows[k]:
+                H[i0 + k, 8 + 3 * k] = 0.0
+                r[i0 + k] = 1.0
+                y[i0 + k] = 0.0
+                self._z_rows[k] = False
 
     def _set_contact_pattern(self, contact: np.ndarray) -> None:
         """Process-noise rates, measurement rows and noise for this contact pattern (cached)."""
@@ -525,10 +563,14 @@ class StateEstimator:
         for k in range(nc):
             self._vel_weights[k] = -1.0 / n_in if key[k] else 0.0
         if n_in:
-            self._r_diag[3 * nc:] = c.kin_velocity_noise ** 2 / n_in
+            self._r_diag[3 * nc:3 * nc + 3] = c.kin_velocity_noise ** 2 / n_in
         else:
-            self._H[3 * nc:] = 0.0   # no point in contact: nothing about v_WB
-            self._r_diag[3 * nc:] = 1.0
+            self._H[3 * nc:3 * nc + 3] = 0.0   # no point in contact: nothing about v_WB
+            self._r_diag[3 * nc:3 * nc + 3] = 1.0
+        # terrain-height rows: off until `_set_terrain_rows` turns them on this tick
+        self._H[self._i_z:] = 0.0
+        self._r_diag[self._i_z:] = 1.0
+        self._z_rows[:] = False
 
     def _output(self, t, R_WB, quat_xyzw, w_B, q_joints, qd_joints, contact, health) -> EstimatorOutput:
         x, wbc = self.x, self.wbc

@@ -178,6 +178,10 @@ class WalkConfig:
     mu: float = 0.6                  # friction coefficient for MPC and WBIC
     f_max_factor: float = 1.5        # MPC normal-force bound per point, x m g
     terrain_memory_s: float = 2.0    # height-map scans kept, s
+    terrain_z_settle: float = 0.03   # [estimator] terrain_z_noise > 0: a point's terrain height is read once it
+                                     # has been in contact this long (s), at its estimated position ...
+    terrain_z_span: float = 0.04     # ... and at this distance before and behind it along the heading (m):
+    terrain_z_flat: float = 0.01     # ... used only where the three agree within this (m; not at an edge)
     terrain_fuse: int = 10           # a terrain height is the median over this many scans (TerrainMemory;
                                      # 1: the newest scan's sample, as before)
     yaw_des_window: float = 0.3      # held heading kept within this of the measured one, rad
@@ -516,6 +520,10 @@ class WalkController:
         self.terrain = TerrainMemory(c.terrain_memory_s, fuse=c.terrain_fuse)
         self._com_hist: deque[tuple[float, float, float]] = deque(maxlen=200)
         self._hm_utime = None
+        nc = self.wbc.num_contacts
+        self._tz = np.full(nc, math.nan)              # terrain height under each contact point, m (NaN: none)
+        self._tz_since = [None] * nc                  # since when the point is in contact, s
+        self._tz_read = [False] * nc                  # its height read in this contact
         self._prefetch_line = False     # a scan arrived since the planner line was read ahead
         self._pending_request: MpcRequest | None = None   # built this tick, sent at its end (step)
         self.schedule: ContactSchedule | None = None
@@ -946,6 +954,32 @@ class WalkController:
             self._swings[foot] = cached = (phase.t_liftoff, traj, math.atan2(d[1], d[0]))
         return cached[1], phase
 
+    def _terrain_under_contacts(self, t: float, est: EstimatorOutput, contact: np.ndarray) -> np.ndarray:
+        """The height map's terrain height under each point in `contact` (m, NaN where none), for the
+        estimator's terrain rows (EstimatorConfig.terrain_z_noise). Read once per contact, after
+        `terrain_z_settle` (the point has stopped), at the previous estimate of the point, and kept:
+        the point does not move while down. NaN where the map is not level within `terrain_z_flat`
+        over +-`terrain_z_span` along the heading (an edge: the 5 cm samples place it to +-2.5 cm),
+        reads no ground, or has no scan yet."""
+        c = self.config
+        tz, since, read = self._tz, self._tz_since, self._tz_read
+        hd = yaw_of(est.R_WB)
+        cx, sy = c.terrain_z_span * math.cos(hd), c.terrain_z_span * math.sin(hd)
+        for k, on in enumerate(contact.tolist()):
+            if not on:
+                since[k], read[k], tz[k] = None, False, math.nan
+                continue
+            if since[k] is None:
+                since[k] = t
+            if read[k] or t - since[k] < c.terrain_z_settle - 1e-9 or self.terrain.newest is None:
+                continue
+            read[k] = True
+            x, y = float(est.p_W_contacts[k, 0]), float(est.p_W_contacts[k, 1])
+            h = [self.terrain.height_at_xy(x + d * cx, y + d * sy) for d in (-1.0, 0.0, 1.0)]
+            if all(map(math.isfinite, h)) and max(h) - min(h) <= c.terrain_z_flat:
+                tz[k] = h[1]
+        return tz
+
     def _swing_terrain(self, est):
         off = self._z_offset(est)
         if self.terrain.newest is None:
@@ -983,6 +1017,9 @@ class WalkController:
         self._com_hist.clear()
         self._hm_utime = None
         self.terrain.clear()
+        self._tz[:] = math.nan
+        self._tz_since = [None] * self.wbc.num_contacts
+        self._tz_read = [False] * self.wbc.num_contacts
         self._update_heightmap(inputs, est)
         # first plan (cold start, a few passes) before the first tick, so that no tick waits;
         # with the worker process this also waits for its start-up (imports)
@@ -1071,8 +1108,10 @@ class WalkController:
         if c.flight_est_release > 0.0 and contact.any() and not early[0] and not early[1] \
                 and not self.schedule.contact_at(t + c.flight_est_release).any():
             contact_est = np.zeros_like(contact)      # push-off before a flight: accelerometer only
+        tz = self._terrain_under_contacts(t, self.last_estimate, contact_est) \
+            if c.estimator.terrain_z_noise > 0.0 else None
         est = self.estimator.step(t, inputs.q, inputs.qd, inputs.imu_quat, inputs.imu_gyro, inputs.imu_accel,
-                                  contact_est)
+                                  contact_est, tz)
         self.last_estimate = est
         if est.health in (EstimatorHealth.DIVERGED, EstimatorHealth.NOT_INITIALIZED) or self.fault:
             return self._damp(inputs)

@@ -78,7 +78,8 @@ class Truth:
                     R_WB=T0.rotation.copy(), w_B=w_B, quat_WI=quat_WI, w_I=w_I, f_I=f_I)
 
 
-def run(wbc, truth, contact, seconds, seed, v0_error=(0.3, -0.2, 0.1), config=EstimatorConfig()):
+def run(wbc, truth, contact, seconds, seed, v0_error=(0.3, -0.2, 0.1), config=EstimatorConfig(),
+        ground_z=0.0, terrain_z=None):
     rng = np.random.default_rng(seed)
     imu = Imu(ImuConfig(), rng)
     enc = JointEncoders(EncoderConfig(), wbc.nj, rng)
@@ -86,7 +87,8 @@ def run(wbc, truth, contact, seconds, seed, v0_error=(0.3, -0.2, 0.1), config=Es
     s = truth.sample(0.0)
     m_imu = imu.measure(0.0, s["quat_WI"], s["w_I"], s["f_I"])
     m_enc = enc.measure(0.0, s["qj"], s["qdj"], np.zeros(wbc.nj))
-    ground_z = 0.0  # the nominal pose has the soles on z = 0 (test_standing_converges checks)
+    # the nominal pose has the soles on z = 0 (test_standing_converges checks); another ground_z
+    # starts the estimate that far off
     out = est.reset(0.0, m_enc.q, m_enc.qd, m_imu.quat, m_imu.gyro, contact,
                     p_WB_xy=s["p_WB"][:2], ground_z=ground_z, v_WB=s["v_WB"] + np.asarray(v0_error))
     log = []
@@ -95,7 +97,7 @@ def run(wbc, truth, contact, seconds, seed, v0_error=(0.3, -0.2, 0.1), config=Es
         s = truth.sample(t)
         m_imu = imu.measure(t, s["quat_WI"], s["w_I"], s["f_I"])
         m_enc = enc.measure(t, s["qj"], s["qdj"], np.zeros(wbc.nj))
-        out = est.step(t, m_enc.q, m_enc.qd, m_imu.quat, m_imu.gyro, m_imu.accel, contact)
+        out = est.step(t, m_enc.q, m_enc.qd, m_imu.quat, m_imu.gyro, m_imu.accel, contact, terrain_z)
         log.append((t, out, s))
     return est, log
 
@@ -319,3 +321,38 @@ def test_landing_speed_max_holds_a_landing_foot_that_still_moves_off_the_filter(
     late = [o for o in on["settle"] if o.t > 1.01]
     assert late and all(o.contact.all() for o in late)
     assert float(np.linalg.norm(on["settle"][-1].v_WB)) < 0.02
+
+
+def test_terrain_height_rows_tie_the_base_height_to_the_map():
+    """`terrain_z_noise`: a point in contact with a terrain height given measures its own z. Standing
+    on the floor (z = 0) with the estimate started 5 cm high, the leg kinematics alone keep the
+    offset (nothing else measures height); with the floor's height under the points the estimate
+    comes down to the truth within 2 s. NaN heights and points not in contact are not used: all
+    NaN gives the option-off estimate (to rounding: the filter has 4 more, empty, rows)."""
+    robot = robots.load("tello")
+    wbc = wbc_model_from_robot(robot)
+    truth = Truth(wbc, robot.q_pin_nominal, sway=False, rng=np.random.default_rng(0))
+    both = np.ones(4, bool)
+    on = EstimatorConfig(terrain_z_noise=0.02)
+
+    def z_error(config, terrain_z, contact=both):
+        _, log = run(wbc, truth, contact, 2.0, seed=1, config=config, ground_z=0.05, terrain_z=terrain_z)
+        return log, abs(float(log[-1][1].p_WB[2] - log[-1][2]["p_WB"][2]))
+
+    _, off = z_error(EstimatorConfig(), np.zeros(4))
+    assert off > 0.045, f"the offset went away without the terrain rows: the test would be vacuous ({off:.4f})"
+    _, tied = z_error(on, np.zeros(4))
+    assert tied < 0.005, tied
+    # two points given (the left foot's): still tied
+    _, half = z_error(on, np.array([0.0, 0.0, np.nan, np.nan]))
+    assert half < 0.01, half
+    # no height known, or heights only for points not in contact: nothing changes
+    log_nan, _ = z_error(on, np.full(4, np.nan))
+    log_off, _ = z_error(EstimatorConfig(), None)
+    np.testing.assert_allclose(np.array([o.p_WB for _, o, _ in log_nan]), np.array([o.p_WB for _, o, _ in log_off]),
+                               rtol=0, atol=1e-9)
+    left = np.array([True, True, False, False])
+    log_swing, _ = z_error(on, np.array([np.nan, np.nan, 0.0, 0.0]), contact=left)
+    log_swing_off, _ = z_error(EstimatorConfig(), None, contact=left)
+    np.testing.assert_allclose(np.array([o.p_WB for _, o, _ in log_swing]),
+                               np.array([o.p_WB for _, o, _ in log_swing_off]), rtol=0, atol=1e-9)

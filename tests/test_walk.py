@@ -796,3 +796,30 @@ def test_swing_xy_end_flight_out_of_range_is_a_clear_error(bad):
     robot = _robot("tello")
     with pytest.raises(ValueError, match=r"swing_xy_end_flight must be in \(0, 1\]"):
         WalkController(robot_facts_from_robot(robot), robot, replace(WalkConfig(), swing_xy_end_flight=bad))
+
+
+def test_terrain_under_contacts_reads_level_ground_once_per_contact():
+    """The estimator's terrain heights (EstimatorConfig.terrain_z_noise): a point in contact gets the
+    height map's height under it once it has been down `terrain_z_settle`, kept while it stays
+    down and read again at its next contact; a point at an edge (the map not level within
+    `terrain_z_flat` over +-`terrain_z_span`), over a gap or out of contact gets NaN."""
+    from types import SimpleNamespace
+    cfg = WalkConfig()
+    mem = TerrainMemory(2.0)
+    xs = 0.05 * np.arange(60)
+    h = np.where(xs < 1.0, 0.0, 0.1)
+    h[(xs > 2.0) & (xs < 2.3)] = np.nan                      # a gap
+    mem.add(0.0, HeightMapLine(np.array([0.0, 0.0]), 0.0, 0.05, h))
+    fake = SimpleNamespace(config=cfg, terrain=mem, _tz=np.full(4, np.nan), _tz_since=[None] * 4,
+                           _tz_read=[False] * 4)
+    pts = np.array([[0.5, 0.1, 0.0], [0.99, 0.1, 0.0], [1.5, -0.1, 0.1], [2.15, -0.1, 0.0]])
+    est = SimpleNamespace(R_WB=np.eye(3), p_W_contacts=pts)
+    read = lambda t, contact: WalkController._terrain_under_contacts(fake, t, est, np.array(contact)).copy()  # noqa: E731
+    np.testing.assert_array_equal(read(0.0, [True] * 4), np.full(4, np.nan))         # not settled yet
+    np.testing.assert_array_equal(read(cfg.terrain_z_settle, [True] * 4), [0.0, np.nan, 0.1, np.nan])
+    est.p_W_contacts = pts + [0.3, 0.0, 0.0]                  # the estimate moves: the read heights stay
+    np.testing.assert_array_equal(read(0.1, [True, True, True, False]), [0.0, np.nan, 0.1, np.nan])
+    read(0.12, [False, True, True, False])                    # the first point lifts ...
+    assert math.isnan(read(0.2, [True, True, True, False])[0])   # ... lands again at 0.8 m: not settled
+    np.testing.assert_array_equal(read(0.2 + cfg.terrain_z_settle, [True, True, True, False]),
+                                  [0.0, np.nan, 0.1, np.nan])
