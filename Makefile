@@ -42,11 +42,13 @@ test-slow: $(STAMP) messages
 spy: $(STAMP) messages
 	$(VENV)/bin/bgloco spy
 
-# The main job, headless: Tello walking across the flat course (estimator + scripted planner + convex MPC
-# + WBIC, from emulated sensors only) in lockstep; summary + log, read back.
+# The main job, headless: Tello crossing random validation course 2025 (four stairs up, a platform, a gap;
+# estimator + scripted planner + convex MPC + WBIC, from emulated sensors only) in lockstep; summary + log,
+# read back. The scripted planner crosses only some random courses (README, results): this is one it crosses.
 demo: $(STAMP) messages
 	@mkdir -p $(DEMO_OUT)
-	$(VENV)/bin/bgloco sim --robot tello --course flat --mode lockstep --duration 20 --controller walk --speed 0.5 \
+	$(VENV)/bin/bgloco sim --robot tello --course random --seed 2025 --mode lockstep --duration 30 --controller walk \
+		--planner scripted --speed 0.5 \
 		--log $(DEMO_OUT)/demo.lcmlog --summary-json $(DEMO_OUT)/summary.json
 	$(VENV)/bin/bgloco log summary $(DEMO_OUT)/demo.lcmlog
 
