@@ -37,6 +37,8 @@ SMOKE = {
     "export": lambda tmp: ["export", _tiny_model(tmp), "--out", str(tmp / "p.onnx")],
     "eval2d": lambda tmp: ["eval2d", "--model", _tiny_onnx(tmp), "--episodes", "2",
                            "--json", str(tmp / "e.json")],
+    "eval-adapt": lambda tmp: ["eval-adapt", "--distances", "1.5", "--plot", str(tmp / "a.png"),
+                               "--json", str(tmp / "a.json")],
     "eval": lambda tmp: ["eval", "--courses", "1", "--min-speed", "100", "--slack", "0.3",
                          "--json", str(tmp / "ev.json")],
     "bench": lambda tmp: ["bench", "mpc", "--solves", "20", "--json", str(tmp / "b.json")],

@@ -1,8 +1,8 @@
-"""`bgloco train`, `bgloco export`, `bgloco eval2d`: the BG-policy's training tools.
+"""`bgloco train`, `bgloco export`, `bgloco eval2d`, `bgloco eval-adapt`: the BG-policy's training tools.
 
 Thin front ends over bgloco.policies (train.py, export.py, evaluate.py). Training
 and export need the training extra (`make train-deps`: torch CPU,
-stable-baselines3, gymnasium); eval2d needs only onnxruntime.
+stable-baselines3, gymnasium); eval2d and eval-adapt need only onnxruntime.
 """
 
 from __future__ import annotations
@@ -74,6 +74,36 @@ def _eval2d(args) -> int:
     return 0
 
 
+def _eval_adapt(args) -> int:
+    from bgloco.policies import adaptability
+    from bgloco.policies.evaluate import SHIPPED_MODEL
+    from bgloco.policies.runtime import OnnxPolicy
+
+    model = Path(args.model or SHIPPED_MODEL)
+    if not model.exists():
+        print(f"bgloco eval-adapt: no policy at {model} (train one: `bgloco train`, then `bgloco export`)",
+              file=sys.stderr)
+        return 2
+    bad = [d for d in args.distances if not d > 0.0]
+    if bad or len(args.distances) < 1:
+        print(f"bgloco eval-adapt: --distances {args.distances}: give one or more distances > 0 m from the "
+              "start to the gap's near edge (e.g. --distances 1.2 1.5)", file=sys.stderr)
+        return 2
+    if not args.gap > 0.0:
+        print(f"bgloco eval-adapt: --gap {args.gap}: the gap's width must be > 0 m (e.g. --gap 0.3)", file=sys.stderr)
+        return 2
+    policy = OnnxPolicy(str(model)).act
+    runs = [adaptability.run(policy, d, args.gap) for d in args.distances]
+    for r in runs:
+        print(adaptability.summary(r))
+    png = adaptability.plot(runs, args.plot)
+    print(f"figure: {png}")
+    write_json(args.json_out, {"benchmark": "eval-adapt", "model": str(model), "world": "2d",
+                               "start_seed": adaptability.START_SEED, "gap": args.gap, "runs": runs,
+                               "plot": str(png)})
+    return 0
+
+
 def register(sub) -> None:
     from bgloco.policies.train import add_arguments
 
@@ -102,3 +132,17 @@ def register(sub) -> None:
     p.add_argument("--model", default=None, help="ONNX policy (default policies/bg_policy.onnx)")
     p.add_argument("--json", dest="json_out", default=None, metavar="OUT", help="write the figures here")
     p.set_defaults(func=_eval2d)
+
+    p = sub.add_parser("eval-adapt", help="the seed paper's adaptability figure, in the 2D world",
+                       description="The same start state, a gap at each of --distances from the start: "
+                                   "the policy's actions (gait, footholds, v_des), the TO's CoM path and "
+                                   "speeds per step, printed, plotted (--plot) and written (--json). The "
+                                   "2D world only: it has no --robot (its single rigid body is the "
+                                   "training one).")
+    p.add_argument("--distances", type=float, nargs="+", default=[1.2, 1.5], metavar="M",
+                   help="start-to-gap distances, m (default 1.2 1.5)")
+    p.add_argument("--gap", type=float, default=0.3, help="gap width, m (default 0.3)")
+    p.add_argument("--model", default=None, help="ONNX policy (default policies/bg_policy.onnx)")
+    p.add_argument("--plot", default="out/adaptability.png", help="figure path (default out/adaptability.png)")
+    p.add_argument("--json", dest="json_out", default=None, metavar="OUT", help="write the figures here")
+    p.set_defaults(func=_eval_adapt)
