@@ -171,6 +171,9 @@ class WalkConfig:
                                      # re-solves at once when they change)
     swing_xy_end_flight: float = 1.0  # a swing that ends a flight (leap / jump landing) is over its foothold after
                                       # this fraction of the swing (swing.SwingTrajectory.xy_end; 1: at its end)
+    swing_xy_end_down: float = 1.0   # a walking swing onto a lower level (a stair down) is over its foothold
+                                     # (x, y) after this fraction of the swing, then comes straight down: on the
+                                     # full-swing curve MIT's heel caught the edge above (1: at its end)
     mpc_estimator_z: bool = False    # MPC height reference and planned points shifted by the
                                      # estimate's z offset (follow the estimator's z drift)
     max_tilt: float = 0.8            # torso tilt beyond which the walk gives up (damp), rad
@@ -473,6 +476,9 @@ class WalkController:
             raise ValueError(f"walk: unknown planner {c.planner!r}; known: {list(WALK_PLANNERS)}")
         if c.mpc_worker not in ("sync", "process"):
             raise ValueError(f"walk: mpc_worker must be 'sync' or 'process', got {c.mpc_worker!r}")
+        if not 0.0 < c.swing_xy_end_down <= 1.0:
+            raise ValueError(f"walk: swing_xy_end_down must be in (0, 1] (fraction of a step-down swing), "
+                             f"got {c.swing_xy_end_down!r}")
         if not 0.0 < c.swing_xy_end_flight <= 1.0:
             raise ValueError(f"walk: swing_xy_end_flight must be in (0, 1] (fraction of the landing swing), "
                              f"got {c.swing_xy_end_flight!r}")
@@ -947,9 +953,13 @@ class WalkController:
                 clearance += self.config.swing_clearance_step
             if self._flight_action_at(phase.t_liftoff + 1e-6):    # leap / jump: long swings
                 clearance += self.config.swing_clearance_flight
+            xy_end = 1.0
+            if lands_flight:
+                xy_end = self.config.swing_xy_end_flight
+            elif phase.target.p_W[2] < phase.start.p_W[2] - 0.02:           # a step down
+                xy_end = self.config.swing_xy_end_down
             traj = plan_swing(p0, target, phase.t_liftoff, phase.t_touchdown, clearance,
-                              terrain=self._swing_terrain(est),
-                              xy_end=self.config.swing_xy_end_flight if lands_flight else 1.0)
+                              terrain=self._swing_terrain(est), xy_end=xy_end)
             d = est.p_W_contacts[2 * foot] - est.p_W_contacts[2 * foot + 1]
             self._swings[foot] = cached = (phase.t_liftoff, traj, math.atan2(d[1], d[0]))
         return cached[1], phase
