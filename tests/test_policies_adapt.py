@@ -9,11 +9,11 @@ import json
 import numpy as np
 import pytest
 
+from bgloco.daemon.gait import BgAction, Gait
 from bgloco.policies import adaptability as A
 from bgloco.policies.action import encode_action
 from bgloco.policies.evaluate import SHIPPED_MODEL
 from bgloco.policies.runtime import OnnxPolicy
-from bgloco.daemon.gait import BgAction, Gait
 from bgloco.tools import cli
 
 
