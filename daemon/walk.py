@@ -526,10 +526,7 @@ class WalkController:
         self.terrain = TerrainMemory(c.terrain_memory_s, fuse=c.terrain_fuse)
         self._com_hist: deque[tuple[float, float, float]] = deque(maxlen=200)
         self._hm_utime = None
-        nc = self.wbc.num_contacts
-        self._tz = np.full(nc, math.nan)              # terrain height under each contact point, m (NaN: none)
-        self._tz_since = [None] * nc                  # since when the point is in contact, s
-        self._tz_read = [False] * nc                  # its height read in this contact
+        self._clear_terrain_under_contacts()
         self._prefetch_line = False     # a scan arrived since the planner line was read ahead
         self._pending_request: MpcRequest | None = None   # built this tick, sent at its end (step)
         self.schedule: ContactSchedule | None = None
@@ -949,20 +946,27 @@ class WalkController:
                 depth += self.config.swing_td_depth_flight
             target = phase.target.p_W + np.array([0.0, 0.0, self._z_offset(est) - depth])
             clearance = self.config.swing_clearance
-            if abs(phase.target.p_W[2] - phase.start.p_W[2]) > 0.02:     # a step up or down
+            dz = float(phase.target.p_W[2] - phase.start.p_W[2])
+            if abs(dz) > 0.02:                                            # a step up or down
                 clearance += self.config.swing_clearance_step
             if self._flight_action_at(phase.t_liftoff + 1e-6):    # leap / jump: long swings
                 clearance += self.config.swing_clearance_flight
             xy_end = 1.0
             if lands_flight:
                 xy_end = self.config.swing_xy_end_flight
-            elif phase.target.p_W[2] < phase.start.p_W[2] - 0.02:           # a step down
+            elif dz < -0.02:                                              # a step down
                 xy_end = self.config.swing_xy_end_down
             traj = plan_swing(p0, target, phase.t_liftoff, phase.t_touchdown, clearance,
                               terrain=self._swing_terrain(est), xy_end=xy_end)
             d = est.p_W_contacts[2 * foot] - est.p_W_contacts[2 * foot + 1]
             self._swings[foot] = cached = (phase.t_liftoff, traj, math.atan2(d[1], d[0]))
         return cached[1], phase
+
+    def _clear_terrain_under_contacts(self) -> None:
+        nc = self.wbc.num_contacts
+        self._tz = np.full(nc, math.nan)              # terrain height under each contact point, m (NaN: none)
+        self._tz_since = [None] * nc                  # since when the point is in contact, s
+        self._tz_read = [False] * nc                  # its height read in this contact
 
     def _terrain_under_contacts(self, t: float, est: EstimatorOutput, contact: np.ndarray) -> np.ndarray:
         """The height map's terrain height under each point in `contact` (m, NaN where none), for the
@@ -973,8 +977,7 @@ class WalkController:
         reads no ground, or has no scan yet."""
         c = self.config
         tz, since, read = self._tz, self._tz_since, self._tz_read
-        hd = yaw_of(est.R_WB)
-        cx, sy = c.terrain_z_span * math.cos(hd), c.terrain_z_span * math.sin(hd)
+        step = None                                   # +-terrain_z_span along the heading, when a read is due
         for k, on in enumerate(contact.tolist()):
             if not on:
                 since[k], read[k], tz[k] = None, False, math.nan
@@ -984,8 +987,11 @@ class WalkController:
             if read[k] or t - since[k] < c.terrain_z_settle - 1e-9 or self.terrain.newest is None:
                 continue
             read[k] = True
+            if step is None:
+                hd = yaw_of(est.R_WB)
+                step = (c.terrain_z_span * math.cos(hd), c.terrain_z_span * math.sin(hd))
             x, y = float(est.p_W_contacts[k, 0]), float(est.p_W_contacts[k, 1])
-            h = [self.terrain.height_at_xy(x + d * cx, y + d * sy) for d in (-1.0, 0.0, 1.0)]
+            h = [self.terrain.height_at_xy(x + d * step[0], y + d * step[1]) for d in (-1.0, 0.0, 1.0)]
             if all(map(math.isfinite, h)) and max(h) - min(h) <= c.terrain_z_flat:
                 tz[k] = h[1]
         return tz
@@ -1027,9 +1033,7 @@ class WalkController:
         self._com_hist.clear()
         self._hm_utime = None
         self.terrain.clear()
-        self._tz[:] = math.nan
-        self._tz_since = [None] * self.wbc.num_contacts
-        self._tz_read = [False] * self.wbc.num_contacts
+        self._clear_terrain_under_contacts()
         self._update_heightmap(inputs, est)
         # first plan (cold start, a few passes) before the first tick, so that no tick waits;
         # with the worker process this also waits for its start-up (imports)

@@ -55,14 +55,25 @@ def _export(args) -> int:
     return 0
 
 
+def _policy_file(command: str, model: str | None) -> Path | None:
+    """The ONNX policy a command evaluates (--model, else the shipped one); None, with the error
+    printed, when there is no such file."""
+    from bgloco.policies.evaluate import SHIPPED_MODEL
+
+    path = Path(model or SHIPPED_MODEL)
+    if not path.exists():
+        print(f"bgloco {command}: no policy at {path} (train one: `bgloco train`, then `bgloco export`)",
+              file=sys.stderr)
+        return None
+    return path
+
+
 def _eval2d(args) -> int:
-    from bgloco.policies.evaluate import SHIPPED_MODEL, eval2d
+    from bgloco.policies.evaluate import eval2d
     from bgloco.policies.runtime import OnnxPolicy
 
-    model = Path(args.model or SHIPPED_MODEL)
-    if not model.exists():
-        print(f"bgloco eval2d: no policy at {model} (train one: `bgloco train`, then `bgloco export`)",
-              file=sys.stderr)
+    model = _policy_file("eval2d", args.model)
+    if model is None:
         return 2
     if args.episodes <= 0:
         print(f"bgloco eval2d: --episodes {args.episodes} must be > 0", file=sys.stderr)
@@ -76,13 +87,10 @@ def _eval2d(args) -> int:
 
 def _eval_adapt(args) -> int:
     from bgloco.policies import adaptability
-    from bgloco.policies.evaluate import SHIPPED_MODEL
     from bgloco.policies.runtime import OnnxPolicy
 
-    model = Path(args.model or SHIPPED_MODEL)
-    if not model.exists():
-        print(f"bgloco eval-adapt: no policy at {model} (train one: `bgloco train`, then `bgloco export`)",
-              file=sys.stderr)
+    model = _policy_file("eval-adapt", args.model)
+    if model is None:
         return 2
     bad = [d for d in args.distances if not d > 0.0]
     if bad or len(args.distances) < 1:
