@@ -14,6 +14,7 @@ Deterministic: the policy acts without sampling and the env's noise is seeded.
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
@@ -143,7 +144,7 @@ def plot(runs: list[dict], out: str | Path, title: str = "") -> Path:
                 plt.Line2D([], [], color="k", label="CoM (TO)")]
     axes[0].legend(handles=handles, fontsize=7, ncol=6, loc="upper left")
     ax = axes[-1]
-    for r, style in zip(runs, ("-", "--", ":", "-.")):
+    for r, style in zip(runs, itertools.cycle(("-", "--", ":", "-."))):
         xs = [s["com_x"][0] for s in r["steps"] if "com_x" in s]
         ax.step(xs, [s["v_des"] for s in r["steps"] if "com_x" in s], style, where="post", color="tab:green",
                 label=f"v_des, gap at {r['distance']:g} m")
