@@ -48,8 +48,10 @@ def _x_end(summary: dict) -> float | None:
 def evaluate(robot: str = "tello", n_courses: int = 30, seed: int = 2024, planner: str = "scripted",
              speed: float = 0.5, carry_box_kg: float | None = None, min_speed: float = 0.2,
              slack: float = 10.0, json_out: str | None = None, log_dir: str | None = None,
-             out=sys.stderr, jobs: int = 1, plot_dir: str | None = None) -> dict:
-    """Run the courses (`jobs` at a time); returns (and writes) the figures."""
+             out=None, jobs: int = 1, plot_dir: str | None = None) -> dict:
+    """Run the courses (`jobs` at a time); returns (and writes) the figures. Progress goes to `out`
+    (None: sys.stderr as it is at the call, not at import: a caller may have replaced it since)."""
+    out = sys.stderr if out is None else out
     import shutil
     import tempfile
     from concurrent.futures import ThreadPoolExecutor

@@ -598,8 +598,10 @@ def _unsupported_harness_flags(config: SimConfig, env: dict) -> list[str]:
     return [f for f in wanted if f not in text]
 
 
-def run(config: SimConfig, *, stop: threading.Event | None = None, out=sys.stderr) -> dict:
-    """Run one simulation (see the module docstring); returns the merged summary."""
+def run(config: SimConfig, *, stop: threading.Event | None = None, out=None) -> dict:
+    """Run one simulation (see the module docstring); returns the merged summary. Progress goes to
+    `out` (None: sys.stderr as it is at the call)."""
+    out = sys.stderr if out is None else out
     stop = stop or threading.Event()
     url = config.lcm_url or private_url()
     env = child_env(dict(os.environ, LCM_DEFAULT_URL=url))   # the children stop if this process dies
