@@ -180,18 +180,6 @@ def _cross(a, b) -> list:
     return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
 
 
-def _ro(a: np.ndarray) -> np.ndarray:
-    a = np.array(a, dtype=float)
-    a.flags.writeable = False
-    return a
-
-
-def _freeze_in_place(a: np.ndarray) -> np.ndarray:
-    """`a` itself made read-only: for arrays made this tick and referenced nowhere else (no copy)."""
-    a.flags.writeable = False
-    return a
-
-
 def _ro_bool(a) -> np.ndarray:
     a = np.array(a, dtype=bool)
     a.flags.writeable = False
@@ -242,8 +230,15 @@ class StateEstimator:
         self._H_full[3 * nc:3 * nc + 3, 3:6] = np.eye(3)             # -mean_k u_k = v
         self._z_rows = np.zeros(nc, bool)                            # terrain rows in use in _H now
         self._y = np.zeros(self.ny)
-        self._q = np.zeros(model.nq)
-        self._v = np.zeros(model.nv)
+        # the output buffer's layout (`_output`): the state x, then R_WB, quat_WB, w_B, p_WCoM,
+        # v_WCoM, q, v, cov_diag, gyro_bias_I
+        layout, i = {}, 0
+        for name, n in (("x", nx), ("R", 9), ("quat", 4), ("w", 3), ("pcom", 3), ("vcom", 3),
+                        ("q", model.nq), ("v", model.nv), ("cov", 6), ("gb", 3)):
+            layout[name] = slice(i, i + n)
+            i += n
+        layout["size"] = i
+        self._out_layout = layout
         # kinematics at the base origin: qk[0:3] and vk[0:3] (base position, linear velocity) stay 0
         self._qk = np.zeros(model.nq)
         self._vk = np.zeros(model.nv)
@@ -573,32 +568,38 @@ class StateEstimator:
         self._z_rows[:] = False
 
     def _output(self, t, R_WB, quat_xyzw, w_B, q_joints, qd_joints, contact, health) -> EstimatorOutput:
+        # Every float array of the output is a view of ONE new buffer, frozen once (a view of a
+        # read-only array is read-only): copying and freezing each of them cost twice as much.
+        L = self._out_layout
+        buf = np.empty(L["size"])
         x, wbc = self.x, self.wbc
-        # One read-only copy of the state for p_WB, v_WB, the contact points and the bias (views
-        # of it), instead of a copy each; R_WB and w_B (from `_attitude`) and the arrays made
-        # below are new this tick and referenced nowhere else, so they are frozen, not copied.
-        xs = x.copy()
-        xs.flags.writeable = False
-        p_WB, v_WB = xs[0:3], xs[3:6]
-        q, v = self._q, self._v
+        buf[L["x"]] = x
+        p_WB, v_WB = buf[0:3], buf[3:6]
+        R = buf[L["R"]].reshape(3, 3)
+        R[:] = R_WB
+        qx, qy, qz, qw = quat_xyzw
+        buf[L["quat"]] = (qw, qx, qy, qz)
+        buf[L["w"]] = w_B
+        # CoM from the kinematics at the base origin (linear in the base translation/velocity)
+        np.add(p_WB, self._com, out=buf[L["pcom"]])
+        np.add(v_WB, self._vcom, out=buf[L["vcom"]])
+        q = buf[L["q"]]
         q[0:3] = p_WB
         q[3:7] = quat_xyzw
         q[wbc.q_index] = q_joints
-        v[0:3] = R_WB.T @ v_WB
+        v = buf[L["v"]]
+        np.matmul(R_WB.T, v_WB, out=v[0:3])
         v[3:6] = w_B
         v[wbc.v_index] = qd_joints
-        # CoM from the kinematics at the base origin (linear in the base translation/velocity)
-        p_WCoM = p_WB + self._com
-        v_WCoM = v_WB + self._vcom
-        qx, qy, qz, qw = quat_xyzw
+        buf[L["cov"]] = self._P_diag[0:6]
+        buf[L["gb"]] = self._gb
+        buf.flags.writeable = False
         out = EstimatorOutput(
-            t=float(t), p_WB=p_WB, R_WB=_freeze_in_place(R_WB),
-            quat_WB=_freeze_in_place(np.array([qw, qx, qy, qz])), v_WB=v_WB, w_B=_freeze_in_place(w_B),
-            p_WCoM=_freeze_in_place(p_WCoM), v_WCoM=_freeze_in_place(v_WCoM), q=_ro(q),
-            v=_ro(v), contact=_ro_bool(contact),
-            p_W_contacts=xs[6:6 + 3 * self.nc].reshape(self.nc, 3),
-            accel_bias_I=xs[self._i_b:self._i_b + 3], cov_diag=_ro(self._P_diag[0:6]),
+            t=float(t), p_WB=p_WB, R_WB=R, quat_WB=buf[L["quat"]], v_WB=v_WB, w_B=buf[L["w"]],
+            p_WCoM=buf[L["pcom"]], v_WCoM=buf[L["vcom"]], q=q, v=v, contact=_ro_bool(contact),
+            p_W_contacts=buf[6:6 + 3 * self.nc].reshape(self.nc, 3),
+            accel_bias_I=buf[self._i_b:self._i_b + 3], cov_diag=buf[L["cov"]],
             health=health if type(health) is EstimatorHealth else EstimatorHealth(health),
-            gyro_bias_I=_ro(self._gb))
+            gyro_bias_I=buf[L["gb"]])
         self._last = out
         return out

@@ -219,6 +219,9 @@ class Task:
         self.kp = np.broadcast_to(np.asarray(kp, float), (dim,)).copy()
         self.kd = np.broadcast_to(np.asarray(kd, float), (dim,)).copy()
         self.active = True
+        # A slice s when J is the constant selection of the velocity entries v[s] (J = I on the
+        # columns s, 0 elsewhere): the WBIC then takes J's products as slices. None: a full J.
+        self.cols: slice | None = None
 
     def update(self, data: pin.Data, q: np.ndarray, v: np.ndarray) -> None:
         """Fill J, Jdv, e, xd from `data` (after `update_kinematics` at (q, v): (nq,), (nv,),
@@ -260,17 +263,29 @@ class OrientationTask(Task):
         self.frame_id = frame_id
         self.R_des = np.eye(3)
         self._views = DataViews(lambda d: d.oMf[frame_id].rotation)
+        # The frame of the free-flyer body itself (the base task's usual case): its angular
+        # Jacobian is R_WF on the flyer's angular columns and zero elsewhere, its angular drift is
+        # zero (a root joint has no bias acceleration and no parent velocity), and its angular
+        # velocity is R_WF w_F with w_F = v[3:6]. Exact, and three pinocchio calls fewer per tick.
+        frame = model.frames[frame_id]
+        self._flyer_body = (frame.parentJoint == 1 and model.joints[1].shortname() == "JointModelFreeFlyer"
+                            and frame.placement.isIdentity(1e-12))
 
     def set_target(self, R_WF_des, w_W_des=None, dw_W_des=None) -> None:
         self.R_des[:] = R_WF_des
         self.set_velocity_targets(w_W_des, dw_W_des)
 
     def _fill(self, data, q, v):
-        J6 = pin.getFrameJacobian(self.model, data, self.frame_id, LWA)
-        self.J[:] = J6[3:6]
-        self.Jdv[:] = pin.getFrameClassicalAcceleration(self.model, data, self.frame_id, LWA).angular
-        self.xd[:] = pin.getFrameVelocity(self.model, data, self.frame_id, LWA).angular
-        self.e[:] = pin.log3(self.R_des @ self._views.of(data).T)
+        R = self._views.of(data)
+        if self._flyer_body:
+            self.J[:, 3:6] = R                 # (the other columns stay 0, Jdv stays 0)
+            np.matmul(R, v[3:6], out=self.xd)
+        else:
+            J6 = pin.getFrameJacobian(self.model, data, self.frame_id, LWA)
+            self.J[:] = J6[3:6]
+            self.Jdv[:] = pin.getFrameClassicalAcceleration(self.model, data, self.frame_id, LWA).angular
+            self.xd[:] = pin.getFrameVelocity(self.model, data, self.frame_id, LWA).angular
+        self.e[:] = pin.log3(self.R_des @ R.T)
 
 
 class ComTask(Task):
@@ -395,6 +410,9 @@ class JointPostureTask(Task):
         self.J[np.arange(wbc.nj), wbc.v_index] = 1.0
         self.q_index = np.asarray(wbc.q_index)
         self.v_index = np.asarray(wbc.v_index)
+        v0 = int(self.v_index[0]) if wbc.nj else 0
+        if np.array_equal(self.v_index, np.arange(v0, v0 + wbc.nj)):
+            self.cols = slice(v0, v0 + wbc.nj)      # config order = pinocchio order (all robots here)
         self.q_des = np.array(wbc.q_nominal, float)
 
     def set_target(self, q_des, qd_des=None, qdd_des=None) -> None:

@@ -82,6 +82,7 @@ from dataclasses import dataclass, field
 import eigenpy
 import numpy as np
 import pinocchio as pin
+
 from proxsuite import proxqp
 
 from .controller import CommandMode, JointCommand
@@ -466,9 +467,17 @@ class Wbic:
             Phi = Ainv
         last = len(active) - 1
         for k, task in enumerate(active):
-            J = task.J
-            X = Phi @ J.T                                                 # A^-1 J_{i|pre}^T
-            L = J @ X
+            J, cols = task.J, task.cols
+            if cols is None:
+                X = Phi @ J.T                                             # A^-1 J_{i|pre}^T
+                L = J @ X
+                Jqdd = J @ qdd
+            else:
+                # J selects v[cols] (joint posture): J^T and J's products are slices (Phi is
+                # symmetric); L is a copy, its diagonal is damped in place below.
+                X = Phi[:, cols]
+                L = Phi[cols, cols].copy()
+                Jqdd = qdd[cols]
             if k == last and c.last_task_damping > 0:
                 # Lowest task: damped least squares. Its update X (L + l^2 I)^-1 (...) still lies
                 # in range(N_{i-1}), so no higher task is disturbed; no N_i is needed after it.
@@ -478,7 +487,7 @@ class Wbic:
                 XL = eigenpy.LLT(L).solve(X.T).T                          # L + l^2 I is PD
             else:
                 XL = X @ _gram_pinv(L, c.pinv_rtol)                       # J_bar_{i|pre}
-            qdd += XL @ (task.xdd_cmd - task.Jdv - J @ qdd)
+            qdd += XL @ (task.xdd_cmd - task.Jdv - Jqdd)
             if k < last:
                 Phi = Phi - XL @ X.T
 
