@@ -75,6 +75,7 @@ from bgloco.messages.transport import connect, lcm_url
 from bgloco.messages.validate import ValidationError, validate
 from bgloco.tools.typed_config import to_dict
 
+from . import qp
 from .controller import (Controller, ControllerInputs, ControllerMode, HeightMap,
                          ModeRequest, OperatorRequest, RobotFacts, make_controller,
                          robot_facts_from_robot)
@@ -534,6 +535,10 @@ class Daemon:
         self._t_start_wall = time.monotonic()
         self._cpu_start = time.process_time()
         self.apply_realtime()
+        if self.lockstep:
+            warning = qp.lockstep_warning()
+            if warning:
+                print(f"bgloco daemon: {warning}", file=sys.stderr, flush=True)
         # What is built by now (robot models, controllers, buffers) lives for the whole run: out of
         # the cyclic collector's generations (gc.freeze), a full collection during a tick scans only
         # the objects made since, not the start-up heap (~12 ms for Tello's, a certain overrun).
@@ -642,6 +647,10 @@ class Daemon:
         self._subs = []
 
 
+MODE_ENVIRON = ("BGLOCO_WALK_MPC",)
+"""The variables `controller_environment` may set."""
+
+
 def controller_environment(mode: str, environ=os.environ) -> None:
     """Settings a time mode implies for the controllers (read when they are built): in real time
     the walk controller's MPC solves in its worker process, never inside the tick
@@ -666,13 +675,25 @@ def run(config: DaemonConfig, *, stop: threading.Event | None = None,
         robot = robot_facts_from_robot(model)
         kb = model.config.kinematic_box
         box = KinematicBox(x_nominal=kb.x_nominal, x_half=kb.x_half, z_min=kb.z_min, z_max=kb.z_max)
-    controller_environment(config.mode)
     # one BLAS thread: the tick's matrices are small (OpenBLAS's second thread only spins, taking
     # the core the MPC worker or, in simulation, the harness runs on: the lockstep MPC took 3x
     # longer beside a second course's processes)
     from bgloco.daemon.realtime import limit_blas_threads
     limit_blas_threads(1)
-    controller = make_controller(config.controller, robot)
+    # The mode's settings for the controllers hold while this daemon builds them and are taken back
+    # after it: a real-time daemon run inside another process (a test) left $BGLOCO_WALK_MPC =
+    # "process" behind, and every lockstep walk built there afterwards solved its MPC in a worker
+    # process, out of step with simulated time.
+    environ_before = {k: os.environ.get(k) for k in MODE_ENVIRON}
+    controller_environment(config.mode)
+    try:
+        controller = make_controller(config.controller, robot)
+    finally:
+        for k, v in environ_before.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
     lc = lc or connect(config.lcm_url or None)
     notifier = Notifier()
     daemon = Daemon(config, robot, controller, lc, clock=clock, kinematic_box=box, notifier=notifier)

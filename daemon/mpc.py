@@ -87,9 +87,9 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from proxsuite import proxqp
 
 from bgloco.daemon.gait import KNOT_DT
+from bgloco.daemon.qp import proxqp
 from bgloco.daemon.schedule import ContactWindow
 
 GRAVITY = 9.81

@@ -51,11 +51,11 @@ from dataclasses import dataclass, field
 import eigenpy
 import numpy as np
 import pinocchio as pin
-from proxsuite import proxqp
 
 from .controller import (CommandMode, ControllerInputs, ControllerMode, JointCommand,
                          RobotFacts)
 from .estimator import EstimatorConfig, EstimatorHealth, EstimatorOutput, StateEstimator
+from .qp import proxqp
 from .tasks import WbcModel, wbc_model_from_robot
 from .wbic import Wbic, WbicConfig, WbicOutput, WbicTargets
 

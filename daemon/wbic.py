@@ -83,9 +83,8 @@ import eigenpy
 import numpy as np
 import pinocchio as pin
 
-from proxsuite import proxqp
-
 from .controller import CommandMode, JointCommand
+from .qp import proxqp
 from .tasks import (ComTask, ContactSet, JointPostureTask, OrientationTask, PointTask,
                     SwingFootTask, Task, WbcModel, update_kinematics)
 

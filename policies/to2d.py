@@ -52,10 +52,10 @@ from dataclasses import dataclass, field
 
 import casadi as ca
 import numpy as np
-import proxsuite
 from scipy.linalg.lapack import dpotrf, dpotrs, dtrtri
 
 from bgloco.daemon.gait import GAITS, KNOT_DT, NUM_KNOTS, Gait, GaitSequence
+from bgloco.daemon.qp import proxqp
 from bgloco.policies.srbd import (GRAVITY, NC, NX, POINT_FOOT, Contacts, SrbdParams, rollout,
                                   training_srbd)
 
@@ -519,8 +519,8 @@ class SqpTO:
         kin_rows_z = kin_rows_x + 1
         pitch_rows = np.array([NX * k + 2 for k in range(N)])
         n_in = 2 * n_g + 2 * len(plan.kin) + N
-        qp = (proxsuite.proxqp.dense.QP(n_u, 0, n_in + n_u, False) if self.whiten
-              else proxsuite.proxqp.dense.QP(n_u, 0, n_in, True))
+        qp = (proxqp.dense.QP(n_u, 0, n_in + n_u, False) if self.whiten
+              else proxqp.dense.QP(n_u, 0, n_in, True))
         qp.settings.eps_abs = self.eps_abs
         qp.settings.eps_rel = 0.0
         qp.settings.eps_primal_inf = 1e-9
@@ -528,7 +528,7 @@ class SqpTO:
         qp.settings.max_iter = self.max_iter
         qp.settings.max_iter_in = self.max_iter_in
         qp.settings.verbose = False
-        qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS
+        qp.settings.initial_guess = proxqp.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS
         n_fr = len(fr)
         state_rows = np.concatenate([kin_rows_x, kin_rows_z, pitch_rows])
         n_kin = len(plan.kin)
@@ -906,15 +906,15 @@ class SqpTO:
             if n_qp and self.whiten:
                 # warm start from the previous iterate: same rows, same bounds,
                 # so its multipliers carry over; x in the new whitened variables
-                qp.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START
+                qp.settings.initial_guess = proxqp.InitialGuess.WARM_START
                 qp.solve(L.T @ u_bar, None, z_prev)
             else:
                 qp.settings.initial_guess = \
-                    proxsuite.proxqp.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS
+                    proxqp.InitialGuess.EQUALITY_CONSTRAINED_INITIAL_GUESS
                 qp.solve()
             z_prev = qp.results.z.copy()
             n_qp += 1
-            if qp.results.info.status != proxsuite.proxqp.QPSolverOutput.PROXQP_SOLVED:
+            if qp.results.info.status != proxqp.QPSolverOutput.PROXQP_SOLVED:
                 ok = False
                 break
             u_bar = qp.results.x.copy() if not self.whiten else Linv_T @ qp.results.x

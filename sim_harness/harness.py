@@ -13,7 +13,8 @@ listens to BG_JOINT_COMMAND and BG_SIM_CONTROL. Two time modes:
   state_seq == n; advance physics by T. Before the first answer the first
   period's messages are re-sent unchanged every `startup_repeat` s (the daemon
   may still be starting); a daemon that then stays silent for
-  `lockstep_timeout` s is "daemon lost". Bit-reproducible for a seed.
+  `lockstep_timeout` s is "daemon lost". Bit-reproducible for a seed (the daemon in
+  lockstep loads proxsuite's plain build for that: bgloco.daemon.qp).
 - realtime: physics follows the wall clock, devices publish at their own rates
   and latencies, the newest command is held (firmware timeout -> damping).
   Physics starts with the first command (until then the robot hangs at its

@@ -9,7 +9,10 @@ import pytest
 
 # Offscreen rendering (robots render, videos) must be chosen before mujoco is imported.
 os.environ.setdefault("MUJOCO_GL", "egl")
-
+# The tests' in-process lockstep runs must repeat bit for bit: proxsuite's plain build
+# (bgloco.daemon.qp), chosen before anything imports proxsuite. Daemons the tests start as
+# processes inherit it.
+os.environ.setdefault("BGLOCO_PROXSUITE_BUILD", "plain")
 
 
 @pytest.fixture

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import subprocess
 import sys
 
@@ -108,7 +109,16 @@ def test_smoke_run_of_each_command(name, tmp_path):
         if name == "train":  # without the training extra: a clear error, exit 2
             assert cli.main(SMOKE[name](tmp_path)) == 2
         pytest.skip("the training extra (torch, stable-baselines3) is not installed: make train-deps")
+    environ_before = _bgloco_environ()
     assert cli.main(SMOKE[name](tmp_path)) == 0
+    # a command run inside a process leaves bgloco's variables as it found them (the real-time
+    # daemon had left $BGLOCO_WALK_MPC = "process": later in-process lockstep walks then ran their
+    # MPC in a worker process, out of step with simulated time). Libraries set their own on import.
+    assert _bgloco_environ() == environ_before
+
+
+def _bgloco_environ() -> dict:
+    return {k: v for k, v in os.environ.items() if k.startswith("BGLOCO_")}
 
 
 def test_top_level_help_lists_the_registered_commands():

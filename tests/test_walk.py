@@ -677,6 +677,23 @@ def test_tello_steps_and_walks_slowly_from_estimated_state():
     assert log["qp_failed"] < 0.01 * log["t"].size
 
 
+def test_lockstep_walking_repeats_bit_for_bit():
+    """The same seeded walk twice in one process, with the heap moved between the runs (numpy arrays
+    and proxsuite solvers kept alive): the same trajectory to the last bit. With proxsuite's AVX2
+    build it did not (bgloco.daemon.qp): a lockstep run's outcome then hung on the process's heap."""
+    from bgloco.daemon.qp import proxqp
+
+    first = run_walking("tello", 1.6, speed=0.5, seed=3)
+    keep = [np.empty(n) for n in (17, 1001, 333)] + [proxqp.dense.QP(n, 0, 2 * n, True) for n in (7, 40)]
+    again = run_walking("tello", 1.6, speed=0.5, seed=3)
+    assert len(keep) == 5
+    for key in ("x", "y", "z", "yaw", "vx_est", "tilt"):
+        a, b = np.asarray(first[key]), np.asarray(again[key])
+        assert a.shape == b.shape, (key, a.shape, b.shape)
+        assert a.tobytes() == b.tobytes(), (
+            f"{key}: first difference at tick {int(np.argmax(a != b))} of {a.size}, up to {np.abs(a - b).max():.3g}")
+
+
 # ----------------------------------------------------------------------------- slow
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["tello", "mit_humanoid", "digit"])

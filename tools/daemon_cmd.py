@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import os
 import signal
 import sys
 import threading
@@ -58,7 +59,31 @@ def parse_cpus(text: str) -> tuple[int, ...]:
     return tuple(cpus)
 
 
+PROXSUITE_BUILD_ENV = "BGLOCO_PROXSUITE_BUILD"
+"""bgloco.daemon.qp.BUILD_ENV (named here: reading it from there would load proxsuite first)."""
+
+
+def wants_lockstep(args) -> bool:
+    """--mode, else the config file's `mode`, is "lockstep" (an unreadable file: False; `_config`
+    reports it)."""
+    if args.mode is not None:
+        return args.mode == "lockstep"
+    if args.config:
+        import tomllib
+
+        try:
+            with open(args.config, "rb") as f:
+                return tomllib.load(f).get("mode") == "lockstep"
+        except (OSError, tomllib.TOMLDecodeError):
+            return False
+    return False
+
+
 def main(args) -> int:
+    if wants_lockstep(args):
+        # before proxsuite loads: its plain build, so the run repeats bit for bit (bgloco.daemon.qp);
+        # an explicit $BGLOCO_PROXSUITE_BUILD is kept (the daemon then says what it means)
+        os.environ.setdefault(PROXSUITE_BUILD_ENV, "plain")
     from bgloco.daemon import app
     from bgloco.messages.transport import LcmUnavailable
 
