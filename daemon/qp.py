@@ -16,8 +16,11 @@ $BGLOCO_PROXSUITE_BUILD = "plain" before this module's first import (`bgloco dae
 lockstep` sets it for itself; the test suite for its in-process runs). Unset or "auto":
 proxsuite's own choice (real time, benchmarks: the faster build).
 
-Every daemon module takes proxsuite from here (`from .qp import proxqp`); `BUILD` names the
-build loaded ("proxsuite_pywrap" is the plain one).
+Every daemon module takes proxsuite from here (`from .qp import proxqp`). proxsuite itself loads
+at the first use of `proxqp` (a solver built, a constant read), not when a module imports this
+one: `bgloco daemon` reads its mode only after the CLI has imported every command's module
+(`bgloco bench mpc` imports the MPC). `BUILD` names the build loaded ("proxsuite_pywrap" is the
+plain one); reading it loads proxsuite too.
 """
 
 from __future__ import annotations
@@ -38,7 +41,7 @@ def _load():
     if want == "plain" and "proxsuite" not in sys.modules:
         # proxsuite's package __init__ asks proxsuite.instructionset which build the CPU runs
         # (AVX-512, AVX2, else plain); a stand-in that answers "neither" makes it load the plain
-        # build. `BUILD` below says which one it loaded, whatever its loader does.
+        # build. `BUILD` says which one it loaded, whatever its loader does.
         stand_in = types.ModuleType("proxsuite.instructionset")
         stand_in.has_AVX512F = stand_in.has_AVX2 = lambda: False
         sys.modules["proxsuite.instructionset"] = stand_in
@@ -47,18 +50,49 @@ def _load():
         finally:
             del sys.modules["proxsuite.instructionset"]
     import proxsuite
-    return want, proxsuite.proxqp
+    return proxsuite.proxqp
 
 
-WANTED, proxqp = _load()
-BUILD: str = proxqp.__name__.split(".")[1]
-"""The proxsuite build in this process: "proxsuite_pywrap" (plain), "proxsuite_pywrap_avx2", ..."""
+_proxqp = None
+
+
+def _module():
+    """proxsuite.proxqp of the build chosen for this process, imported on the first call."""
+    global _proxqp
+    if _proxqp is None:
+        _proxqp = _load()
+    return _proxqp
+
+
+class _Proxqp:
+    """Stands for proxsuite.proxqp: the first attribute read imports proxsuite (`_load`)."""
+
+    def __getattr__(self, name: str):
+        return getattr(_module(), name)
+
+    def __repr__(self) -> str:
+        return f"<proxsuite.proxqp, {'not loaded yet' if _proxqp is None else _build_name(_proxqp)}>"
+
+
+def _build_name(module) -> str:
+    """"proxsuite_pywrap", "proxsuite_pywrap_avx2", ... of a loaded proxsuite.proxqp."""
+    return module.__name__.split(".")[1]
+
+
+proxqp = _Proxqp()
+
+
+def __getattr__(name: str):
+    if name == "BUILD":
+        return _build_name(_module())
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def lockstep_warning() -> str | None:
     """A line for a lockstep run whose process has not got the plain build (proxsuite was imported
     before this module with $BGLOCO_PROXSUITE_BUILD unset, or it is "auto"), else None."""
-    if BUILD == PLAIN:
+    build = _build_name(_module())
+    if build == PLAIN:
         return None
-    return (f"proxsuite build {BUILD} (not the plain one): this lockstep run may not repeat bit for bit "
+    return (f"proxsuite build {build} (not the plain one): this lockstep run may not repeat bit for bit "
             f"from its seed; set ${BUILD_ENV}=plain before the daemon starts")

@@ -86,11 +86,41 @@ def test_the_daemon_asks_for_the_plain_build_in_lockstep(tmp_path):
     assert not daemon_cmd.wants_lockstep(_args(config=str(tmp_path / "missing.toml")))
 
 
-@pytest.mark.parametrize("value", ["auto"])
-def test_a_lockstep_daemon_without_the_plain_build_says_so(value):
+def test_a_lockstep_daemon_without_the_plain_build_says_so():
     out = subprocess.run([sys.executable, "-c", "from bgloco.daemon import qp; print(qp.lockstep_warning())"],
-                         env={**os.environ, qp.BUILD_ENV: value}, capture_output=True, text=True, timeout=120)
+                         env={**os.environ, qp.BUILD_ENV: "auto"}, capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     if out.stdout.strip() == "None":
         pytest.skip("this CPU has no AVX2: proxsuite's own choice is the plain build")
     assert "may not repeat bit for bit" in out.stdout and "BGLOCO_PROXSUITE_BUILD=plain" in out.stdout
+
+
+def _lockstep_daemon_stderr(env_value: str | None, private_lcm_url: str) -> str:
+    """stderr of `bgloco daemon --mode lockstep` started with $BGLOCO_PROXSUITE_BUILD = env_value
+    (None: unset), stopped with SIGINT once it is up (it waits for a harness that never comes)."""
+    import signal
+    import time
+
+    env = {k: v for k, v in os.environ.items() if k != qp.BUILD_ENV}
+    if env_value is not None:
+        env[qp.BUILD_ENV] = env_value
+    proc = subprocess.Popen([sys.executable, "-m", "bgloco.tools.cli", "daemon", "--robot", "tello", "--mode",
+                             "lockstep", "--controller", "stand", "--lcm-url", private_lcm_url, "--quiet"],
+                            env=env, stderr=subprocess.PIPE, text=True)
+    try:
+        time.sleep(6.0)                          # imports, the robot models, the loop's start
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    return err
+
+
+def test_bgloco_daemon_in_lockstep_takes_the_plain_build_by_itself(private_lcm_url):
+    err = _lockstep_daemon_stderr(None, private_lcm_url)
+    assert "may not repeat bit for bit" not in err, err
+    auto = _lockstep_daemon_stderr("auto", private_lcm_url)
+    if qp.BUILD == qp.PLAIN and "proxsuite build" not in auto and "avx" not in _build_in_subprocess(None).stdout:
+        pytest.skip("this CPU has no AVX2: proxsuite's own choice is the plain build")
+    assert "may not repeat bit for bit" in auto, auto
