@@ -647,16 +647,17 @@ class Daemon:
         self._subs = []
 
 
-MODE_ENVIRON = ("BGLOCO_WALK_MPC",)
-"""The variables `controller_environment` may set."""
+MODE_ENVIRON = {"realtime": {"BGLOCO_WALK_MPC": "process"}}
+"""Settings a time mode implies for the controllers, as environment variables (read when they are
+built): in real time the walk controller's MPC solves in its worker process, never inside the tick
+(daemon/mpc_worker.py)."""
 
 
 def controller_environment(mode: str, environ=os.environ) -> None:
-    """Settings a time mode implies for the controllers (read when they are built): in real time
-    the walk controller's MPC solves in its worker process, never inside the tick
-    (daemon/mpc_worker.py). An explicit $BGLOCO_WALK_MPC wins (walk_config_from_env)."""
-    if mode == "realtime":
-        environ.setdefault("BGLOCO_WALK_MPC", "process")
+    """Set `mode`'s MODE_ENVIRON in `environ`; a variable already set wins (an explicit
+    $BGLOCO_WALK_MPC: walk_config_from_env)."""
+    for k, v in MODE_ENVIRON.get(mode, {}).items():
+        environ.setdefault(k, v)
 
 
 def run(config: DaemonConfig, *, stop: threading.Event | None = None,
@@ -684,7 +685,7 @@ def run(config: DaemonConfig, *, stop: threading.Event | None = None,
     # after it: a real-time daemon run inside another process (a test) left $BGLOCO_WALK_MPC =
     # "process" behind, and every lockstep walk built there afterwards solved its MPC in a worker
     # process, out of step with simulated time.
-    environ_before = {k: os.environ.get(k) for k in MODE_ENVIRON}
+    environ_before = {k: os.environ.get(k) for settings in MODE_ENVIRON.values() for k in settings}
     controller_environment(config.mode)
     try:
         controller = make_controller(config.controller, robot)

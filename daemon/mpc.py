@@ -104,18 +104,10 @@ NU = 3 * NUM_POINTS
 _G_W = np.array([0.0, 0.0, -GRAVITY])
 _I3 = np.eye(3)
 _INF = 1e20  # proxsuite's "no bound"
-_STATUS: dict = {}     # proxsuite status -> name, filled at the first solve (`_status_name`)
-
-
-def _status_name(status) -> str:
-    """The plan's status name of a proxsuite solver status. The table is built at the first solve, not
-    at import: proxsuite loads at first use, once the process has chosen its build (bgloco.daemon.qp)."""
-    if not _STATUS:
-        _STATUS.update({proxqp.PROXQP_SOLVED: "solved", proxqp.PROXQP_MAX_ITER_REACHED: "max_iter",
-                        proxqp.PROXQP_PRIMAL_INFEASIBLE: "primal_infeasible",
-                        proxqp.PROXQP_DUAL_INFEASIBLE: "dual_infeasible",
-                        proxqp.PROXQP_SOLVED_CLOSEST_PRIMAL_FEASIBLE: "closest_feasible"})
-    return _STATUS.get(status, str(status))
+_STATUS = {"PROXQP_SOLVED": "solved", "PROXQP_MAX_ITER_REACHED": "max_iter",
+           "PROXQP_PRIMAL_INFEASIBLE": "primal_infeasible", "PROXQP_DUAL_INFEASIBLE": "dual_infeasible",
+           "PROXQP_SOLVED_CLOSEST_PRIMAL_FEASIBLE": "closest_feasible"}
+"""proxsuite solver status (by its enum name: no proxsuite constant at import, bgloco.daemon.qp) -> plan status."""
 
 
 # --------------------------------------------------------------------------
@@ -1022,7 +1014,7 @@ class ConvexMpc:
         qp.solve(u_ws, None, None)
         qp_time = time.perf_counter() - tic
         info = qp.results.info
-        status = _status_name(info.status)
+        status = _STATUS.get(info.status.name, str(info.status))
         u = np.array(qp.results.x)
         if not np.all(np.isfinite(u)) or status not in ("solved", "max_iter"):
             u = u_ws

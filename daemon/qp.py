@@ -12,7 +12,7 @@ beside a busy process, where other threads' allocations had moved the heap. The 
 one answer in 60 and one plan in 20; it costs ~25 % more time per QP (1.6 against 1.3 ms on that one).
 
 So a lockstep process, whose run must repeat from its seed, loads the plain build:
-$BGLOCO_PROXSUITE_BUILD = "plain" before this module's first import (`bgloco daemon --mode
+$BGLOCO_PROXSUITE_BUILD = "plain" before the process first uses proxsuite (`bgloco daemon --mode
 lockstep` sets it for itself; the test suite for its in-process runs). Unset or "auto":
 proxsuite's own choice (real time, benchmarks: the faster build).
 
@@ -89,8 +89,8 @@ def __getattr__(name: str):
 
 
 def lockstep_warning() -> str | None:
-    """A line for a lockstep run whose process has not got the plain build (proxsuite was imported
-    before this module with $BGLOCO_PROXSUITE_BUILD unset, or it is "auto"), else None."""
+    """A line for a lockstep run whose process has not got the plain build ($BGLOCO_PROXSUITE_BUILD
+    unset or "auto" when proxsuite loaded, or proxsuite imported directly before), else None."""
     build = _build_name(_module())
     if build == PLAIN:
         return None

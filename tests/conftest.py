@@ -10,9 +10,11 @@ import pytest
 # Offscreen rendering (robots render, videos) must be chosen before mujoco is imported.
 os.environ.setdefault("MUJOCO_GL", "egl")
 # The tests' in-process lockstep runs must repeat bit for bit: proxsuite's plain build
-# (bgloco.daemon.qp), chosen before anything imports proxsuite. Daemons the tests start as
-# processes inherit it.
-os.environ.setdefault("BGLOCO_PROXSUITE_BUILD", "plain")
+# (bgloco.daemon.qp loads proxsuite at its first use, with the build this names). Daemons the
+# tests start as processes inherit it.
+from bgloco.daemon.qp import BUILD_ENV as _PROXSUITE_BUILD_ENV  # noqa: E402
+
+os.environ.setdefault(_PROXSUITE_BUILD_ENV, "plain")
 
 
 @pytest.fixture

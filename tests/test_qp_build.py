@@ -73,7 +73,6 @@ def _args(mode=None, config=None):
 
 
 def test_the_daemon_asks_for_the_plain_build_in_lockstep(tmp_path):
-    assert daemon_cmd.PROXSUITE_BUILD_ENV == qp.BUILD_ENV
     assert daemon_cmd.wants_lockstep(_args("lockstep"))
     assert not daemon_cmd.wants_lockstep(_args("realtime"))
     assert not daemon_cmd.wants_lockstep(_args())                     # the default mode: real time

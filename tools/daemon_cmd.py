@@ -59,10 +59,6 @@ def parse_cpus(text: str) -> tuple[int, ...]:
     return tuple(cpus)
 
 
-PROXSUITE_BUILD_ENV = "BGLOCO_PROXSUITE_BUILD"
-"""bgloco.daemon.qp.BUILD_ENV (named here: reading it from there would load proxsuite first)."""
-
-
 def wants_lockstep(args) -> bool:
     """--mode, else the config file's `mode`, is "lockstep" (an unreadable file: False; `_config`
     reports it)."""
@@ -81,9 +77,12 @@ def wants_lockstep(args) -> bool:
 
 def main(args) -> int:
     if wants_lockstep(args):
-        # before proxsuite loads: its plain build, so the run repeats bit for bit (bgloco.daemon.qp);
-        # an explicit $BGLOCO_PROXSUITE_BUILD is kept (the daemon then says what it means)
-        os.environ.setdefault(PROXSUITE_BUILD_ENV, "plain")
+        # before proxsuite loads: its plain build, so the run repeats bit for bit (bgloco.daemon.qp,
+        # which loads proxsuite at its first use); an explicit $BGLOCO_PROXSUITE_BUILD is kept (the
+        # daemon then says what it means)
+        from bgloco.daemon.qp import BUILD_ENV
+
+        os.environ.setdefault(BUILD_ENV, "plain")
     from bgloco.daemon import app
     from bgloco.messages.transport import LcmUnavailable
 
