@@ -391,25 +391,36 @@ def test_sim_planner_flag_is_checked():
 
 
 def test_eval_per_terrain_breakdown_counts_where_runs_failed():
-    """`bgloco eval`'s per-terrain figures: passed obstacles, the one a failed run ended at (within
-    the approach before it or on it), obstacles never reached, and failures on the flat between
-    obstacles (before the first one's approach, or after the last one)."""
-    from bgloco.tools.eval_cmd import APPROACH_M, per_terrain
+    """`bgloco eval`'s per-terrain figures: each run that met an obstacle counts once for it:
+    passed (more than LANDING_M past its far end), failed at it (within the approach before it
+    or on it), failed after it (within LANDING_M past its far end: the landing), not reached;
+    and falls on the flat between obstacles (before the first one's approach, or farther than
+    LANDING_M after the last one passed)."""
+    from bgloco.tools.eval_cmd import APPROACH_M, LANDING_M, per_terrain
 
-    def run(success, passed, x_end, kinds=("gap", "stairs_up", "platform_up"), x0=(2.0, 4.0, 6.0)):
+    def run(success, passed, x_end, kinds=("gap", "stairs_up", "platform_up"), x0=(2.0, 4.0, 6.0),
+            x1=(2.3, 5.0, 6.0)):
         return {"success": success, "obstacles": list(kinds), "obstacles_passed": list(passed),
-                "obstacle_x_start": list(x0), "x_end_m": x_end}
+                "obstacle_x_start": list(x0), "obstacle_x_end": list(x1), "x_end_m": x_end}
 
     runs = [run(True, (1, 1, 1), 8.0),                       # crossed
             run(False, (1, 0, 0), 4.1),                      # fell on the stairs
             run(False, (1, 0, 0), 4.0 - APPROACH_M + 0.1),   # in the run-up to the stairs
             run(False, (0, 0, 0), 0.9),                      # on the flat before the gap's approach
-            run(False, (1, 1, 1), 7.5)]                      # after the last obstacle
+            run(False, (1, 1, 1), 6.0 + LANDING_M + 0.4),    # on the flat after the last obstacle
+            run(False, (1, 1, 1), 6.0 + LANDING_M - 0.1),    # landing on the platform
+            run(False, (1, 0, 0), 2.3 + LANDING_M - 0.2)]    # landing after the gap
     t = per_terrain(runs)
-    assert t["gap"] == {"passed": 4, "failed_at": 0, "not_reached": 1}
-    assert t["stairs_up"] == {"passed": 2, "failed_at": 2, "not_reached": 1}
-    assert t["platform_up"] == {"passed": 2, "failed_at": 0, "not_reached": 3}
+    assert t["gap"] == {"passed": 5, "failed_at": 0, "failed_after": 1, "not_reached": 1}
+    assert t["stairs_up"] == {"passed": 3, "failed_at": 2, "failed_after": 0, "not_reached": 2}
+    n = len(runs)
+    for kind in ("gap", "stairs_up", "platform_up"):
+        assert sum(t[kind].values()) == n, (kind, t[kind])
+    assert t["platform_up"] == {"passed": 2, "failed_at": 0, "failed_after": 1, "not_reached": 4}
     assert t["flat"] == {"failed_at": 2}
+    # older JSON without the far ends: an obstacle ends where it starts
+    old = [{k: v for k, v in r.items() if k != "obstacle_x_end"} for r in runs[:2]]
+    assert per_terrain(old)["stairs_up"]["failed_at"] == 1
 
 
 def test_exit_with_parent_contract(monkeypatch):

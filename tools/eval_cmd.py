@@ -13,7 +13,8 @@ course length at `--min-speed` plus `--slack` seconds. `--jobs N` runs N courses
 
 Figures (JSON, `--json`): success rate, per-course verdict / reason / distance / sim time /
 obstacles passed, the failure reasons counted, a per-terrain breakdown (for each obstacle
-kind: passed, failed at, not reached), the machine line. `--plot-dir DIR`: for each failed
+kind: passed, failed at, failed after it (within `LANDING_M` past its far end: a landing), not
+reached; and the falls on the flat between obstacles), the machine line. `--plot-dir DIR`: for each failed
 course the log's figures (`bgloco log plot`: the footsteps over the terrain profile, CoM
 against the plan, forces, tick time) as DIR/<robot>_seed<S>_*.png. Progress: one line per
 course on stderr, with the running success count.
@@ -36,6 +37,10 @@ from bgloco.tools.benchmarks import write_json
 APPROACH_M = 0.5
 """A failure within this distance before an obstacle's start counts as failing at that obstacle
 (the run-up: the planner shortens steps and takes off there)."""
+
+LANDING_M = 0.6
+"""A failure within this distance past an obstacle's far end counts as failing after it (the
+landing of a leap or a jump, the first steps after stairs: one step's length), not on the flat."""
 
 
 def _x_end(summary: dict) -> float | None:
@@ -91,6 +96,7 @@ def evaluate(robot: str = "tello", n_courses: int = 30, seed: int = 2024, planne
                "obstacles": [o.kind for o in course.obstacles],
                "obstacles_passed": [bool(o.get("passed")) for o in obstacles],
                "obstacle_x_start": [float(o.get("x_start", 0.0)) for o in obstacles],
+               "obstacle_x_end": [float(o.get("x_end", o.get("x_start", 0.0))) for o in obstacles],
                "x_end_m": _x_end(r),
                "success": bool(r["success"]), "reason": r["reason"],
                "distance_m": r.get("distance_m"), "sim_time_s": r.get("sim_time_s"),
@@ -131,28 +137,48 @@ def evaluate(robot: str = "tello", n_courses: int = 30, seed: int = 2024, planne
 
 
 def per_terrain(runs: list[dict]) -> dict:
-    """For each obstacle kind: passed (the CoM passed its far end), failed_at (the first obstacle a
-    failed run did not pass, when the run ended within `APPROACH_M` of its start or on it), and
-    not_reached (later obstacles, or the first one when the run ended before its approach: that
-    failure is counted under "flat", the ground between obstacles)."""
+    """For each obstacle kind, every run that met it counted once, in one of:
+
+    - passed: the CoM got more than `LANDING_M` past its far end (or the run crossed the course);
+    - failed_at: the first obstacle a failed run did not pass, when the run ended within
+      `APPROACH_M` of its start or on it;
+    - failed_after: the run ended within `LANDING_M` past its far end (the landing of a leap or
+      a jump, the first steps off stairs): before, such a fall counted as passing the obstacle
+      and failing on the flat;
+    - not_reached: later obstacles, or the first one when the run ended before its approach.
+
+    "flat" counts the falls on the ground between obstacles: farther than `LANDING_M` past the
+    last obstacle passed and farther than `APPROACH_M` before the next one. Rows without
+    "obstacle_x_end" (older JSON) take each obstacle's start as its end."""
     out: dict[str, dict] = {}
+
+    def count(kind: str, key: str) -> None:
+        d = out.setdefault(kind, {"passed": 0, "failed_at": 0, "failed_after": 0, "not_reached": 0})
+        d[key] += 1
+
     for r in runs:
-        failed_seen = r["success"]
-        for kind, passed, x0 in zip(r["obstacles"], r["obstacles_passed"], r["obstacle_x_start"]):
-            d = out.setdefault(kind, {"passed": 0, "failed_at": 0, "not_reached": 0})
-            if passed:
-                d["passed"] += 1
-            elif not failed_seen:
-                failed_seen = True
-                if r["x_end_m"] is not None and r["x_end_m"] >= x0 - APPROACH_M:
-                    d["failed_at"] += 1
-                else:
-                    d["not_reached"] += 1
-                    out.setdefault("flat", {"failed_at": 0})["failed_at"] += 1
-            else:
-                d["not_reached"] += 1
-        if not failed_seen:        # failed after passing every obstacle
+        kinds, passed = r["obstacles"], r["obstacles_passed"]
+        x0s = r["obstacle_x_start"]
+        x1s = r.get("obstacle_x_end") or x0s
+        x = r["x_end_m"]
+        if r["success"]:
+            for kind in kinds:
+                count(kind, "passed")
+            continue
+        j = next((i for i, p in enumerate(passed) if not p), len(kinds))   # first not passed
+        # where the run ended: at obstacle j, just after obstacle j - 1, or on the flat
+        if j < len(kinds) and x is not None and x >= x0s[j] - APPROACH_M:
+            at, key = j, "failed_at"
+        elif j > 0 and (x is None or x <= x1s[j - 1] + LANDING_M):
+            at, key = j - 1, "failed_after"
+        else:
+            at, key = None, ""
             out.setdefault("flat", {"failed_at": 0})["failed_at"] += 1
+        for i, kind in enumerate(kinds):
+            if i == at:
+                count(kind, key)
+            else:
+                count(kind, "passed" if i < j else "not_reached")
     return out
 
 
