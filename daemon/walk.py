@@ -190,9 +190,6 @@ class WalkConfig:
     yaw_des_window: float = 0.3      # held heading kept within this of the measured one, rad
     foot_yaw_lead: float = 0.0      # feet turned ahead by this x yaw rate x time to touch-down
     lateral_at_liftoff: bool = True  # lateral rule from the predicted state at the foot's lift-off (else touch-down)
-    lateral_flight_orbit: bool = False  # a foot that lands at the end of a flight phase is placed, like a walking
-                                     # step, from the deviation of the predicted lateral velocity from the walking
-                                     # orbit's (else from the raw velocity)
     replan: bool = True              # re-plan actions not started yet from each new MPC prediction
     extrapolate_max: float = 0.4     # use a plan this far past its end (constant velocity), s
     wbic: WbicConfig = field(default_factory=lambda: WbicConfig(
@@ -700,15 +697,11 @@ class WalkController:
             # v_orbit = y0 w tanh(w T / 2) towards the landing foot at touch-down, so the rule
             # p_f = p + y0 + k_d v is applied to the deviation from that orbit (with the raw
             # velocity no periodic orbit with y0 != 0 exists and the stance widens to the clip).
-            # A foot that lands at the end of a flight phase (leap: the left, jump: both) is placed
-            # from the MPC's predicted pre-impact state (the prediction includes the flight, which a
-            # lift-off state does not): with `lateral_flight_orbit`, from its deviation from the
-            # orbit like a walking step (the flight does not change the lateral velocity, so a body
-            # that took off on the orbit lands on it), else from the raw velocity (Tello: its leap's
-            # landing foot then went ~0.1-0.2 m further out, outboard of the hip, onto the sole's edge).
+            # A foot that lands at the end of a flight phase (leap: the left, jump: both) leaves that
+            # orbit: it is placed from the MPC's predicted pre-impact state with the raw velocity
+            # (the prediction includes the flight, which a lift-off state does not).
             sign = (1.0 if f == 0 else -1.0) * (-1.0 if at_liftoff else 1.0)
-            orbit = not flight or c.lateral_flight_orbit
-            v_rel = np.asarray(v_c) - (sign * self._v_orbit if orbit else 0.0) * n_W
+            v_rel = np.asarray(v_c) - (0.0 if flight else sign * self._v_orbit) * n_W
             fp = self.foothold_params
             fh, _ = place_foot(action.step_x_left if f == 0 else action.step_x_right,
                                fp.y0_left if f == 0 else fp.y0_right, stance_right, yaw, np.asarray(p_c), v_rel,

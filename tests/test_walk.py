@@ -871,33 +871,3 @@ def test_swing_xy_end_down_applies_to_steps_down_only(dz, moves_early):
         assert abs(x_at - 0.3) < 1e-6, x_at
     else:
         assert x_at < 0.29, x_at
-
-
-def test_leap_landing_foot_lateral_rule_from_the_walking_orbit():
-    """WalkConfig.lateral_flight_orbit: the foot that lands a leap is placed like a walking step,
-    y = p_y + y0 + k_d (v_y - v_orbit) (heading frame), from the predicted state at its
-    touch-down. A body that arrives with the walking orbit's own lateral velocity lands it at
-    the nominal offset y0; the raw rule (option off) puts it k_d v_orbit further out (Tello:
-    ~0.1 m, the foot then lands outboard of the hip, and with no ankle roll on the sole's edge).
-    The push-off foot's rule is the walking one either way."""
-    robot = _robot("tello")
-    facts = robot_facts_from_robot(robot)
-    ys = {}
-    for orbit in (False, True):
-        ctrl = WalkController(facts, robot, replace(WalkConfig(), lateral_flight_orbit=orbit))
-        v_orb = ctrl._v_orbit
-        assert v_orb > 0.05
-        p_c = np.array([0.2, 0.03, 0.6])
-        ctrl._plan_state_at = lambda t, est, p=p_c, v=v_orb: (p, np.array([0.5, v, 0.0]), 0.0)
-        ctrl._yaw_rate_cmd = 0.0                 # (set by reset() in a run)
-        stance = Foothold(np.array([0.0, -0.1, 0.0]), 0.0)
-        left, right = ctrl._footholds(BgAction(0.8, 0.55, 0.65, Gait.LEAP), stance, 0.0, 1.0, None)
-        fp = ctrl.foothold_params
-        p_y = p_c[1] - stance.p_W[1]
-        ys[orbit] = left.p_W[1] - stance.p_W[1]
-        expect = p_y + fp.y0_left + (0.0 if orbit else min(fp.k_d * v_orb, fp.max_lateral))
-        assert ys[orbit] == pytest.approx(expect, abs=1e-9)
-        ys[(orbit, "right")] = right.p_W[1]
-    assert ys[False] - ys[True] == pytest.approx(min(ctrl.foothold_params.k_d * v_orb,
-                                                     ctrl.foothold_params.max_lateral), abs=1e-9)
-    assert ys[(False, "right")] == ys[(True, "right")]
