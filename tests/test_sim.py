@@ -418,6 +418,10 @@ def test_eval_per_terrain_breakdown_counts_where_runs_failed():
         assert sum(t[kind].values()) == n, (kind, t[kind])
     assert t["platform_up"] == {"passed": 2, "failed_at": 0, "failed_after": 1, "not_reached": 4}
     assert t["flat"] == {"failed_at": 2}
+    # a run whose end is unknown counts on the flat, not at or after an obstacle
+    unknown = per_terrain([run(False, (1, 0, 0), None)])
+    assert unknown["flat"] == {"failed_at": 1}
+    assert unknown["gap"] == {"passed": 1, "failed_at": 0, "failed_after": 0, "not_reached": 0}
     # older JSON without the far ends: an obstacle ends where it starts
     old = [{k: v for k, v in r.items() if k != "obstacle_x_end"} for r in runs[:2]]
     assert per_terrain(old)["stairs_up"]["failed_at"] == 1

@@ -14,8 +14,8 @@ course length at `--min-speed` plus `--slack` seconds. `--jobs N` runs N courses
 Figures (JSON, `--json`): success rate, per-course verdict / reason / distance / sim time /
 obstacles passed, the failure reasons counted, a per-terrain breakdown (for each obstacle
 kind: passed, failed at, failed after it (within `LANDING_M` past its far end: a landing), not
-reached; and the falls on the flat between obstacles), the machine line. `--plot-dir DIR`: for each failed
-course the log's figures (`bgloco log plot`: the footsteps over the terrain profile, CoM
+reached; and the falls on the flat between obstacles), the machine line. `--plot-dir DIR`: for
+each failed course the log's figures (`bgloco log plot`: the footsteps over the terrain profile, CoM
 against the plan, forces, tick time) as DIR/<robot>_seed<S>_*.png. Progress: one line per
 course on stderr, with the running success count.
 """
@@ -148,8 +148,9 @@ def per_terrain(runs: list[dict]) -> dict:
     - not_reached: later obstacles, or the first one when the run ended before its approach.
 
     "flat" counts the falls on the ground between obstacles: farther than `LANDING_M` past the
-    last obstacle passed and farther than `APPROACH_M` before the next one. Rows without
-    "obstacle_x_end" (older JSON) take each obstacle's start as its end."""
+    last obstacle passed and farther than `APPROACH_M` before the next one, and a run whose end
+    is unknown (x_end_m None). Rows without "obstacle_x_end" (older JSON) take each obstacle's
+    start as its end."""
     out: dict[str, dict] = {}
 
     def count(kind: str, key: str) -> None:
@@ -169,7 +170,7 @@ def per_terrain(runs: list[dict]) -> dict:
         # where the run ended: at obstacle j, just after obstacle j - 1, or on the flat
         if j < len(kinds) and x is not None and x >= x0s[j] - APPROACH_M:
             at, key = j, "failed_at"
-        elif j > 0 and (x is None or x <= x1s[j - 1] + LANDING_M):
+        elif j > 0 and x is not None and x <= x1s[j - 1] + LANDING_M:
             at, key = j - 1, "failed_after"
         else:
             at, key = None, ""
