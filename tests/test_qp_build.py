@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from bgloco.daemon import qp
-from bgloco.tools import daemon_cmd
+from bgloco.tools import daemon_cmd, typed_config
 
 from test_mpc import make_mpc, perturbed_state, solve, walking_schedule
 
@@ -69,20 +69,28 @@ def test_the_variable_chooses_the_build_and_a_bad_value_is_named():
 
 
 def _args(mode=None, config=None):
-    return argparse.Namespace(mode=mode, config=config)
+    return argparse.Namespace(mode=mode, config=config, robot=None, controller=None, lcm_url=None,
+                              duration=None, rt_priority=None, cpus=None, lock_memory=False)
 
 
 def test_the_daemon_asks_for_the_plain_build_in_lockstep(tmp_path):
-    assert daemon_cmd.wants_lockstep(_args("lockstep"))
-    assert not daemon_cmd.wants_lockstep(_args("realtime"))
-    assert not daemon_cmd.wants_lockstep(_args())                     # the default mode: real time
+    """`bgloco daemon` takes the plain build when its config's mode (the --mode flag, else the
+    config file's `mode`) is lockstep, read by the daemon's own config loader, before proxsuite
+    loads (importing the daemon's modules does not load it); a bad file is the loader's error."""
+    lockstep = lambda a: daemon_cmd._config(a).mode == "lockstep"     # noqa: E731 - what main() tests
+    assert lockstep(_args("lockstep"))
+    assert not lockstep(_args("realtime"))
+    assert not lockstep(_args())                                      # the default mode: real time
     cfg = tmp_path / "d.toml"
     cfg.write_text('mode = "lockstep"\n')
-    assert daemon_cmd.wants_lockstep(_args(config=str(cfg)))
-    assert not daemon_cmd.wants_lockstep(_args("realtime", str(cfg)))  # the flag wins
+    assert lockstep(_args(config=str(cfg)))
+    assert not lockstep(_args("realtime", str(cfg)))                  # the flag wins
     cfg.write_text("mode = [broken\n")
-    assert not daemon_cmd.wants_lockstep(_args(config=str(cfg)))      # (_config reports the error)
-    assert not daemon_cmd.wants_lockstep(_args(config=str(tmp_path / "missing.toml")))
+    with pytest.raises(typed_config.ConfigError):                     # main() reports it, exit 2
+        daemon_cmd._config(_args(config=str(cfg)))
+    out = subprocess.run([sys.executable, "-c", "import sys, bgloco.tools.cli, bgloco.daemon.app; "
+                          "print('proxsuite' in sys.modules)"], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0 and out.stdout.strip() == "False", out.stderr
 
 
 def test_a_lockstep_daemon_without_the_plain_build_says_so():

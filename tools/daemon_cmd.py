@@ -59,31 +59,9 @@ def parse_cpus(text: str) -> tuple[int, ...]:
     return tuple(cpus)
 
 
-def wants_lockstep(args) -> bool:
-    """--mode, else the config file's `mode`, is "lockstep" (an unreadable file: False; `_config`
-    reports it)."""
-    if args.mode is not None:
-        return args.mode == "lockstep"
-    if args.config:
-        import tomllib
-
-        try:
-            with open(args.config, "rb") as f:
-                return tomllib.load(f).get("mode") == "lockstep"
-        except (OSError, tomllib.TOMLDecodeError):
-            return False
-    return False
-
-
 def main(args) -> int:
-    if wants_lockstep(args):
-        # before proxsuite loads: its plain build, so the run repeats bit for bit (bgloco.daemon.qp,
-        # which loads proxsuite at its first use); an explicit $BGLOCO_PROXSUITE_BUILD is kept (the
-        # daemon then says what it means)
-        from bgloco.daemon.qp import BUILD_ENV
-
-        os.environ.setdefault(BUILD_ENV, "plain")
     from bgloco.daemon import app
+    from bgloco.daemon.qp import BUILD_ENV
     from bgloco.messages.transport import LcmUnavailable
 
     try:
@@ -91,6 +69,11 @@ def main(args) -> int:
     except (typed_config.ConfigError, ValueError) as exc:
         print(f"bgloco daemon: bad config: {exc}", file=sys.stderr)
         return 2
+    if config.mode == "lockstep":
+        # proxsuite's plain build, so the run repeats bit for bit: set before proxsuite loads, at
+        # its first use (bgloco.daemon.qp; importing the daemon's modules does not load it). An
+        # explicit $BGLOCO_PROXSUITE_BUILD is kept (the daemon then says what it means).
+        os.environ.setdefault(BUILD_ENV, "plain")
     stop = threading.Event()
     previous = {}
 
