@@ -48,10 +48,11 @@ class ReferenceSpec:
     f_max: np.ndarray | None = None
     mu: np.ndarray | None = None
     q_f: np.ndarray | None = None
+    v_z: np.ndarray | None = None
 
     def build(self) -> MpcReference:
         return make_reference(self.t_knots, self.state, self.v_des, self.yaw_rate, self.com_height,
-                              self.ground_z, self.f_max, self.mu, self.q_f)
+                              self.ground_z, self.f_max, self.mu, self.q_f, self.v_z)
 
 
 @dataclass(frozen=True)

@@ -67,7 +67,11 @@ platforms, by simple rules on the height map.
    are kept on the stance patch (no walking step onto or off the platform) and the step
    speed is lowered to what the shortened steps cover (v = x_R / 0.6 s, at least
    `approach_speed_min`); before a jump up they end `jump_up_clearance` further from the edge
-   (the crouched knee leans the shank out over the toe).
+   (the crouched knee leans the shank out over the toe). Jump down options (off by default):
+   `jump_down_reach` takes the jump only from that near the landing (from the edge);
+   `jump_down_gather` brings the left foot of the step before it to at most that far behind the
+   right one; `jump_down_time_over` T sets v = (x - x_c) / T, the CoM over the new feet at the
+   touch-down (the legs then barely swing forward relative to the body in the flight).
 """
 
 from __future__ import annotations
@@ -152,11 +156,25 @@ class ScriptedPlannerConfig:
     jump_height_min: float = 0.12  # a level change this high onto / off a long patch is jumped, m
     jump_reach: float = 0.34     # jump: farthest landing (both feet) from the stance foot, m
     jump_extra: float = 0.03     # jump: land this far past the heel margin on the new level, m
+    jump_down_reach: float | None = None  # jump down: farthest landing from the stance foot (None: jump_reach), m
+    jump_down_time_over: float | None = None  # jump down: v_des brings the CoM over the landing feet in this
+                                 # time from the action's start (None: v = x / 0.6 s), s
+    jump_down_gather: float | None = None  # the step that ends at the edge before a jump down: the left
+                                 # foot lands at most this far behind the right, m (None: off)
     jump_up_clearance: float = 0.0  # before a jump up: the approach steps end this much further before the
                                  # edge (the bent knee leans the shank out over the toe: it hit the
                                  # platform's face), m
     approach_speed_min: float = 0.2  # before a leap / jump: lowest v_des of the shortened steps, m/s
     lookahead: float = 1.0       # gaps / platform edges this far ahead of the stance foot matter, m
+
+    def __post_init__(self):
+        for name, low in (("jump_down_reach", 0.0), ("jump_down_time_over", 0.0), ("jump_down_gather", None)):
+            v = getattr(self, name)
+            if v is None:
+                continue
+            if not math.isfinite(v) or (v < 0.0 if low is None else v <= low):
+                rule = ">= 0" if low is None else "> 0"
+                raise ValueError(f"scripted planner: {name} = {v!r} must be {rule} (leave it out for the default)")
 
 
 @dataclass(frozen=True)
@@ -308,8 +326,14 @@ class ScriptedPlanner:
             v = min(max((x_l - c.leap_land_behind - x_c) / c.leap_time_over, v_x, 0.0), c.leap_speed_max)
             return Gait.LEAP, x_l, x_r, v
         x = land.x0 + self.heel + c.edge_margin + c.jump_extra
-        if x > c.jump_reach or not self._fits(ps, x):
+        down = land.z < obstacle[1].z
+        reach = c.jump_down_reach if down and c.jump_down_reach is not None else c.jump_reach
+        if x > reach or not self._fits(ps, x):
             return None
+        if down and c.jump_down_time_over is not None:
+            # the CoM over the new feet at the touch-down: the legs then barely swing relative to
+            # the body in the flight (a forward swing pitches the torso nose-down)
+            return Gait.JUMP, x, x, min(max((x - x_c) / c.jump_down_time_over, 0.0), c.leap_speed_max)
         return Gait.JUMP, x, x, x / GAIT_DURATION
 
     def _stair_speed(self, v: float, x_l: float, x_r: float, x_c: float) -> float:
@@ -440,6 +464,13 @@ class ScriptedPlanner:
                 if x_l > edge or x_r > edge:
                     x_l, x_r = min(x_l, edge), min(x_r, edge)
                     self.last_reason = "approach"
+                if obstacle[0] == Gait.JUMP and obstacle[2].z < stance.z and c.jump_down_gather is not None:
+                    # the jump down will start from this step's right foot: the left lands beside it
+                    x_land = obstacle[2].x0 + self.heel + c.edge_margin + c.jump_extra
+                    reach = c.jump_reach if c.jump_down_reach is None else c.jump_down_reach
+                    if x_land - x_r <= reach and x_l < x_r - c.jump_down_gather:
+                        x_l = x_r - c.jump_down_gather
+                        self.last_reason = "approach"
                 if obstacle[0] == Gait.LEAP and self.last_reason == "moved":
                     v = max(v, c.leap_approach_speed)    # a leap needs speed: run up
                 elif self.last_reason in ("approach", "moved"):

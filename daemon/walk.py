@@ -31,7 +31,9 @@ Per tick at time t (the joint state's time):
    lockstep, in a worker process in real time (mpc_worker.py). The reference integrates
    the action's v_des along the heading and the operator's yaw rate (omni-directional
    walking). The contact points of feet standing on their current foothold are replaced
-   by the estimator's filtered contact points (where the feet really are).
+   by the estimator's filtered contact points (where the feet really are). With
+   `flight_ground_ballistic` the height reference over a flight phase is the ballistic arc
+   between the two levels, with its vertical velocity (`_ballistic_flight_ref`).
 5. Targets read from the newest plan BY TIME (plan.sample(t)): CoM position / velocity and
    orientation / angular velocity of the plan, CoM acceleration from the planned forces
    (a = sum f / m + g), reference forces f_W. Swing feet: Bezier swings (swing.py) from
@@ -117,6 +119,9 @@ class WalkConfig:
                                      # stairs: a ramp instead of a whole rise at each touch-down), s
     com_height_drop_step: float = 0.0  # ... and lower by this where the support height in that window
                                      # rises by a step (> 5 cm; faded in from 3 cm): going up, m
+    flight_ground_ballistic: str = "off"  # the MPC's height reference over a flight phase on the ballistic
+                                     # arc between the two levels: "down" (onto a lower level only), "all",
+                                     # "off" (the support-height line)
     com_height_drop_flight: float = 0.0  # extra drop of the MPC's height reference during an action
                                      # with a flight phase (leap, jump) and `flight_drop_after` s
                                      # after it: a crouched take-off keeps the knee off its
@@ -132,10 +137,14 @@ class WalkConfig:
     swing_clearance: float = 0.12    # swing apex above the highest terrain under the swing, m
     swing_clearance_step: float = 0.0   # extra clearance for a swing between different heights, m
     swing_clearance_flight: float = 0.08  # extra clearance for a swing of a gait with flight (leap, jump), m
+    swing_clearance_flight_down: float | None = None  # a flight swing onto a lower level (a jump down): this
+                                     # clearance alone, over the level it leaves (None: the sum above), m
     swing_td_depth: float = 0.015    # swing ends this far below the foothold (lands on time), m
     swing_td_depth_flight: float = 0.0  # extra depth for a swing that ends a flight phase: the foot
                                      # reaches the ground before the planned touch-down (shorter
                                      # real flight, the body lands higher), m
+    swing_td_depth_flight_down: float | None = None  # ... instead, for a flight onto a lower level (a jump
+                                     # down: the body falls onto the feet; None: the same), m
     landing_f_max: float = 0.0       # MPC normal-force bound per contact point over the landing of a
                                      # flight phase (leap, jump), x m g (0: off; the knee's torque limit
                                      # holds only so much: the deceleration is spread over the stance)
@@ -476,6 +485,9 @@ class WalkController:
             raise ValueError(f"walk: unknown planner {c.planner!r}; known: {list(WALK_PLANNERS)}")
         if c.mpc_worker not in ("sync", "process"):
             raise ValueError(f"walk: mpc_worker must be 'sync' or 'process', got {c.mpc_worker!r}")
+        if c.flight_ground_ballistic not in ("off", "down", "all"):
+            raise ValueError(f"walk: flight_ground_ballistic must be 'off', 'down' or 'all', "
+                             f"got {c.flight_ground_ballistic!r}")
         if not 0.0 < c.swing_xy_end_down <= 1.0:
             raise ValueError(f"walk: swing_xy_end_down must be in (0, 1] (fraction of a step-down swing), "
                              f"got {c.swing_xy_end_down!r}")
@@ -800,9 +812,12 @@ class WalkController:
         # not the measured one: otherwise nothing holds the heading and straight walks curve
         ref_from = SrbState(est.p_WCoM, rotz(self._yaw_des), est.v_WCoM, est.w_B)
         ground = self._ground_ref(tk, window) - self._flight_drop(tk)
+        v_z = None
+        if self.config.flight_ground_ballistic != "off":
+            ground, v_z = self._ballistic_flight_ref(tk, window, ground, self.config.flight_ground_ballistic == "down")
         # the reference is built on the solver's side (ReferenceSpec: off the tick in real time)
         ref = ReferenceSpec(tk, ref_from, window.v_des, float(op.yaw_rate), self.com_height, ground,
-                            *self._landing_limits(tk), q_f=self._flight_force_weight(tk))
+                            *self._landing_limits(tk), q_f=self._flight_force_weight(tk), v_z=v_z)
         req = MpcRequest(t, state, window, ref, mass_properties=self._mass_props)
         if self.mpc.asynchronous:
             # sent at the end of the tick (`step`): the worker's solve then runs beside the idle
@@ -812,6 +827,45 @@ class WalkController:
         else:
             self.mpc.submit(req)
         self._solve_contact = np.array(contact_now, bool)
+
+    @staticmethod
+    def _ballistic_flight_ref(tk: np.ndarray, window, ground: np.ndarray, down_only: bool = False
+                              ) -> tuple[np.ndarray, np.ndarray | None]:
+        """`ground` (N+1,) with each flight phase inside the horizon (knots with no contact,
+        supported knots on both sides) on the ballistic arc from the level before it to the one
+        after it: z_a + (z_b - z_a) s + g T^2/2 s (1 - s), s = (t - t_a) / T. The support-height
+        line between the two levels asks a jump down to descend at a constant rate from the
+        take-off on, which no ballistic flight does: the MPC lowered the body before it (Tello,
+        platform_0.15: 12 cm, the knees at 1.7-1.9 rad and torque-bound at the push-off).
+        Also the arc's vertical velocity, (N+1,) m/s (0 outside the flights; None: no flight):
+        with a zero vertical-velocity reference through a flight the MPC's cheapest flight is
+        symmetric about vz = 0, a take-off at +g T/2 from a crouch."""
+        sup = np.asarray(window.contact, bool).any(axis=1)
+        n = sup.size
+        out = vz = None
+        k = 1
+        while k < n:
+            if sup[k] or not sup[k - 1]:
+                k += 1
+                continue
+            k1 = k
+            while k1 < n and not sup[k1]:
+                k1 += 1
+            if k1 >= n:
+                break
+            z_a, z_b = float(ground[k - 1]), float(ground[k1])
+            if down_only and z_b > z_a - 0.02:
+                k = k1
+                continue
+            if out is None:
+                out, vz = np.array(ground, float), np.zeros(len(ground))
+            t_a, t_b = float(tk[k]), float(tk[k1])
+            T = t_b - t_a
+            s = (np.asarray(tk[k:k1 + 1], float) - t_a) / T
+            out[k:k1 + 1] = z_a + (z_b - z_a) * s + 0.5 * GRAVITY * T * T * s * (1.0 - s)
+            vz[k:k1 + 1] = (z_b - z_a) / T + 0.5 * GRAVITY * T * (1.0 - 2.0 * s)
+            k = k1
+        return (ground, None) if out is None else (out, vz)
 
     def _ground_ref(self, tk: np.ndarray, window) -> np.ndarray:
         """(N+1,) ground height under the CoM reference at the knot boundaries tk, m: the window's
@@ -942,8 +996,12 @@ class WalkController:
             # aim slightly below the foothold so that the foot lands on time (tracking lag)
             depth = self.config.swing_td_depth
             lands_flight = self._ends_flight(phase)
+            down = float(phase.target.p_W[2] - phase.start.p_W[2]) < -0.02
             if lands_flight:
-                depth += self.config.swing_td_depth_flight
+                extra = self.config.swing_td_depth_flight
+                if down and self.config.swing_td_depth_flight_down is not None:
+                    extra = self.config.swing_td_depth_flight_down
+                depth += extra
             target = phase.target.p_W + np.array([0.0, 0.0, self._z_offset(est) - depth])
             clearance = self.config.swing_clearance
             dz = float(phase.target.p_W[2] - phase.start.p_W[2])
@@ -951,6 +1009,8 @@ class WalkController:
                 clearance += self.config.swing_clearance_step
             if self._flight_action_at(phase.t_liftoff + 1e-6):    # leap / jump: long swings
                 clearance += self.config.swing_clearance_flight
+                if dz < -0.02 and self.config.swing_clearance_flight_down is not None:
+                    clearance = self.config.swing_clearance_flight_down
             xy_end = 1.0
             if lands_flight:
                 xy_end = self.config.swing_xy_end_flight

@@ -243,3 +243,141 @@ def test_flight_force_weight_applies_only_around_flight_actions():
         assert ctrl._flight_force_weight(tk) is None
     finally:
         ctrl.close()
+
+
+# ----------------------------------------------------------------------------- jump down
+def _down_line(x_edge, dz=-0.15):
+    return _line(_terrain([(x_edge, dz)]))
+
+
+def test_jump_down_reach_waits_for_the_edge_before_a_jump_down_only():
+    """`jump_down_reach`: a jump down is taken only once its landing is within that reach of the
+    stance foot (the take-off then comes from the edge), a jump up keeps `jump_reach`; None
+    (default) is `jump_reach` for both."""
+    from bgloco.daemon.planner import ScriptedPlannerConfig
+    x_edge = 0.12                                   # landing 0.12 + heel + margins = 0.255 ahead
+    base = ScriptedPlanner(TOE, HEEL)
+    near = ScriptedPlanner(TOE, HEEL, ScriptedPlannerConfig(jump_down_reach=0.24))
+    assert base.plan(_obs(), _down_line(x_edge)).gait == Gait.JUMP
+    a = near.plan(_obs(), _down_line(x_edge))
+    assert a.gait == Gait.WALK, near.last_reason
+    assert max(a.step_x_left, a.step_x_right) + TOE + near.config.edge_margin <= x_edge + RES
+    assert near.plan(_obs(), _line(_terrain([(x_edge, 0.15)]))).gait == Gait.JUMP
+    assert near.plan(_obs(), _down_line(x_edge - 0.03)).gait == Gait.JUMP
+
+
+def test_jump_down_time_over_sets_the_speed_that_carries_the_com_over_the_landing():
+    """`jump_down_time_over` T: a jump down's v_des = (x_land - x_c) / T (x_c: the CoM's x in the
+    stance frame), so the CoM is over the new feet at the touch-down; a jump up keeps x / 0.6 s."""
+    from bgloco.daemon.planner import ScriptedPlannerConfig
+    pl = ScriptedPlanner(TOE, HEEL, ScriptedPlannerConfig(jump_down_time_over=0.4))
+    obs = _obs(x_c=-0.05)
+    a = pl.plan(obs, _down_line(0.12))
+    assert a.gait == Gait.JUMP
+    assert a.v_des == pytest.approx((a.step_x_left - (-0.05)) / 0.4, rel=1e-9)
+    b = pl.plan(obs, _line(_terrain([(0.12, 0.15)])))
+    assert b.gait == Gait.JUMP and b.v_des == pytest.approx(b.step_x_left / 0.6, rel=1e-9)
+
+
+def test_jump_down_gather_brings_the_left_foot_beside_the_take_off_foot():
+    """`jump_down_gather` g: on the walking step after which the jump down is in reach of the new
+    right foothold, the left foot lands at most g behind it (0: beside it): both feet take off
+    from the edge. A step after which the jump is still out of reach is a walking step."""
+    from bgloco.daemon.planner import ScriptedPlannerConfig
+    cfg = ScriptedPlannerConfig(jump_down_reach=0.27, jump_down_gather=0.0)
+    x_edge = 0.45
+    base = ScriptedPlanner(TOE, HEEL, dc_replace(cfg, jump_down_gather=None)).plan(_obs(), _down_line(x_edge))
+    pl = ScriptedPlanner(TOE, HEEL, cfg)
+    a = pl.plan(_obs(), _down_line(x_edge))
+    assert a.gait == base.gait == Gait.WALK
+    assert base.step_x_left < base.step_x_right - 0.05, "the walking step is already gathered: vacuous"
+    assert a.step_x_right == base.step_x_right
+    assert a.step_x_left == pytest.approx(a.step_x_right, abs=1e-12)
+    far = pl.plan(_obs(), _down_line(1.0))          # the jump still out of reach after this step
+    assert far.step_x_left < far.step_x_right - 0.05
+    with pytest.raises(ValueError, match="jump_down_gather = -0.1 must be >= 0"):
+        ScriptedPlannerConfig(jump_down_gather=-0.1)
+
+
+def _flight_window(levels, n_before=4, n_flight=4, n_after=2, dt=0.05):
+    """A window of supported / flight / supported knots: contact rows and a support line."""
+    from types import SimpleNamespace
+    n = n_before + n_flight + n_after
+    contact = np.ones((n, 4), bool)
+    contact[n_before:n_before + n_flight] = False
+    tk = 1.0 + dt * np.arange(n + 1)
+    z_a, z_b = levels
+    ground = np.where(np.arange(n + 1) < n_before, z_a, z_b).astype(float)
+    ground[n_before:n_before + n_flight] = np.linspace(z_a, z_b, n_flight + 1)[:-1]   # the support line
+    return SimpleNamespace(contact=contact), tk, ground, (n_before, n_before + n_flight)
+
+
+@pytest.mark.parametrize("z_b", [-0.15, 0.0, 0.15])
+def test_ballistic_flight_reference_is_a_free_fall_between_the_two_levels(z_b):
+    """`flight_ground_ballistic`: over a flight phase the height reference is the ballistic arc
+    that leaves the level before it and reaches the level after it in the flight's time, with
+    its own vertical velocity (z'' = -g; dz/dt the returned v_z); the knots outside keep theirs
+    and v_z 0. "down" leaves a level or upward flight on the support line."""
+    from bgloco.daemon.walk import WalkController
+    g = 9.81
+    window, tk, ground, (k0, k1) = _flight_window((0.0, z_b))
+    z, vz = WalkController._ballistic_flight_ref(tk, window, ground)
+    t_a, T = tk[k0], tk[k1] - tk[k0]
+    tt = tk[k0:k1 + 1] - t_a
+    assert z[k0] == pytest.approx(0.0, abs=1e-12) and z[k1] == pytest.approx(z_b, abs=1e-12)
+    np.testing.assert_allclose(z[k0:k1 + 1], z[k0] + vz[k0] * tt - 0.5 * g * tt ** 2, atol=1e-12)
+    np.testing.assert_allclose(vz[k0:k1 + 1], vz[k0] - g * tt, atol=1e-12)
+    assert vz[k0] == pytest.approx(z_b / T + 0.5 * g * T, rel=1e-12)
+    out = np.r_[0:k0, k1 + 1:len(tk)]
+    np.testing.assert_array_equal(z[out], ground[out])
+    assert not vz[out].any()
+    zd, vzd = WalkController._ballistic_flight_ref(tk, window, ground, down_only=True)
+    if z_b < 0.0:
+        np.testing.assert_array_equal(zd, z)
+    else:
+        assert vzd is None and np.array_equal(zd, ground)
+    # no flight with support on both sides in the window: unchanged
+    stance = type(window)(contact=np.ones_like(window.contact))
+    assert WalkController._ballistic_flight_ref(tk, stance, ground)[1] is None
+
+
+def test_make_reference_carries_a_vertical_velocity_reference():
+    """`make_reference(..., v_z=)`: the reference's vertical velocity per boundary (default 0);
+    a wrong shape is a clear error."""
+    from bgloco.daemon import mpc as M
+    tk = np.arange(11) * 0.05
+    state = M.SrbState(np.array([0.0, 0.0, 0.6]), np.eye(3), np.zeros(3), np.zeros(3))
+    vz = np.linspace(0.5, -0.5, 11)
+    ref = M.make_reference(tk, state, 0.5, 0.0, 0.6, np.zeros(11), v_z=vz)
+    np.testing.assert_array_equal(ref.v_WC[:, 2], vz)
+    assert not M.make_reference(tk, state, 0.5, 0.0, 0.6, np.zeros(11)).v_WC[:, 2].any()
+    with pytest.raises(ValueError, match=r"v_z must be \(11,\) finite"):
+        M.make_reference(tk, state, 0.5, 0.0, 0.6, np.zeros(11), v_z=np.zeros(10))
+
+
+@pytest.mark.parametrize("dz", [-0.15, 0.15])
+def test_flight_swing_down_options_act_on_a_landing_onto_a_lower_level_only(dz):
+    """`swing_clearance_flight_down` and `swing_td_depth_flight_down`: a flight's landing swing
+    onto a level 0.15 m lower has that apex over the level it leaves and aims that far (plus
+    `swing_td_depth`) below its foothold; a jump up keeps the flight's sums."""
+    from types import SimpleNamespace
+    from bgloco.daemon.schedule import SwingPhase
+    from bgloco.daemon.walk import WalkController
+    cfg = dc_replace(WalkConfig(), swing_clearance=0.12, swing_clearance_step=-0.05, swing_clearance_flight=0.0,
+                     swing_td_depth=0.015, swing_td_depth_flight=0.08,
+                     swing_clearance_flight_down=0.02, swing_td_depth_flight_down=0.03)
+    start = Foothold(np.array([0.0, 0.1, 0.15]), 0.0)
+    target = Foothold(np.array([0.3, 0.1, 0.15 + dz]), 0.0)
+    phase = SwingPhase(0, 1.0, 1.3, start, target)
+    fake = SimpleNamespace(
+        config=cfg, _swings={}, schedule=SimpleNamespace(swing_phase=lambda foot, t: phase),
+        _ends_flight=lambda ph: True, _z_offset=lambda est: 0.0, _flight_action_at=lambda t: True,
+        _swing_terrain=lambda est: None)
+    est = SimpleNamespace(p_W_contacts=np.array([[0.05, 0.1, 0.15], [-0.05, 0.1, 0.15], [0, -0.1, 0], [0, -0.1, 0]]))
+    traj, _ = WalkController._swing_target(fake, 0, 1.0, est)
+    if dz < 0:
+        assert traj.z_apex == pytest.approx(0.15 + 0.02, abs=1e-12)
+        assert traj.p_target_W[2] == pytest.approx(0.0 - 0.015 - 0.03, abs=1e-12)
+    else:
+        assert traj.z_apex == pytest.approx(0.30 - 0.015 - 0.08 + 0.12 - 0.05, abs=1e-12)   # over the aim point
+        assert traj.p_target_W[2] == pytest.approx(0.30 - 0.015 - 0.08, abs=1e-12)
