@@ -159,8 +159,8 @@ class ScriptedPlannerConfig:
     jump_down_reach: float | None = None  # jump down: farthest landing from the stance foot (None: jump_reach), m
     jump_down_time_over: float | None = None  # jump down: v_des brings the CoM over the landing feet in this
                                  # time from the action's start (None: v = x / 0.6 s), s
-    jump_down_gather: float | None = None  # the step that ends at the edge before a jump down: the left
-                                 # foot lands at most this far behind the right, m (None: off)
+    jump_down_gather: float | None = None  # the walking step after which a jump down is in reach of its
+                                 # right foothold: the left foot lands at most this far behind it, m (None: off)
     jump_up_clearance: float = 0.0  # before a jump up: the approach steps end this much further before the
                                  # edge (the bent knee leans the shank out over the toe: it hit the
                                  # platform's face), m

@@ -836,7 +836,7 @@ class WalkController:
         after it: z_a + (z_b - z_a) s + g T^2/2 s (1 - s), s = (t - t_a) / T. The support-height
         line between the two levels asks a jump down to descend at a constant rate from the
         take-off on, which no ballistic flight does: the MPC lowered the body before it (Tello,
-        platform_0.15: 12 cm, the knees at 1.7-1.9 rad and torque-bound at the push-off).
+        platform_0.15: by 10-12 cm, the knees at 1.7-1.9 rad and torque-bound at the push-off).
         Also the arc's vertical velocity, (N+1,) m/s (0 outside the flights; None: no flight):
         with a zero vertical-velocity reference through a flight the MPC's cheapest flight is
         symmetric about vz = 0, a take-off at +g T/2 from a crouch."""
@@ -996,15 +996,14 @@ class WalkController:
             # aim slightly below the foothold so that the foot lands on time (tracking lag)
             depth = self.config.swing_td_depth
             lands_flight = self._ends_flight(phase)
-            down = float(phase.target.p_W[2] - phase.start.p_W[2]) < -0.02
+            dz = float(phase.target.p_W[2] - phase.start.p_W[2])
             if lands_flight:
                 extra = self.config.swing_td_depth_flight
-                if down and self.config.swing_td_depth_flight_down is not None:
+                if dz < -0.02 and self.config.swing_td_depth_flight_down is not None:
                     extra = self.config.swing_td_depth_flight_down
                 depth += extra
             target = phase.target.p_W + np.array([0.0, 0.0, self._z_offset(est) - depth])
             clearance = self.config.swing_clearance
-            dz = float(phase.target.p_W[2] - phase.start.p_W[2])
             if abs(dz) > 0.02:                                            # a step up or down
                 clearance += self.config.swing_clearance_step
             if self._flight_action_at(phase.t_liftoff + 1e-6):    # leap / jump: long swings
