@@ -531,7 +531,8 @@ def tello_names():
 
 # ---------------------------------------------------------------------------- real time
 RT_STALL_AT = 1.5
-N_ROUNDS = 4
+N_ROUNDS = 20     # 0.4 s of bad messages (5 per round): ~200 commands, so one scheduling hiccup of the
+                  # loaded 2-core host (a few damped ticks for want of a fresh state) stays under 10 %
 
 
 @pytest.fixture(scope="module")
@@ -553,7 +554,11 @@ def rt(tmp_path_factory):
             return lambda: any(c.mode == ACTIVE for _t, c in L.get(channels.JOINT_COMMAND,
                                                                      bglcm.joint_command_t, t0))
         marks["active1"] = L.wait_for(active_after(0), 90, "daemon commanding", [h1, d])
-        time.sleep(max(0.0, marks["active1"] + 1.0 - time.monotonic()))
+        # the bad messages go in 1 s after the daemon commands and after its test stall (loop time
+        # RT_STALL_AT from its first BG_STATUS; the daemon damps a few ticks after it): the two
+        # windows had overlapped when the daemon took ~0.5 s from its first status to commanding
+        marks["t_up"] = t_up = _statuses(L)[0][0]
+        time.sleep(max(0.0, max(marks["active1"] + 1.0, t_up + RT_STALL_AT + 0.3) - time.monotonic()))
         pub = __import__("lcm").LCM(url)
         marks["inject0"] = time.monotonic()
         n = 0
@@ -564,7 +569,7 @@ def rt(tmp_path_factory):
             time.sleep(0.02)
         marks["inject1"] = time.monotonic()
         marks["n_injected"] = n
-        time.sleep(max(0.0, marks["active1"] + 2.5 - time.monotonic()))
+        time.sleep(max(0.0, max(marks["active1"] + 2.5, marks["inject1"] + 0.6) - time.monotonic()))
         marks["h1_kill"] = time.monotonic()
         h1.kill()
         time.sleep(0.4)
@@ -622,7 +627,9 @@ def test_rt_bad_messages_rejected_counted_robot_unaffected(rt):
     z = _truth_z(L, m["active1"] + 0.8, m["inject1"] + 0.3)
     assert z.size > 100 and standing(z), (z.min(), np.ptp(z))
     print(f"\nreal time: {m['n_injected']} bad messages -> BG_STATUS.rejects {max(s.rejects for s in after)}, "
-          f"{active}/{len(cmds)} commands active meanwhile, CoM z range {np.ptp(z) * 1e3:.2f} mm")
+          f"{active}/{len(cmds)} commands active meanwhile, CoM z range {np.ptp(z) * 1e3:.2f} mm; "
+          f"commanding from loop time {m['active1'] - m['t_up']:.2f} s, injected at {m['inject0'] - m['t_up']:.2f} s "
+          f"(the stall at {RT_STALL_AT} s)")
 
 
 def test_rt_stall_counted_as_overrun_robot_keeps_standing(rt):
