@@ -813,7 +813,7 @@ class WalkController:
         ref_from = SrbState(est.p_WCoM, rotz(self._yaw_des), est.v_WCoM, est.w_B)
         ground = self._ground_ref(tk, window) - self._flight_drop(tk)
         v_z = None
-        if self.config.flight_ground_ballistic != "off":
+        if self.config.flight_ground_ballistic != "off" and self._has_flight():   # as the flight settings
             ground, v_z = self._ballistic_flight_ref(tk, window, ground, self.config.flight_ground_ballistic == "down")
         # the reference is built on the solver's side (ReferenceSpec: off the tick in real time)
         ref = ReferenceSpec(tk, ref_from, window.v_des, float(op.yaw_rate), self.com_height, ground,

@@ -18,7 +18,7 @@ from bgloco.daemon.schedule import Foothold
 from bgloco.daemon.walk import WalkConfig
 from bgloco.sim_harness import judge as judge_mod
 
-from test_walk import run_walking
+from test_walk import run_walking, swing_target_of
 
 TOE = HEEL = 0.075        # Tello's half sole (foothold = sole midpoint)
 RES = 0.01
@@ -360,21 +360,14 @@ def test_flight_swing_down_options_act_on_a_landing_onto_a_lower_level_only(dz):
     """`swing_clearance_flight_down` and `swing_td_depth_flight_down`: a flight's landing swing
     onto a level 0.15 m lower has that apex over the level it leaves and aims that far (plus
     `swing_td_depth`) below its foothold; a jump up keeps the flight's sums."""
-    from types import SimpleNamespace
     from bgloco.daemon.schedule import SwingPhase
-    from bgloco.daemon.walk import WalkController
     cfg = dc_replace(WalkConfig(), swing_clearance=0.12, swing_clearance_step=-0.05, swing_clearance_flight=0.0,
                      swing_td_depth=0.015, swing_td_depth_flight=0.08,
                      swing_clearance_flight_down=0.02, swing_td_depth_flight_down=0.03)
     start = Foothold(np.array([0.0, 0.1, 0.15]), 0.0)
     target = Foothold(np.array([0.3, 0.1, 0.15 + dz]), 0.0)
     phase = SwingPhase(0, 1.0, 1.3, start, target)
-    fake = SimpleNamespace(
-        config=cfg, _swings={}, schedule=SimpleNamespace(swing_phase=lambda foot, t: phase),
-        _ends_flight=lambda ph: True, _z_offset=lambda est: 0.0, _flight_action_at=lambda t: True,
-        _swing_terrain=lambda est: None)
-    est = SimpleNamespace(p_W_contacts=np.array([[0.05, 0.1, 0.15], [-0.05, 0.1, 0.15], [0, -0.1, 0], [0, -0.1, 0]]))
-    traj, _ = WalkController._swing_target(fake, 0, 1.0, est)
+    traj = swing_target_of(cfg, phase, flight=True, z0=0.15)
     if dz < 0:
         assert traj.z_apex == pytest.approx(0.15 + 0.02, abs=1e-12)
         assert traj.p_target_W[2] == pytest.approx(0.0 - 0.015 - 0.03, abs=1e-12)

@@ -842,6 +842,20 @@ def test_terrain_under_contacts_reads_level_ground_once_per_contact():
                                   [0.0, np.nan, 0.1, np.nan])
 
 
+def swing_target_of(cfg, phase, *, flight: bool, z0: float):
+    """WalkController._swing_target's trajectory for the left foot's `phase` at its lift-off, on a
+    stand-in controller with config `cfg` (flight: the phase belongs to, and ends, a flight
+    action), no terrain and the left sole at x = 0, height z0 (the right foot at y = -0.1)."""
+    from types import SimpleNamespace
+    fake = SimpleNamespace(
+        config=cfg, _swings={}, schedule=SimpleNamespace(swing_phase=lambda foot, t: phase),
+        _ends_flight=lambda ph: flight, _z_offset=lambda est: 0.0, _flight_action_at=lambda t: flight,
+        _swing_terrain=lambda est: None)
+    est = SimpleNamespace(p_W_contacts=np.array([[0.05, 0.1, z0], [-0.05, 0.1, z0], [0, -0.1, 0], [0, -0.1, 0]]))
+    traj, _ = WalkController._swing_target(fake, 0, phase.t_liftoff, est)
+    return traj
+
+
 @pytest.mark.parametrize("bad", [0.0, 1.5])
 def test_swing_xy_end_down_out_of_range_is_a_clear_error(bad):
     robot = _robot("tello")
@@ -854,18 +868,12 @@ def test_swing_xy_end_down_applies_to_steps_down_only(dz, moves_early):
     """`swing_xy_end_down`: a walking swing onto a level 0.1 m lower is over its foothold after
     that fraction of the swing (then comes straight down); a step up or a level step keeps the
     full-swing curve (x still short of the foothold at 75 %)."""
-    from types import SimpleNamespace
     from bgloco.daemon.schedule import SwingPhase
     cfg = replace(WalkConfig(), swing_xy_end_down=0.75)
     start = Foothold(np.array([0.0, 0.1, 0.0]), 0.0)
     target = Foothold(np.array([0.3, 0.1, dz]), 0.0)
     phase = SwingPhase(0, 1.0, 1.3, start, target)
-    fake = SimpleNamespace(
-        config=cfg, _swings={}, schedule=SimpleNamespace(swing_phase=lambda foot, t: phase),
-        _ends_flight=lambda ph: False, _z_offset=lambda est: 0.0, _flight_action_at=lambda t: False,
-        _swing_terrain=lambda est: None)
-    est = SimpleNamespace(p_W_contacts=np.array([[0.05, 0.1, 0.0], [-0.05, 0.1, 0.0], [0, -0.1, 0], [0, -0.1, 0]]))
-    traj, _ = WalkController._swing_target(fake, 0, 1.0, est)
+    traj = swing_target_of(cfg, phase, flight=False, z0=0.0)
     x_at = traj.evaluate(1.0 + 0.75 * 0.3).p_W[0]
     if moves_early:
         assert abs(x_at - 0.3) < 1e-6, x_at
