@@ -856,6 +856,12 @@ def swing_target_of(cfg, phase, *, flight: bool, z0: float):
     return traj
 
 
+def test_flight_ground_ballistic_unknown_value_is_a_clear_error():
+    robot = _robot("tello")
+    with pytest.raises(ValueError, match=r"flight_ground_ballistic must be 'off', 'down' or 'all', got 'up'"):
+        WalkController(robot_facts_from_robot(robot), robot, replace(WalkConfig(), flight_ground_ballistic="up"))
+
+
 @pytest.mark.parametrize("bad", [0.0, 1.5])
 def test_swing_xy_end_down_out_of_range_is_a_clear_error(bad):
     robot = _robot("tello")
