@@ -103,7 +103,13 @@ def export(model_path: str | Path, out_path: str | Path, algo: str = "sac",
                       dynamic_axes={"obs": {0: "batch"}, "action": {0: "batch"}}, opset_version=17,
                       dynamo=False)
     check = check_equal(model, mod, out, algo, n_check)
-    meta = metadata(algo, {"source_model": str(model_path), "export_check": check, **(extra_meta or {})})
+    trained = {}
+    run_config = Path(model_path).parent / "config.json"   # what `train` wrote beside its models
+    if run_config.exists():
+        run = json.loads(run_config.read_text())
+        trained = {"training": {k: run[k] for k in ("algo", "steps", "seed", "v_nominal") if k in run}}
+    meta = metadata(algo, {"source_model": str(model_path), "export_check": check, **trained,
+                           **(extra_meta or {})})
     out.with_suffix(".json").write_text(json.dumps(meta, indent=2))
     return check
 

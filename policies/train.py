@@ -69,27 +69,31 @@ class TrainConfig:
     """SAC: episodes between SB3's log dumps (rollout/*, train/*, env/* into TensorBoard). SB3's
     default of 4 dumps every cycle or two while the episodes are short, at 1.3 ms a dump
     (measured here: 1.75 ms per 12 samples over the first 12k samples)."""
+    v_nominal: float = 1.0
+    """The velocity reward's nominal speed, m/s (Env2dConfig.v_nominal; the seed paper: "the nominal
+    velocity specified by a user"; training.md's precursor value 1.0 is the default). It is the
+    speed the policy learns to hold: the exported metadata records it."""
     torch_threads: int = 1
     """Learner threads. 1: on 2 shared cores a second OpenMP thread spin-waits for the
     first (measured here under load: 573 ms vs 105 ms per gradient step)."""
 
 
-def _make_env(rank: int, seed: int):
+def _make_env(rank: int, seed: int, v_nominal: float = 1.0):
     def _init():
         from stable_baselines3.common.monitor import Monitor
 
-        from bgloco.policies.env2d import Env2d
+        from bgloco.policies.env2d import Env2d, Env2dConfig
 
-        env = Monitor(Env2d(), info_keywords=("success",))
+        env = Monitor(Env2d(Env2dConfig(v_nominal=v_nominal)), info_keywords=("success",))
         env.reset(seed=seed + 1000 * rank)
         env.action_space.seed(seed + 1000 * rank)
         return env
     return _init
 
 
-def make_vec_env(n_envs: int, n_procs: int, seed: int, kind: str = "chunked"):
+def make_vec_env(n_envs: int, n_procs: int, seed: int, kind: str = "chunked", v_nominal: float = 1.0):
     """n_envs envs: 'chunked' (n_procs processes), 'subproc' (one process each) or 'dummy'."""
-    fns = [_make_env(i, seed) for i in range(n_envs)]
+    fns = [_make_env(i, seed, v_nominal) for i in range(n_envs)]
     os.environ["OMP_NUM_THREADS"] = "1"  # the workers' numpy: tiny matrices, one thread each
     if kind == "dummy":
         from stable_baselines3.common.vec_env import DummyVecEnv
@@ -151,9 +155,9 @@ def _callbacks(out: Path, cfg: TrainConfig, total: int, algo: str):
                 with open(self.path, "w", newline="") as fh:
                     csv.writer(fh).writerow(["timesteps", "success_rate", "mean_return",
                                              "mean_length", "wall_s"])
-            from bgloco.policies.env2d import Env2d
+            from bgloco.policies.env2d import Env2d, Env2dConfig
 
-            self.env = Env2d()
+            self.env = Env2d(Env2dConfig(v_nominal=cfg.v_nominal))
             self.best = -1.0
 
         def _on_step(self):
@@ -228,7 +232,7 @@ def train(algo: str = "sac", steps: int = 1_000_000, seed: int = 0, out_dir: str
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.json").write_text(json.dumps(
         {"algo": algo, "steps": steps, "seed": seed, "vec_kind": vec_kind, **asdict(cfg)}, indent=2))
-    env = make_vec_env(cfg.n_envs, cfg.n_procs, seed, vec_kind)
+    env = make_vec_env(cfg.n_envs, cfg.n_procs, seed, vec_kind, cfg.v_nominal)
     if algo == "sac" and cfg.overlap:
         env = LearnWhileStepping(env)
     cls = {"sac": OverlappedSAC, "ppo": PPO}[algo]
@@ -270,6 +274,9 @@ def add_arguments(ap) -> None:
     ap.add_argument("--gradient-steps", type=int, default=TrainConfig.gradient_steps)
     ap.add_argument("--eval-freq", type=int, default=TrainConfig.eval_freq)
     ap.add_argument("--vec", choices=("chunked", "subproc", "dummy"), default="chunked")
+    ap.add_argument("--v-nominal", type=float, default=TrainConfig.v_nominal, metavar="M_S",
+                    help="nominal speed of the velocity reward, m/s (default %(default)s; the policy "
+                         "learns to hold it)")
     ap.add_argument("--no-overlap", action="store_true",
                     help="SAC: SB3's serial loop (gradient step, then env step) instead of running the "
                          "gradient step while the envs step")
@@ -278,7 +285,7 @@ def add_arguments(ap) -> None:
 def run_from_args(a) -> Path:
     """Train with the options `add_arguments` declared; returns the final model's path."""
     cfg = TrainConfig(n_envs=a.n_envs, n_procs=a.n_procs, gradient_steps=a.gradient_steps,
-                      eval_freq=a.eval_freq, overlap=not a.no_overlap)
+                      eval_freq=a.eval_freq, overlap=not a.no_overlap, v_nominal=a.v_nominal)
     out = a.out or f"runs/{a.algo}_seed{a.seed}"
     return train(a.algo, a.steps, a.seed, out, cfg, a.vec)
 

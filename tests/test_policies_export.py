@@ -35,6 +35,7 @@ def test_export_matches_torch(tmp_path, algo):
     assert check["max_abs_err_module"] <= 1e-5 and check["max_abs_err_predict"] <= 1e-5
     meta = json.loads(out.with_suffix(".json").read_text())
     assert meta["algo"] == algo and len(meta["observation"]["layout"]) == 26
+    assert "training" not in meta              # no run config beside this model
     assert meta["action"]["dim"] == 4 and meta["srbd"]["mass"] > 0
     # independent check against SB3's predict on fresh observations
     pol = OnnxPolicy(out)
@@ -62,3 +63,21 @@ def test_check_equal_detects_a_difference(tmp_path):
         model.policy.actor.mu.bias.add_(1e-3)
     with pytest.raises(AssertionError):
         export.check_equal(model, export.actor_module(model, "sac"), out, "sac", n=50)
+
+
+def test_export_records_the_training_run_beside_the_model(tmp_path):
+    """A model `bgloco train` wrote has its config.json beside it: the metadata carries the run's
+    algorithm, samples, seed and nominal speed (what speed the policy holds)."""
+    from stable_baselines3 import SAC
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from bgloco.policies import export
+    from bgloco.policies.env2d import Env2d
+
+    SAC("MlpPolicy", DummyVecEnv([Env2d]), buffer_size=1000, seed=0).save(tmp_path / "best_model")
+    (tmp_path / "config.json").write_text(json.dumps(
+        {"algo": "sac", "steps": 1000000, "seed": 4, "v_nominal": 0.5, "n_envs": 12}))
+    out = tmp_path / "p.onnx"
+    export.export(tmp_path / "best_model.zip", out, "sac", n_check=50)
+    meta = json.loads(out.with_suffix(".json").read_text())
+    assert meta["training"] == {"algo": "sac", "steps": 1000000, "seed": 4, "v_nominal": 0.5}

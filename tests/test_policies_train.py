@@ -30,3 +30,35 @@ def test_a_run_resumed_before_its_last_evaluation_skips_the_rows_it_has(tmp_path
     # resumed past the last row (the CSV is older than the checkpoint): the next multiple
     assert eval_resume_point(p, 410_000, 25_000) == (425_000, 2710.2)
     assert eval_resume_point(p, 430_000, 25_000) == (450_000, 2710.2)
+
+
+def test_the_nominal_speed_reaches_every_training_env():
+    """`--v-nominal` sets the velocity reward of the envs the workers build (and the reward's peak
+    moves with it)."""
+    import numpy as np
+    import pytest
+
+    pytest.importorskip("stable_baselines3")
+    from bgloco.policies.train import make_vec_env
+
+    env = make_vec_env(2, 1, 0, "dummy", v_nominal=0.5)
+    try:
+        for e in env.envs:
+            inner = e.unwrapped
+            assert inner.config.v_nominal == 0.5
+            x = np.zeros(6)
+            x[3] = 0.5
+            at_nominal = inner.reward_vel(x)
+            x[3] = 1.0
+            assert at_nominal > inner.reward_vel(x)
+    finally:
+        env.close()
+
+
+def test_train_refuses_a_nominal_speed_the_policy_cannot_command(capsys):
+    from bgloco.tools import cli
+
+    for bad in ("0", "-0.5", "2.0"):
+        assert cli.main(["train", "--steps", "24", "--v-nominal", bad]) == 2
+        err = capsys.readouterr().err
+        assert "--v-nominal" in err and "v_des range" in err

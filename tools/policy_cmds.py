@@ -26,12 +26,19 @@ def _need_training_extra() -> str | None:
 
 
 def _train(args) -> int:
+    if args.steps <= 0:
+        print(f"bgloco train: --steps {args.steps} must be > 0", file=sys.stderr)
+        return 2
+    from bgloco.policies.action import V_RANGE
+
+    lo, hi = V_RANGE
+    if not lo < args.v_nominal <= hi:
+        print(f"bgloco train: --v-nominal {args.v_nominal} m/s is outside the action's v_des range "
+              f"({lo}, {hi}] m/s: give a speed the policy can command", file=sys.stderr)
+        return 2
     problem = _need_training_extra()
     if problem:
         print(f"bgloco train: {problem}", file=sys.stderr)
-        return 2
-    if args.steps <= 0:
-        print(f"bgloco train: --steps {args.steps} must be > 0", file=sys.stderr)
         return 2
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     from bgloco.policies.train import run_from_args
