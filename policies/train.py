@@ -73,27 +73,41 @@ class TrainConfig:
     """The velocity reward's nominal speed, m/s (Env2dConfig.v_nominal; the seed paper: "the nominal
     velocity specified by a user"; training.md's precursor value 1.0 is the default). It is the
     speed the policy learns to hold: the exported metadata records it."""
+    vel_b: float | None = None
+    """The velocity reward's b (Env2dConfig.vel_b); None: Env2dConfig.vel_b / v_nominal², the same
+    tolerance relative to the nominal speed, so that standing still earns exp(−4) of the velocity
+    reward whatever v_nominal. With b = 4 at v_nominal = 0.5 it earned exp(−1): a 100k-sample SAC
+    run then timed out on every evaluation course (80 steps, 0 % success)."""
     torch_threads: int = 1
     """Learner threads. 1: on 2 shared cores a second OpenMP thread spin-waits for the
     first (measured here under load: 573 ms vs 105 ms per gradient step)."""
 
 
-def _make_env(rank: int, seed: int, v_nominal: float = 1.0):
+def env_config(cfg: TrainConfig):
+    """The 2D world's settings of a training run (its velocity reward)."""
+    from bgloco.policies.env2d import Env2dConfig
+
+    b = Env2dConfig.vel_b / cfg.v_nominal ** 2 if cfg.vel_b is None else cfg.vel_b
+    return Env2dConfig(v_nominal=cfg.v_nominal, vel_b=b)
+
+
+def _make_env(rank: int, seed: int, env_cfg=None):
     def _init():
         from stable_baselines3.common.monitor import Monitor
 
-        from bgloco.policies.env2d import Env2d, Env2dConfig
+        from bgloco.policies.env2d import Env2d
 
-        env = Monitor(Env2d(Env2dConfig(v_nominal=v_nominal)), info_keywords=("success",))
+        env = Monitor(Env2d(env_cfg), info_keywords=("success",))
         env.reset(seed=seed + 1000 * rank)
         env.action_space.seed(seed + 1000 * rank)
         return env
     return _init
 
 
-def make_vec_env(n_envs: int, n_procs: int, seed: int, kind: str = "chunked", v_nominal: float = 1.0):
-    """n_envs envs: 'chunked' (n_procs processes), 'subproc' (one process each) or 'dummy'."""
-    fns = [_make_env(i, seed, v_nominal) for i in range(n_envs)]
+def make_vec_env(n_envs: int, n_procs: int, seed: int, kind: str = "chunked", env_cfg=None):
+    """n_envs envs: 'chunked' (n_procs processes), 'subproc' (one process each) or 'dummy';
+    env_cfg: their Env2dConfig (None: its defaults)."""
+    fns = [_make_env(i, seed, env_cfg) for i in range(n_envs)]
     os.environ["OMP_NUM_THREADS"] = "1"  # the workers' numpy: tiny matrices, one thread each
     if kind == "dummy":
         from stable_baselines3.common.vec_env import DummyVecEnv
@@ -155,9 +169,9 @@ def _callbacks(out: Path, cfg: TrainConfig, total: int, algo: str):
                 with open(self.path, "w", newline="") as fh:
                     csv.writer(fh).writerow(["timesteps", "success_rate", "mean_return",
                                              "mean_length", "wall_s"])
-            from bgloco.policies.env2d import Env2d, Env2dConfig
+            from bgloco.policies.env2d import Env2d
 
-            self.env = Env2d(Env2dConfig(v_nominal=cfg.v_nominal))
+            self.env = Env2d(env_config(cfg))
             self.best = -1.0
 
         def _on_step(self):
@@ -230,9 +244,11 @@ def train(algo: str = "sac", steps: int = 1_000_000, seed: int = 0, out_dir: str
     torch.set_num_threads(cfg.torch_threads)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    env_cfg = env_config(cfg)
     (out / "config.json").write_text(json.dumps(
-        {"algo": algo, "steps": steps, "seed": seed, "vec_kind": vec_kind, **asdict(cfg)}, indent=2))
-    env = make_vec_env(cfg.n_envs, cfg.n_procs, seed, vec_kind, cfg.v_nominal)
+        {"algo": algo, "steps": steps, "seed": seed, "vec_kind": vec_kind, **asdict(cfg),
+         "env": asdict(env_cfg)}, indent=2))
+    env = make_vec_env(cfg.n_envs, cfg.n_procs, seed, vec_kind, env_cfg)
     if algo == "sac" and cfg.overlap:
         env = LearnWhileStepping(env)
     cls = {"sac": OverlappedSAC, "ppo": PPO}[algo]

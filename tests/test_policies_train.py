@@ -33,26 +33,30 @@ def test_a_run_resumed_before_its_last_evaluation_skips_the_rows_it_has(tmp_path
 
 
 def test_the_nominal_speed_reaches_every_training_env():
-    """`--v-nominal` sets the velocity reward of the envs the workers build (and the reward's peak
-    moves with it)."""
+    """`--v-nominal` sets the velocity reward of the envs the workers build: its peak moves there,
+    and b scales as 1 / v_nominal^2, so standing still earns the same small part of the reward
+    (exp(-4)) at 0.5 m/s as at 1 m/s."""
+    import math
+
     import numpy as np
     import pytest
 
     pytest.importorskip("stable_baselines3")
-    from bgloco.policies.train import make_vec_env
+    from bgloco.policies.train import TrainConfig, env_config, make_vec_env
 
-    env = make_vec_env(2, 1, 0, "dummy", v_nominal=0.5)
+    assert env_config(TrainConfig()).vel_b == 4.0
+    env = make_vec_env(2, 1, 0, "dummy", env_config(TrainConfig(v_nominal=0.5)))
     try:
         for e in env.envs:
             inner = e.unwrapped
-            assert inner.config.v_nominal == 0.5
+            assert inner.config.v_nominal == 0.5 and inner.config.vel_b == 16.0
             x = np.zeros(6)
+            assert math.isclose(inner.reward_vel(x), math.exp(-4.0))
             x[3] = 0.5
-            at_nominal = inner.reward_vel(x)
-            x[3] = 1.0
-            assert at_nominal > inner.reward_vel(x)
+            assert inner.reward_vel(x) == 1.0
     finally:
         env.close()
+    assert env_config(TrainConfig(v_nominal=0.5, vel_b=3.0)).vel_b == 3.0
 
 
 def test_train_refuses_a_nominal_speed_the_policy_cannot_command(capsys):
