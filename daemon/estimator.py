@@ -64,7 +64,12 @@ contact flag that follows at least `landing_flight_min` without one, a flagged p
 s_k above the limit is not used as a contact yet (no velocity row, swing process noise). The
 flight leaves the velocity well known from the accelerometer and p, v strongly correlated; a
 landing foot flagged down while it still falls, held fixed, moved the base height estimate by
-5-15 cm within a few ticks (Tello's leap and jump landings).
+5-15 cm within a few ticks (Tello's leap and jump landings). That test trusts the prior: with
+`landing_still_dv` > 0 a flagged point whose world velocity changed by less than that over the
+last `landing_still_window` is used too. The change needs no prior (the point's velocity relative
+to the base from the kinematics, plus the base's accelerometer-integrated velocity change), and
+a point in free fall changes by g per second: a prior put off by an impact (a foot standing, read
+at 0.3-0.5 m/s under it) no longer keeps every point out for the whole window.
 State, covariance and the filter's model matrices are allocated at construction (only the
 products' small numpy temporaries are made per tick); the gain comes from a Cholesky
 factorisation of the innovation covariance (Eigen's LLT via eigenpy); one pinocchio Data
@@ -134,6 +139,13 @@ class EstimatorConfig:
     #   height estimate then moved 5-15 cm in a few ticks; 0: off
     landing_flight_min: float = 0.05   # s, the shortest span without a contact flag that counts as a flight
     landing_window: float = 0.1        # s, from the first contact flag after a flight
+    landing_still_dv: float = 0.0      # m/s; > 0: ... a point whose world velocity changed by less than this
+    #   over the last `landing_still_window` is used even when faster than landing_speed_max under the
+    #   prior: it has stopped, so the prior is what is wrong. The change needs no prior: the point's
+    #   velocity relative to the base (kinematics) plus the base's accelerometer-integrated velocity
+    #   change. Without it a prior off by more than the limit (an impact) kept every point out for the
+    #   whole window; 0: the speed test alone
+    landing_still_window: float = 0.02  # s, ... over this span (its two ends and its middle)
     terrain_z_noise: float = 0.0       # m per tick; > 0: a point in contact with a terrain height given
     #   (`step(..., terrain_z=)`, the height map under it) measures its own z with this noise: the base
     #   height is then tied to the map instead of drifting with every touch-down; 0: off
@@ -339,6 +351,12 @@ class StateEstimator:
         self._t_last_contact = float(t)
         self._t_last_flag = float(t)
         self._landing_until = -math.inf
+        n_hist = max(2, int(round(c.landing_still_window / c.dt_nominal)) + 1)
+        self._hist_u = np.zeros((n_hist, self.nc, 3))  # ring: u_k per tick (kinematics, world)
+        self._hist_V = np.zeros((n_hist, 3))           # ring: the accelerometer-integrated base velocity
+        self._hist_i = 0                               # next slot to write
+        self._hist_n = 0                               # slots written (up to n_hist)
+        self._V_imu = np.zeros(3)
         self._gb_e = (0.0, 0.0, 0.0)
         self._gb_P = (c.quat_noise ** 2, 0.0, c.gyro_bias_init ** 2)
         self._gb_l = (0.0, 0.0, 0.0)
@@ -398,6 +416,13 @@ class StateEstimator:
         a_WB -= _cross(w_W, _cross(w_W, r_WI.tolist()))
         x[0:3] += dt * x[3:6] + (0.5 * dt * dt) * a_WB
         x[3:6] += dt * a_WB
+        if c.landing_still_dv > 0.0:
+            self._V_imu += dt * a_WB
+            i = self._hist_i
+            self._hist_u[i] = self._u_W
+            self._hist_V[i] = self._V_imu
+            self._hist_i = (i + 1) % len(self._hist_V)
+            self._hist_n = min(self._hist_n + 1, len(self._hist_V))
         if dt != self._F_dt:                   # the p-v block: only when the period changes
             F[0, 3] = F[1, 4] = F[2, 5] = dt
             self._F_dt = dt
@@ -485,9 +510,28 @@ class StateEstimator:
 
     def _landed(self, contact: np.ndarray) -> np.ndarray:
         """landing_speed_max: `contact` without the points whose world speed under the prior,
-        s_k = |v_prior + u_k|, exceeds the limit (this tick's kinematics; not yet down)."""
-        vmax2 = self.config.landing_speed_max ** 2
-        return contact & (np.array(self._prior_speeds2()) <= vmax2)
+        s_k = |v_prior + u_k|, exceeds the limit (this tick's kinematics; not yet down), unless
+        `landing_still_dv` finds them stopped."""
+        c = self.config
+        slow = np.array(self._prior_speeds2()) <= c.landing_speed_max ** 2
+        if c.landing_still_dv > 0.0:
+            slow |= self._still()
+        return contact & slow
+
+    def _still(self) -> np.ndarray:
+        """landing_still_dv: (nc,) bool, the points whose world velocity changed by less than the
+        limit between the newest of the last ticks' kinematics and the oldest, and the newest and the
+        middle one (v_k = v_base + u_k; the base's change from the accelerometer alone)."""
+        L = len(self._hist_V)
+        if self._hist_n < L:
+            return np.zeros(self.nc, bool)
+        new = (self._hist_i - 1) % L
+        lim2 = self.config.landing_still_dv ** 2
+        ok = np.ones(self.nc, bool)
+        for old in (self._hist_i % L, (self._hist_i - 1 - L // 2) % L):
+            dv = (self._hist_u[new] - self._hist_u[old]) + (self._hist_V[new] - self._hist_V[old])
+            ok &= np.einsum("ij,ij->i", dv, dv) <= lim2
+        return ok
 
     def _prior_speeds2(self) -> list[float]:
         """s_k^2 = |v_prior + u_k|^2 per contact point: its world speed under the prior, squared

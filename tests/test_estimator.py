@@ -323,6 +323,58 @@ def test_landing_speed_max_holds_a_landing_foot_that_still_moves_off_the_filter(
     assert float(np.linalg.norm(on["settle"][-1].v_WB)) < 0.02
 
 
+def test_landing_still_lets_a_stopped_foot_correct_a_prior_that_is_off():
+    """`landing_still_dv`: the speed test of `landing_speed_max` trusts the prior. After a flight
+    whose accelerometer integration went 0.5 m/s wrong along x (here a false 2.5 m/s^2 over 0.2 s of
+    free fall, both legs swinging), feet that stand still read 0.5 m/s under the prior and are kept
+    out for the whole window: nothing corrects the estimate. The stillness test needs no prior (a
+    point's world-velocity change over 20 ms, from the kinematics and the accelerometer): a foot is
+    used 20 ms after it stopped and the estimate comes back, while a foot that still moves (the right
+    knee flexing at 8 rad/s) stays out until it stops."""
+    robot = robots.load("tello")
+    wbc = wbc_model_from_robot(robot)
+    qj, still = np.array(robot.q_nominal, float), np.zeros(wbc.nj)
+    moving = still.copy()
+    moving[wbc.joint_names.index("right_knee")] = 8.0
+    swinging = still.copy()                       # in the flight both legs swing
+    swinging[wbc.joint_names.index("left_knee")] = swinging[wbc.joint_names.index("right_knee")] = 3.0
+    quat, gyro = [1, 0, 0, 0], np.zeros(3)
+    acc, acc_wrong = np.array([0.0, 0.0, 9.81]), np.array([2.5, 0.0, 0.0])   # flight: free fall
+    both, none = np.ones(4, bool), np.zeros(4, bool)
+
+    def landing(config, qd_landing):
+        est = StateEstimator(wbc, config)
+        est.reset(0.0, qj, still, quat, gyro, both)
+        t, outs, q = 0.0, {}, qj.copy()
+        for name, t_end, contact, qd, a in (("stand", 0.5, both, still, acc), ("flight", 0.7, none, swinging, acc_wrong),
+                                            ("landing", 0.8, both, qd_landing, acc), ("settle", 0.9, both, still, acc)):
+            while t < t_end - 1e-9:
+                t += DT
+                q = q + qd * DT
+                outs.setdefault(name, []).append(est.step(t, q, qd, quat, gyro, a, contact))
+        return outs
+
+    speed_only = landing(EstimatorConfig(landing_speed_max=0.3, landing_window=0.3), still)
+    vx = lambda outs, name: outs[name][-1].v_WB[0]  # noqa: E731
+    assert vx(speed_only, "flight") > 0.45, "the flight did not put the prior off: the test would be vacuous"
+    # the speed test alone: standing feet not used in the landing or after it (the window is 0.3 s)
+    assert not any(o.contact.any() for o in speed_only["landing"] + speed_only["settle"])
+    assert vx(speed_only, "settle") > 0.45
+    cfg = EstimatorConfig(landing_speed_max=0.3, landing_window=0.3, landing_still_dv=0.1)
+    for qd_landing in (still, moving):
+        out = landing(cfg, qd_landing)
+        left = [bool(o.contact[:2].all()) for o in out["landing"]]
+        assert not any(left[:9]) and all(left[11:]), left       # used from 20 ms after it stopped
+        assert abs(vx(out, "landing")) < 0.05
+        right = [bool(o.contact[2:].any()) for o in out["landing"]]
+        if qd_landing is moving:
+            assert not any(right), right                         # still moving: kept out
+            assert all(o.contact.all() for o in out["settle"] if o.t > 0.825)
+        else:
+            assert right == left
+        assert float(np.linalg.norm(out["settle"][-1].v_WB)) < 0.03
+
+
 def test_terrain_height_rows_tie_the_base_height_to_the_map():
     """`terrain_z_noise`: a point in contact with a terrain height given measures its own z. Standing
     on the floor (z = 0) with the estimate started 5 cm high, the leg kinematics alone keep the
