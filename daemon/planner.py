@@ -325,16 +325,24 @@ class ScriptedPlanner:
             v_x = obs.v_WC[0] * math.cos(obs.yaw) + obs.v_WC[1] * math.sin(obs.yaw)
             v = min(max((x_l - c.leap_land_behind - x_c) / c.leap_time_over, v_x, 0.0), c.leap_speed_max)
             return Gait.LEAP, x_l, x_r, v
-        x = land.x0 + self.heel + c.edge_margin + c.jump_extra
+        x = self._jump_landing(land)
         down = land.z < obstacle[1].z
-        reach = c.jump_down_reach if down and c.jump_down_reach is not None else c.jump_reach
-        if x > reach or not self._fits(ps, x):
+        if x > self._jump_reach(down) or not self._fits(ps, x):
             return None
         if down and c.jump_down_time_over is not None:
             # the CoM over the new feet at the touch-down: the legs then barely swing relative to
             # the body in the flight (a forward swing pitches the torso nose-down)
             return Gait.JUMP, x, x, min(max((x - x_c) / c.jump_down_time_over, 0.0), c.leap_speed_max)
         return Gait.JUMP, x, x, x / GAIT_DURATION
+
+    def _jump_landing(self, land: Patch) -> float:
+        """x (H, m) where both feet land on the new level of a jump (rule 6)."""
+        return land.x0 + self.heel + self.config.edge_margin + self.config.jump_extra
+
+    def _jump_reach(self, down: bool) -> float:
+        """Farthest jump landing from the stance foot, m: `jump_down_reach` for a jump down when set."""
+        c = self.config
+        return c.jump_down_reach if down and c.jump_down_reach is not None else c.jump_reach
 
     def _stair_speed(self, v: float, x_l: float, x_r: float, x_c: float) -> float:
         """v_des of a stair action (module docstring, rule 3) with new feet at x_l, x_r (H, m),
@@ -466,9 +474,8 @@ class ScriptedPlanner:
                     self.last_reason = "approach"
                 if obstacle[0] == Gait.JUMP and obstacle[2].z < stance.z and c.jump_down_gather is not None:
                     # the jump down will start from this step's right foot: the left lands beside it
-                    x_land = obstacle[2].x0 + self.heel + c.edge_margin + c.jump_extra
-                    reach = c.jump_reach if c.jump_down_reach is None else c.jump_down_reach
-                    if x_land - x_r <= reach and x_l < x_r - c.jump_down_gather:
+                    if (self._jump_landing(obstacle[2]) - x_r <= self._jump_reach(True)
+                            and x_l < x_r - c.jump_down_gather):
                         x_l = x_r - c.jump_down_gather
                         self.last_reason = "approach"
                 if obstacle[0] == Gait.LEAP and self.last_reason == "moved":

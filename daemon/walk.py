@@ -102,6 +102,8 @@ _FLIGHT_GAITS = frozenset(g for g, seq in GAITS.items() if seq.has_flight())
 """Gaits with a flight phase (leap, jump): asked in every tick, where has_flight() is a numpy reduction."""
 
 G_W = np.array([0.0, 0.0, -GRAVITY])
+LEVEL_STEP = 0.02
+"""m: a height change larger than this between two footholds (or support levels) is a step up or down."""
 
 
 @dataclass(frozen=True)
@@ -854,7 +856,7 @@ class WalkController:
             if k1 >= n:
                 break
             z_a, z_b = float(ground[k - 1]), float(ground[k1])
-            if down_only and z_b > z_a - 0.02:
+            if down_only and z_b > z_a - LEVEL_STEP:
                 k = k1
                 continue
             if out is None:
@@ -997,23 +999,24 @@ class WalkController:
             depth = self.config.swing_td_depth
             lands_flight = self._ends_flight(phase)
             dz = float(phase.target.p_W[2] - phase.start.p_W[2])
+            down = dz < -LEVEL_STEP                                       # a step down
             if lands_flight:
                 extra = self.config.swing_td_depth_flight
-                if dz < -0.02 and self.config.swing_td_depth_flight_down is not None:
+                if down and self.config.swing_td_depth_flight_down is not None:
                     extra = self.config.swing_td_depth_flight_down
                 depth += extra
             target = phase.target.p_W + np.array([0.0, 0.0, self._z_offset(est) - depth])
             clearance = self.config.swing_clearance
-            if abs(dz) > 0.02:                                            # a step up or down
+            if abs(dz) > LEVEL_STEP:                                      # a step up or down
                 clearance += self.config.swing_clearance_step
             if self._flight_action_at(phase.t_liftoff + 1e-6):    # leap / jump: long swings
                 clearance += self.config.swing_clearance_flight
-                if dz < -0.02 and self.config.swing_clearance_flight_down is not None:
+                if down and self.config.swing_clearance_flight_down is not None:
                     clearance = self.config.swing_clearance_flight_down
             xy_end = 1.0
             if lands_flight:
                 xy_end = self.config.swing_xy_end_flight
-            elif dz < -0.02:                                              # a step down
+            elif down:
                 xy_end = self.config.swing_xy_end_down
             traj = plan_swing(p0, target, phase.t_liftoff, phase.t_touchdown, clearance,
                               terrain=self._swing_terrain(est), xy_end=xy_end)

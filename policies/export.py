@@ -103,16 +103,15 @@ def export(model_path: str | Path, out_path: str | Path, algo: str = "sac",
                       dynamic_axes={"obs": {0: "batch"}, "action": {0: "batch"}}, opset_version=17,
                       dynamo=False)
     check = check_equal(model, mod, out, algo, n_check)
-    trained = {}
+    extra = {"source_model": str(model_path), "export_check": check}
     run_config = Path(model_path).parent / "config.json"   # what `train` wrote beside its models
     if run_config.exists():
         run = json.loads(run_config.read_text())
-        trained = {k: run[k] for k in ("algo", "steps", "seed", "v_nominal") if k in run}
+        training = {k: run[k] for k in ("algo", "steps", "seed", "v_nominal") if k in run}
         if "vel_b" in run.get("env", {}):
-            trained["vel_b"] = run["env"]["vel_b"]
-        trained = {"training": trained}
-    meta = metadata(algo, {"source_model": str(model_path), "export_check": check, **trained,
-                           **(extra_meta or {})})
+            training["vel_b"] = run["env"]["vel_b"]
+        extra["training"] = training
+    meta = metadata(algo, {**extra, **(extra_meta or {})})
     out.with_suffix(".json").write_text(json.dumps(meta, indent=2))
     return check
 
