@@ -22,7 +22,7 @@ success when both feet stand past the last obstacle; it is cut after
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import gymnasium as gym
 import numpy as np
@@ -77,6 +77,14 @@ class Env2dConfig:
     (the 80-step cut is a bootstrapped truncation) beat the risk of the obstacle;
     every evaluation episode timed out, 0 % success. Gated, standing still earns
     nothing and the only reward is in moving on."""
+    kin_x_half: float | None = None
+    """m: the TO's kinematic box in x, |p_x − foot_x| ≤ this (None: the robot's, SrbdParams)."""
+    kin_z_top: float | None = None
+    """m: the box's top, p_z − foot_z ≤ this (None: the robot's). The robot's box is a rectangle
+    whose corners lie beyond the leg's reach: Tello's (±0.219 m, up to 0.678 m) lets the CoM be
+    0.71 m from a foot, and the shipped policy's walk steps put it more than 0.64 m from a stance
+    foot in a quarter of their knots, where Tello's straight leg reaches about 0.66 m (README,
+    session 20). A lower top and narrower sides keep the corners within reach."""
 
 
 PROPER_GAIT = {"gap": Gait.LEAP, "platform_up": Gait.JUMP, "platform_down": Gait.JUMP,
@@ -92,7 +100,16 @@ class Env2d(gym.Env):
     def __init__(self, config: Env2dConfig | None = None, params: SrbdParams | None = None,
                  course: courses.Course | None = None, solver=None):
         self.config = config or Env2dConfig()
-        self.params = params or training_srbd()
+        params = params or training_srbd()
+        c = self.config
+        if c.kin_x_half is not None or c.kin_z_top is not None:
+            x = params.kin_x_hi if c.kin_x_half is None else c.kin_x_half
+            z = params.kin_z_hi if c.kin_z_top is None else c.kin_z_top
+            if not (0.0 < x and params.kin_z_lo < z):
+                raise ValueError(f"Env2dConfig: kin_x_half {x} must be > 0 and kin_z_top {z} above the "
+                                 f"box's bottom {params.kin_z_lo:.3f} m")
+            params = replace(params, kin_x_lo=-x, kin_x_hi=x, kin_z_hi=z)
+        self.params = params
         self.fixed_course = course
         self.solver = solver or to2d.SqpTO(self.params, qps=self.config.sqp_qps)
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, (OBS_DIM,), np.float32)
@@ -117,7 +134,10 @@ class Env2d(gym.Env):
             self.course = courses.generate(int(rng.integers(2 ** 31)), purpose="training")
         prm = self.params
         x_r = 0.3
-        self.feet_W = np.array([[x_r + rng.uniform(-0.15, 0.1), 0.0], [x_r, 0.0]])
+        lo, hi = -0.15, 0.1
+        if self.config.kin_x_half is not None:   # a start within a narrower box (the CoM is within 6 cm)
+            lo, hi = max(lo, 0.07 - self.params.kin_x_hi), min(hi, self.params.kin_x_hi - 0.07)
+        self.feet_W = np.array([[x_r + rng.uniform(lo, hi), 0.0], [x_r, 0.0]])
         self.x = np.array([x_r + rng.uniform(-0.03, 0.06), prm.com_height + rng.uniform(-0.02, 0.0),
                            rng.uniform(-0.03, 0.03), rng.uniform(0.0, 0.5), 0.0,
                            rng.uniform(-0.1, 0.1)])

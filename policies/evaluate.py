@@ -21,6 +21,17 @@ SHIPPED_MODEL = Path(__file__).resolve().parent / "bg_policy.onnx"
 """The shipped policy (ONNX); its metadata is bg_policy.json beside it."""
 
 
+def world_of(model_path: str | Path) -> Env2dConfig:
+    """The 2D world a policy was trained in, as far as success depends on it: its TO's kinematic
+    box from the metadata beside the .onnx (`training.kin_x_half` / `kin_z_top`, which `bgloco
+    export` copies from the run; absent: the robot's box, Env2dConfig's defaults)."""
+    import json
+
+    meta = Path(model_path).with_suffix(".json")
+    training = json.loads(meta.read_text()).get("training", {}) if meta.exists() else {}
+    return Env2dConfig(kin_x_half=training.get("kin_x_half"), kin_z_top=training.get("kin_z_top"))
+
+
 def eval2d(episodes: int = 100, seed: int = 12345,
            policy: Callable[[np.ndarray], np.ndarray] | None = None,
            config: Env2dConfig | None = None, env: Env2d | None = None,

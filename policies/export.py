@@ -108,8 +108,9 @@ def export(model_path: str | Path, out_path: str | Path, algo: str = "sac",
     if run_config.exists():
         run = json.loads(run_config.read_text())
         training = {k: run[k] for k in ("algo", "steps", "seed", "v_nominal") if k in run}
-        if "vel_b" in run.get("env", {}):
-            training["vel_b"] = run["env"]["vel_b"]
+        for key in ("vel_b", "kin_x_half", "kin_z_top"):
+            if run.get("env", {}).get(key) is not None:
+                training[key] = run["env"][key]
         extra["training"] = training
     meta = metadata(algo, {**extra, **(extra_meta or {})})
     out.with_suffix(".json").write_text(json.dumps(meta, indent=2))

@@ -185,3 +185,75 @@ def test_reaching_the_end_is_a_truncation_with_success(fast):
     env.reset(seed=0)
     _, r, term, trunc, info = env.step(encode_action(WALK))
     assert info["success"] and trunc and not term and r > 0
+
+
+def _kin_offsets(problem, sol):
+    """(n, 2) CoM minus foot centre (x, z) at every knot the TO's kinematic box binds."""
+    out = []
+    for k, j, h in to2d.gait_plan(problem.gait).kin:
+        f = problem.feet_W[j, h]
+        out.append((sol.X[k, 0] - f[0], sol.X[k, 1] - f[1]))
+    return np.array(out)
+
+
+def _moving_walk(cfg: Env2dConfig, act: BgAction, v0: float = 0.8):
+    """One walk step from v0 on flat ground (CoM over the right foot, left foot 10 cm behind):
+    (info, the TO problem, its solution)."""
+    env = Env2d(cfg, course=courses.Course("flat", (courses.Flat(8.0),)))
+    calls = []
+    inner = env.solver.solve
+    env.solver.solve = lambda p: calls.append((p, inner(p))) or calls[-1][1]
+    env.reset(seed=3)
+    env.x[0], env.x[3] = 0.3, v0
+    env.feet_W[:, 0] = (0.2, 0.3)
+    *_, info = env.step(encode_action(act))
+    return (info, *calls[-1])
+
+
+def test_a_narrower_kinematic_box_is_the_one_the_to_keeps():
+    """`kin_x_half` / `kin_z_top` replace the robot's box in the TO (its corners lie beyond the
+    leg's reach): a steady 0.8 m/s walk, feasible in the robot's box (the CoM goes 0.219 m from a
+    foot), is infeasible in a box of +-0.16 m; a 0.5 m/s walk from 0.5 m/s stays within it."""
+    wide = Env2dConfig()
+    narrow = Env2dConfig(kin_x_half=0.16, kin_z_top=0.625)
+    env = Env2d(narrow)
+    assert (env.params.kin_x_lo, env.params.kin_x_hi, env.params.kin_z_hi) == (-0.16, 0.16, 0.625)
+    assert env.params.kin_z_lo == Env2d(wide).params.kin_z_lo
+    fast_walk = BgAction(0.8, 0.24, 0.48, Gait.WALK)
+    info, p, sol = _moving_walk(wide, fast_walk)
+    assert not info["to_failed"] and np.abs(_kin_offsets(p, sol)[:, 0]).max() > 0.2
+    info, _, _ = _moving_walk(narrow, fast_walk)
+    assert info["to_failed"]
+    info, p, sol = _moving_walk(narrow, BgAction(0.5, 0.15, 0.3, Gait.WALK), v0=0.5)
+    assert not info["to_failed"]
+    off = _kin_offsets(p, sol)
+    assert np.abs(off[:, 0]).max() <= 0.16 + 1e-6 and off[:, 1].max() <= 0.625 + 1e-6
+    # the episode starts inside the narrower box: the left foot within 0.09 m of the right one
+    for seed in range(20):
+        env.reset(seed=seed)
+        assert abs(env.feet_W[0, 0] - env.feet_W[1, 0]) <= 0.09 + 1e-12
+
+
+def test_a_kinematic_box_without_room_is_refused():
+    with pytest.raises(ValueError, match="kin_x_half"):
+        Env2d(Env2dConfig(kin_x_half=0.0))
+    with pytest.raises(ValueError, match="kin_z_top 0.3"):
+        Env2d(Env2dConfig(kin_z_top=0.3))
+
+
+def test_eval2d_scores_a_policy_in_the_box_it_was_trained_in(tmp_path):
+    """`bgloco eval2d` reads the policy's metadata: a policy trained with a narrower box is scored in
+    that box, one without the entry (the shipped policy) in the robot's."""
+    import json
+
+    from bgloco.policies.evaluate import SHIPPED_MODEL, world_of
+
+    onnx = tmp_path / "p.onnx"
+    onnx.write_bytes(b"")
+    onnx.with_suffix(".json").write_text(json.dumps({"training": {"kin_x_half": 0.16, "kin_z_top": 0.625}}))
+    w = world_of(onnx)
+    assert (w.kin_x_half, w.kin_z_top) == (0.16, 0.625)
+    assert Env2d(w).params.kin_x_hi == 0.16
+    w = world_of(SHIPPED_MODEL)
+    assert (w.kin_x_half, w.kin_z_top) == (None, None)
+    assert world_of(tmp_path / "no_metadata.onnx") == Env2dConfig()

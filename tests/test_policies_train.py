@@ -66,3 +66,20 @@ def test_train_refuses_a_nominal_speed_the_policy_cannot_command(capsys):
         assert cli.main(["train", "--steps", "24", "--v-nominal", bad]) == 2
         err = capsys.readouterr().err
         assert "--v-nominal" in err and "v_des range" in err
+
+
+def test_train_refuses_a_kinematic_box_without_room(capsys):
+    """--kin-x-half / --kin-z-top are checked before the training extra (CI has no torch)."""
+    from bgloco.tools import cli
+
+    for flag, bad in (("--kin-x-half", "0"), ("--kin-x-half", "-0.1"), ("--kin-z-top", "0.3")):
+        assert cli.main(["train", "--steps", "24", flag, bad]) == 2
+        assert flag in capsys.readouterr().err
+
+
+def test_the_kinematic_box_reaches_the_env_config():
+    from bgloco.policies.train import TrainConfig, env_config
+
+    cfg = env_config(TrainConfig(kin_x_half=0.16, kin_z_top=0.625))
+    assert (cfg.kin_x_half, cfg.kin_z_top) == (0.16, 0.625)
+    assert env_config(TrainConfig()).kin_x_half is None

@@ -36,6 +36,16 @@ def _train(args) -> int:
         print(f"bgloco train: --v-nominal {args.v_nominal} m/s is outside the action's v_des range "
               f"({lo}, {hi}] m/s: give a speed the policy can command", file=sys.stderr)
         return 2
+    from bgloco.policies.srbd import training_srbd
+
+    z_lo = training_srbd().kin_z_lo
+    for flag, value, ok, rule in (
+            ("--kin-x-half", args.kin_x_half, lambda v: 0.0 < v <= 1.0, "in (0, 1] m"),
+            ("--kin-z-top", args.kin_z_top, lambda v: z_lo < v <= 1.5,
+             f"above the box's bottom ({z_lo:.3f} m, the robot's [kinematic_box] -z_max) and <= 1.5 m")):
+        if value is not None and not ok(value):
+            print(f"bgloco train: {flag} {value} must be {rule}", file=sys.stderr)
+            return 2
     problem = _need_training_extra()
     if problem:
         print(f"bgloco train: {problem}", file=sys.stderr)
@@ -76,7 +86,7 @@ def _policy_file(command: str, model: str | None) -> Path | None:
 
 
 def _eval2d(args) -> int:
-    from bgloco.policies.evaluate import eval2d
+    from bgloco.policies.evaluate import eval2d, world_of
     from bgloco.policies.runtime import OnnxPolicy
 
     model = _policy_file("eval2d", args.model)
@@ -85,9 +95,12 @@ def _eval2d(args) -> int:
     if args.episodes <= 0:
         print(f"bgloco eval2d: --episodes {args.episodes} must be > 0", file=sys.stderr)
         return 2
-    result = eval2d(args.episodes, args.seed, OnnxPolicy(str(model)).act, purpose=args.courses)
-    result = write_json(args.json_out, {"model": str(model), "episodes": args.episodes,
-                                        "seed": args.seed, **result})
+    world = world_of(model)
+    result = eval2d(args.episodes, args.seed, OnnxPolicy(str(model)).act, config=world, purpose=args.courses)
+    result = write_json(args.json_out, {"model": str(model), "episodes": args.episodes, "seed": args.seed,
+                                        "kinematic_box": {"kin_x_half": world.kin_x_half,
+                                                          "kin_z_top": world.kin_z_top},
+                                        **result})
     print(json.dumps(result, indent=2))
     return 0
 
