@@ -67,14 +67,20 @@ class BgPolicyPlanner:
     """`Planner` (planner.py) that asks the ONNX BG-policy for each action.
 
     pitch and pitch rate come from the PlannerObs (the walk controller fills them from the
-    MPC's prediction at the action's start).
+    MPC's prediction at the action's start). `height_shift` (m) is added to the observed CoM height
+    above the stance foot: the robot config's [policy] obs_height_shift (the seed paper runs the
+    Tello-trained policy on Digit with -0.25 m), the only per-robot change of the observation.
     """
 
     name = "bg_policy"
 
-    def __init__(self, path: str | Path | None = None):
+    def __init__(self, path: str | Path | None = None, height_shift: float = 0.0):
         from bgloco.policies.runtime import OnnxPolicy
 
+        if not math.isfinite(height_shift) or abs(height_shift) > 1.0:
+            raise ValueError(f"BG-policy: obs_height_shift = {height_shift!r} m; give a finite shift within "
+                             f"+-1 m (robots/<name>/config.toml [policy])")
+        self.height_shift = float(height_shift)
         self.path = Path(path or SHIPPED_POLICY)
         if not self.path.exists():
             raise FileNotFoundError(
@@ -88,5 +94,7 @@ class BgPolicyPlanner:
             raise ValueError("BG-policy: no BG_HEIGHTMAP received yet (the policy needs the terrain)")
         o = policy_observation(obs.p_WC, obs.v_WC, float(obs.pitch), float(obs.pitch_rate),
                                obs.stance_right.p_W, heightmap)
+        if self.height_shift:
+            o[1] += np.float32(self.height_shift)      # CoM z above the stance foot (observation layout)
         self.last_observation = o
         return decode_action(self.policy.act(o))

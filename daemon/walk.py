@@ -86,13 +86,15 @@ WALK_PLANNERS = (*PLANNERS, "bg_policy")
 imported only when chosen: onnxruntime stays out of a scripted run)."""
 
 
-def make_planner(name: str, toe: float, heel: float, scripted: ScriptedPlannerConfig):
+def make_planner(name: str, toe: float, heel: float, scripted: ScriptedPlannerConfig,
+                 policy_height_shift: float = 0.0):
     """The planner called `name` (WALK_PLANNERS). toe, heel: the foot's extent ahead of / behind its
-    foothold point, m (the scripted planner's rules need them)."""
+    foothold point, m (the scripted planner's rules need them). policy_height_shift: the BG-policy's
+    observation height shift, m (the robot config's [policy] obs_height_shift)."""
     if name == "bg_policy":
         from .bg_policy import BgPolicyPlanner
 
-        return BgPolicyPlanner(os.environ.get("BGLOCO_POLICY") or None)
+        return BgPolicyPlanner(os.environ.get("BGLOCO_POLICY") or None, policy_height_shift)
     if name not in PLANNERS:
         raise ValueError(f"walk: unknown planner {name!r}; known: {list(WALK_PLANNERS)}")
     return PLANNERS[name](toe, heel, scripted)
@@ -525,7 +527,8 @@ class WalkController:
                                               max_lateral=0.6 * y0 + 0.05)
         w = math.sqrt(GRAVITY / self.com_height)
         self._v_orbit = y0 * w * math.tanh(0.5 * self.foothold_params.t_swing * w)
-        self.planner = make_planner(c.planner, half, half, c.scripted)
+        self.planner = make_planner(c.planner, half, half, c.scripted,
+                                    float(robot_model.config.policy.obs_height_shift))
         self._queries: deque[PlannerQuery] = deque(maxlen=64)   # for BG_POLICY (monitor.py)
         mpc_model = MpcModel(float(srbd.mass), tuple(np.asarray(srbd.I_C_B, float).ravel()), c.mu, 0.0,
                              c.f_max_factor * float(srbd.mass) * GRAVITY, c.mpc)

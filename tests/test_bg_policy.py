@@ -85,3 +85,36 @@ def test_terrain_ahead_reaches_the_observation():
 def test_planner_without_a_policy_file_says_what_to_do(tmp_path):
     with pytest.raises(FileNotFoundError, match="bgloco train"):
         BgPolicyPlanner(tmp_path / "missing.onnx")
+
+
+def test_the_robot_configs_height_shift_reaches_the_policy_observation():
+    """robots/<name>/config.toml [policy] obs_height_shift is added to the observed CoM height (the
+    seed paper: -0.25 m for Digit) and to nothing else; the walk controller builds Digit's planner
+    with it, Tello's with none."""
+    from bgloco import robots
+    from bgloco.daemon.footholds import HeightMapLine
+    from bgloco.daemon.planner import PlannerObs
+    from bgloco.daemon.schedule import Foothold
+    from bgloco.daemon.walk import make_planner
+
+    line = HeightMapLine(np.zeros(2), 0.0, 0.05, np.zeros(60))
+    obs = PlannerObs(t=0.3, p_WC=np.array([0.05, 0.0, 0.95]), v_WC=np.array([0.3, 0.0, 0.0]), yaw=0.0,
+                     stance_left=Foothold([0.0, 0.15, 0.0], 0.0), stance_right=Foothold([0.0, -0.15, 0.0], 0.0),
+                     v_nominal=0.5, pitch=0.02, pitch_rate=-0.1)
+    plain, shifted = BgPolicyPlanner(), BgPolicyPlanner(height_shift=-0.25)
+    a, b = plain.plan(obs, line), shifted.plan(obs, line)
+    o0, o1 = plain.last_observation, shifted.last_observation
+    assert o1[1] == pytest.approx(o0[1] - 0.25, abs=1e-6)
+    np.testing.assert_array_equal(np.delete(o1, 1), np.delete(o0, 1))
+    assert a != b          # the policy answers a shorter robot differently
+    for name, shift in (("digit", -0.25), ("tello", 0.0)):
+        cfg = robots.load(name).config
+        assert make_planner("bg_policy", 0.1, 0.1, None, cfg.policy.obs_height_shift).height_shift == shift
+    from bgloco.daemon.controller import robot_facts_from_robot
+    from bgloco.daemon.walk import WalkConfig, WalkController
+
+    digit = robots.load("digit")
+    ctrl = WalkController(robot_facts_from_robot(digit), digit, WalkConfig(planner="bg_policy"))
+    assert ctrl.planner.height_shift == -0.25
+    with pytest.raises(ValueError, match="obs_height_shift"):
+        BgPolicyPlanner(height_shift=float("nan"))
