@@ -702,6 +702,15 @@ class MpcSettings:
                                     # point when toe and heel are both down: keeps the centre of
                                     # pressure where the ankle's torque limit can hold it
                                     # ((0, 1): no constraint; see ConvexMpc docstring)
+    kin_x_half: float = 0.0         # kinematic box: |CoM - foot centre| along the reference heading
+                                    # <= this at the end of every knot from `kin_from` on, for each foot
+                                    # in contact in that knot (0: off), as a soft constraint (a slack per
+                                    # row at `kin_weight`). The 2D world's TO has the same box
+                                    # (policies/srbd.py from robots/<name>/config.toml [kinematic_box]):
+                                    # without it a fast v_des runs the CoM ahead of short footholds, m
+    kin_from: int = 1               # ... the first knot it constrains
+    kin_weight: float = 1.0e6       # ... cost of a violation s (m): kin_weight s^2 + kin_weight_l1 s
+    kin_weight_l1: float = 1.0e4    # ... (the linear term makes the box exact while it is cheap to meet)
 
 
 class ConvexMpc:
@@ -747,8 +756,15 @@ class ConvexMpc:
         self._cop = (lo_s, hi_s) if (lo_s > 0.0 or hi_s < 1.0) else None
         # CoP rows: at most one per active pair (two per foot with toe and heel down)
         n_cop = 1 if self._cop is not None else 0
+        if s.kin_x_half < 0.0 or s.kin_from < 0 or s.kin_weight <= 0.0 or s.kin_weight_l1 < 0.0:
+            raise ValueError(f"kinematic box: need kin_x_half >= 0 (0: off), kin_from >= 0, kin_weight > 0, "
+                             f"kin_weight_l1 >= 0; got {s.kin_x_half}, {s.kin_from}, {s.kin_weight}, {s.kin_weight_l1}")
+        # kinematic box (soft): one slack variable per foot and knot after the forces, two rows each
+        # (C u + s >= lo, C u - s <= hi) after the pyramid and CoP rows
+        self._n_kin = 2 * self.n_max if s.kin_x_half > 0.0 else 0
+        nk = self._n_kin
         for j in range(1, NUM_POINTS * self.n_max + 1):
-            qp = proxqp.dense.QP(3 * j, 0, (4 + n_cop) * j, True)
+            qp = proxqp.dense.QP(3 * j + nk, 0, (4 + n_cop) * j + 2 * nk, True)
             qs = qp.settings
             qs.initial_guess = proxqp.InitialGuess.WARM_START  # before init(): proxsuite 0.8 segfaults otherwise
             qs.eps_abs = s.eps_abs
@@ -765,6 +781,12 @@ class ConvexMpc:
                 C = np.vstack([C, np.zeros((j, 3 * j))])
                 lo = np.concatenate([lo, np.full(j, -_INF)])
                 hi = np.concatenate([hi, np.full(j, _INF)])
+            if nk:
+                C = np.block([[C, np.zeros((C.shape[0], nk))],
+                              [np.zeros((nk, 3 * j)), np.eye(nk)],
+                              [np.zeros((nk, 3 * j)), -np.eye(nk)]])
+                lo = np.concatenate([lo, np.full(2 * nk, -_INF)])
+                hi = np.concatenate([hi, np.full(2 * nk, _INF)])
             self._pool[j] = (qp, C, lo, hi)
         self._evals: dict[tuple[str, int], _Evaluator] = {}   # the compiled model (_horizon_function)
         # built now for the knot counts `knot_times` gives (a build takes ~0.15 s; in a solve it
@@ -1017,6 +1039,9 @@ class ConvexMpc:
         if self._cop is not None:
             C, lo, hi = self._cop_rows(pts, C, lo, hi)
         u_ws = np.clip(F_nom / sc, lb, ub)
+        if self._n_kin:
+            H, g, C, lo, hi, lb, ub, u_ws = self._kin_rows(H, g, C, lo, hi, lb, ub, u_ws, contact, p_W,
+                                                           P, s_free, S, F_nom, ref, sc)
         tic = time.perf_counter()
         qp.init(H, g, None, None, C, lo, hi, lb, ub, s.qp_equilibration)
         qp.solve(u_ws, None, None)
@@ -1024,6 +1049,8 @@ class ConvexMpc:
         info = qp.results.info
         status = _STATUS.get(info.status.name, str(info.status))
         u = np.array(qp.results.x)
+        if self._n_kin:                   # the forces; the box's slacks follow them
+            u, u_ws, lb, ub = u[:na], u_ws[:na], lb[:na], ub[:na]
         if not np.all(np.isfinite(u)) or status not in ("solved", "max_iter"):
             u = u_ws
         # Project onto the bounds (solver tolerance) so consumers get feasible forces.
@@ -1058,6 +1085,45 @@ class ConvexMpc:
         if ref.mu is not None:
             out = np.minimum(out, np.asarray(ref.mu, dtype=float)[:n])
         return out
+
+    def _kin_rows(self, H, g, C, lo, hi, lb, ub, u_ws, contact, p_W, P, s_free, S, F_nom, ref, sc):
+        """The QP with the soft kinematic box (MpcSettings.kin_x_half): H, g, lb, ub and u_ws
+        extended by the `_n_kin` slacks, and copies of C, lo, hi with the box's rows set.
+
+        For knot k >= kin_from and foot j with a point in contact in knot k: the CoM at the knot's
+        end, p_{k+1} = P[k+1] + s_free[k+1] + S_k (F - F_nom) (the condensed prediction), less the
+        foot's centre (mean of its toe and heel), along the reference heading there, is within
+        +-kin_x_half up to its slack s >= 0 (cost kin_weight s^2 + kin_weight_l1 s, in m). Slacks
+        of unused rows are held at 0."""
+        s = self.settings
+        n = contact.shape[0]
+        na, nk = H.shape[0], self._n_kin
+        r0 = C.shape[0] - 2 * nk
+        C, lo, hi = C.copy(), lo.copy(), hi.copy()
+        slack_hi = np.zeros(nk)
+        i = 0
+        for k in range(s.kin_from, n):
+            hx, hy = ref.R_WB[k + 1, 0, 0], ref.R_WB[k + 1, 1, 0]
+            nrm = math.hypot(hx, hy)
+            h = np.array([hx / nrm, hy / nrm, 0.0])
+            Sk = (h @ S[k, 0:3, :]) * sc                              # d(h.p_{k+1}) / du, active columns
+            p_free = float(h @ (P[k + 1] + s_free[k + 1, 0:3])) - float(Sk @ F_nom) / sc
+            for foot in range(2):
+                if i == nk or not contact[k, 2 * foot:2 * foot + 2].any():
+                    continue
+                d = p_free - float(h @ p_W[k, 2 * foot:2 * foot + 2].mean(axis=0))
+                C[r0 + i, :na] = Sk
+                C[r0 + nk + i, :na] = Sk
+                lo[r0 + i] = -s.kin_x_half - d          # C u + s >= lo
+                hi[r0 + nk + i] = s.kin_x_half - d      # C u - s <= hi
+                slack_hi[i] = _INF
+                i += 1
+        Hk = np.zeros((na + nk, na + nk))
+        Hk[:na, :na] = H
+        Hk[np.arange(na, na + nk), np.arange(na, na + nk)] = 2.0 * s.kin_weight
+        gk = np.concatenate([g, np.where(slack_hi > 0, s.kin_weight_l1, 0.0)])
+        return (Hk, gk, C, lo, hi, np.concatenate([lb, np.zeros(nk)]), np.concatenate([ub, slack_hi]),
+                np.concatenate([u_ws, np.zeros(nk)]))
 
     def _cop_rows(self, pts: np.ndarray, C: np.ndarray, lo: np.ndarray, hi: np.ndarray):
         """Constraint matrix and bounds with the toe-share rows (module docstring) of the feet whose

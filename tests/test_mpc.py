@@ -483,3 +483,32 @@ def test_along_and_across_weights_act_in_the_heading_frame():
     np.testing.assert_allclose(f1, f0 @ Rz.T, atol=1e-3 * np.abs(f0).max())
     g0, g1 = forces(heading_frame=False)
     assert np.abs(g1 - g0 @ Rz.T).max() > 0.5         # world axes: a different plan when turned
+
+
+def _box_offsets(plan):
+    """CoM minus foot centre along x at the end of each knot, for every foot with a point in contact
+    in that knot (the rows of MpcSettings.kin_x_half)."""
+    out = []
+    for k in range(len(plan.dt)):
+        for f in range(2):
+            if plan.contact[k, 2 * f:2 * f + 2].any():
+                out.append(plan.p_WC[k + 1, 0] - plan.p_W_contacts[k, 2 * f:2 * f + 2, 0].mean())
+    return np.array(out)
+
+
+def test_kinematic_box_keeps_the_com_within_reach_of_the_stance_feet():
+    """MpcSettings.kin_x_half: a fast reference over short steps runs the CoM far ahead of the feet;
+    with the box the plan keeps it within the half-width of every foot in contact (the slack is
+    not used while the box can be met), and a start already outside it still solves."""
+    sch = walking_schedule(Gait.WALK, v=0.3)
+    state = M.SrbState([0.05, 0.0, H_COM], np.eye(3), [0.7, 0.0, 0.0], [0.0, 0.0, 0.0])
+    free = solve(make_mpc(), sch, 0.0, state, v_des=1.0)
+    boxed = solve(make_mpc(kin_x_half=0.15), sch, 0.0, state, v_des=1.0)
+    assert free.status == "solved" and boxed.status == "solved"
+    assert np.abs(_box_offsets(free)).max() > 0.2              # it binds
+    assert np.abs(_box_offsets(boxed)).max() <= 0.15 + 5e-3
+    outside = M.SrbState([0.25, 0.0, H_COM], np.eye(3), [1.0, 0.0, 0.0], [0.0, 0.0, 0.0])
+    plan = solve(make_mpc(kin_x_half=0.15), sch, 0.0, outside, v_des=1.0)
+    assert plan.status in ("solved", "max_iter") and np.all(np.isfinite(plan.f_W))
+    with pytest.raises(ValueError, match="kin_x_half"):
+        make_mpc(kin_x_half=-0.1)
