@@ -22,7 +22,9 @@ exactly as in the 2D world. Only numpy and onnxruntime are needed (no torch).
 
 from __future__ import annotations
 
+import json
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -36,6 +38,35 @@ from .planner import PlannerObs
 
 SHIPPED_POLICY = Path(__file__).resolve().parents[1] / "policies" / "bg_policy.onnx"
 """The shipped policy file (its metadata is the .json beside it)."""
+
+
+def policy_file() -> Path:
+    """The policy the daemon runs: $BGLOCO_POLICY, else the shipped one."""
+    return Path(os.environ.get("BGLOCO_POLICY") or SHIPPED_POLICY)
+
+
+def policy_box_half(path: str | Path) -> float:
+    """Half-width (m) of the kinematic box in x that the policy at `path` was trained with, from its
+    metadata: `training.kin_x_half` (a run with `bgloco train --kin-x-half`), else the training
+    robot's box `srbd.kin_x_lo / kin_x_hi`, which must be symmetric. ValueError naming the file and
+    the field when the metadata does not say."""
+    meta = Path(path).with_suffix(".json")
+    try:
+        data = json.loads(meta.read_text())
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"BG-policy: no readable metadata {meta} ({exc}): the kinematic box "
+                         f"(robots/<name>/config.toml [policy] mpc_kinematic_box) comes from it") from exc
+    half = (data.get("training") or {}).get("kin_x_half")
+    if half is None:
+        srbd = data.get("srbd") or {}
+        lo, hi = srbd.get("kin_x_lo"), srbd.get("kin_x_hi")
+        if lo is None or hi is None or abs(lo + hi) > 1e-9:
+            raise ValueError(f"BG-policy: {meta}: srbd.kin_x_lo / kin_x_hi = {lo} / {hi}: need a symmetric box "
+                             f"(or set mpc_kinematic_box = false in the robot config's [policy])")
+        half = hi
+    if not (isinstance(half, (int, float)) and math.isfinite(half) and half > 0):
+        raise ValueError(f"BG-policy: {meta}: kinematic box half-width {half!r} must be a number > 0")
+    return float(half)
 
 
 def policy_observation(p_WC: np.ndarray, v_WC: np.ndarray, pitch: float, pitch_rate: float,

@@ -86,15 +86,30 @@ WALK_PLANNERS = (*PLANNERS, "bg_policy")
 imported only when chosen: onnxruntime stays out of a scripted run)."""
 
 
+def policy_walk_config(c: "WalkConfig", adjust) -> "WalkConfig":
+    """The walk settings while the BG-policy plans: `c` with the robot config's [policy] walk
+    adjustments (robots.config.PolicyObs `adjust`): its own height below standing, and the MPC's
+    kinematic box set to the box the policy was trained with (bg_policy.policy_box_half). The
+    policy steps and speeds as its 2D world allowed; these keep the 3D walk within that world's
+    reach. Other planners keep `c`."""
+    if adjust.walk_com_height_drop is not None:
+        c = replace(c, com_height_drop=float(adjust.walk_com_height_drop))
+    if adjust.mpc_kinematic_box:
+        from .bg_policy import policy_box_half, policy_file
+
+        c = replace(c, mpc=replace(c.mpc, kin_x_half=policy_box_half(policy_file())))
+    return c
+
+
 def make_planner(name: str, toe: float, heel: float, scripted: ScriptedPlannerConfig,
                  policy_height_shift: float = 0.0):
     """The planner called `name` (WALK_PLANNERS). toe, heel: the foot's extent ahead of / behind its
     foothold point, m (the scripted planner's rules need them). policy_height_shift: the BG-policy's
     observation height shift, m (the robot config's [policy] obs_height_shift)."""
     if name == "bg_policy":
-        from .bg_policy import BgPolicyPlanner
+        from .bg_policy import BgPolicyPlanner, policy_file
 
-        return BgPolicyPlanner(os.environ.get("BGLOCO_POLICY") or None, policy_height_shift)
+        return BgPolicyPlanner(policy_file(), policy_height_shift)
     if name not in PLANNERS:
         raise ValueError(f"walk: unknown planner {name!r}; known: {list(WALK_PLANNERS)}")
     return PLANNERS[name](toe, heel, scripted)
@@ -498,6 +513,8 @@ class WalkController:
         if not 0.0 < c.swing_xy_end_flight <= 1.0:
             raise ValueError(f"walk: swing_xy_end_flight must be in (0, 1] (fraction of the landing swing), "
                              f"got {c.swing_xy_end_flight!r}")
+        if c.planner == "bg_policy":
+            self.config = c = policy_walk_config(c, robot_model.config.policy)
         self.robot = robot
         # its own copy of the pinocchio model: a carried box is added to its inertias (`_carry`),
         # and `robots.load` shares one model among all its users in a process

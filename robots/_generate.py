@@ -349,6 +349,13 @@ def digit():
     return torso, meta
 
 # ================================================================ nominal pose + config
+_POLICY_WALK = {"tello": [
+    "walk_com_height_drop = 0.06   # m, the walk 6 cm below standing while the BG-policy plans (its ~0.9-1 m/s:",
+    "                              # the trailing knee reached its straight stop at the usual 2 cm)",
+    "mpc_kinematic_box = true      # ... and the MPC keeps the CoM within the policy's 2D kinematic box"]}
+"""Per-robot [policy] walk adjustments (RobotConfig.policy): measured on Tello (README, session 20)."""
+
+
 def fk(m, d, qpos):
     d.qpos[:] = qpos
     mujoco.mj_kinematics(m, d); mujoco.mj_comPos(m, d)
@@ -470,6 +477,7 @@ def main(outdir):
                  '[kinematic_box]', f'x_nominal = {toml_f(0.5 * (lf[0] + rf[0]))}', f'x_half = {toml_f(xh)}',
                  f'z_min = {toml_f(z_min)}', f'z_max = {toml_f(z_max)}',
                  '', '[policy]', f'obs_height_shift = {toml_f(hshift)}   # m, added to the observed height before the policy (paper: Digit -0.25)',
+                 *(_POLICY_WALK.get(name, [])),
                  '', '# published segment lengths, measured between body origins (the joints) by the tests']
         for sn, fb, tb, ln in segs:
             lines += ['[[segments]]', f'name = "{sn}"', f'from_body = "{fb}"', f'to_body = "{tb}"', f'length = {toml_f(ln)}']

@@ -54,9 +54,16 @@ class KinematicBox:
 
 @dataclass(frozen=True)
 class PolicyObs:
-    """Adjustments of the BG-policy observation for this robot."""
+    """Adjustments of the BG-policy observation for this robot, and of its walk while the policy plans."""
 
     obs_height_shift: float = 0.0  # m, added to the observed CoM height (paper: Digit -0.25)
+    walk_com_height_drop: float | None = None  # m, the walk's height below standing while the BG-policy
+                                   # plans (WalkConfig.com_height_drop; None: the walk config's): the
+                                   # policy walks at ~0.9-1 m/s, where a straightening trailing knee
+                                   # reaches its stop at the usual height
+    mpc_kinematic_box: bool = False  # while the BG-policy plans, the MPC keeps the CoM within the policy's
+                                   # 2D kinematic box of every foot in contact (MpcSettings.kin_x_half;
+                                   # the box from the policy's metadata)
 
 
 @dataclass(frozen=True)

@@ -118,3 +118,32 @@ def test_the_robot_configs_height_shift_reaches_the_policy_observation():
     assert ctrl.planner.height_shift == -0.25
     with pytest.raises(ValueError, match="obs_height_shift"):
         BgPolicyPlanner(height_shift=float("nan"))
+
+
+def test_the_walk_under_the_policy_takes_the_robot_configs_adjustments(tmp_path, monkeypatch):
+    """robots/tello/config.toml [policy]: while the BG-policy plans, the walk goes 6 cm below standing
+    and the MPC keeps the CoM within the policy's 2D kinematic box (from its metadata); the scripted
+    planner's walk keeps its own settings."""
+    import json
+
+    from bgloco import robots
+    from bgloco.daemon.bg_policy import SHIPPED_POLICY, policy_box_half
+    from bgloco.daemon.controller import robot_facts_from_robot
+    from bgloco.daemon.walk import WalkConfig, WalkController
+
+    tello = robots.load("tello")
+    box = json.loads(SHIPPED_POLICY.with_suffix(".json").read_text())["srbd"]["kin_x_hi"]
+    ctrl = WalkController(robot_facts_from_robot(tello), tello, WalkConfig(planner="bg_policy"))
+    assert ctrl.config.com_height_drop == 0.06 and ctrl.config.mpc.kin_x_half == box
+    base = WalkController(robot_facts_from_robot(tello), tello, WalkConfig(planner="scripted"))
+    assert base.config.com_height_drop == WalkConfig().com_height_drop and base.config.mpc.kin_x_half == 0.0
+    assert base.com_height - ctrl.com_height == pytest.approx(0.06 - WalkConfig().com_height_drop)
+    # the box of a policy trained in a narrower one is that one; a metadata without a box is an error
+    meta = tmp_path / "p.json"
+    meta.write_text(json.dumps({"srbd": {"kin_x_lo": -0.2, "kin_x_hi": 0.2}, "training": {"kin_x_half": 0.16}}))
+    assert policy_box_half(tmp_path / "p.onnx") == 0.16
+    meta.write_text(json.dumps({"srbd": {"kin_x_lo": -0.1, "kin_x_hi": 0.2}}))
+    with pytest.raises(ValueError, match="symmetric"):
+        policy_box_half(tmp_path / "p.onnx")
+    with pytest.raises(ValueError, match="no readable metadata"):
+        policy_box_half(tmp_path / "none.onnx")
