@@ -352,8 +352,13 @@ def digit():
 _POLICY_WALK = {"tello": [
     "walk_com_height_drop = 0.06   # m, the walk 6 cm below standing while the BG-policy plans (its ~0.9-1 m/s:",
     "                              # the trailing knee reached its straight stop at the usual 2 cm)",
+    "mpc_kinematic_box = true      # ... and the MPC keeps the CoM within the policy's 2D kinematic box"],
+    "mit_humanoid": [
+    "walk_com_height_drop = 0.06   # m, the walk 6 cm below standing while the BG-policy plans (Tello's setting:",
+    "                              # 24 of 30 random courses ended on the flat without it, 12 with both)",
     "mpc_kinematic_box = true      # ... and the MPC keeps the CoM within the policy's 2D kinematic box"]}
-"""Per-robot [policy] walk adjustments (RobotConfig.policy): measured on Tello (README, session 20)."""
+"""Per-robot [policy] walk adjustments (RobotConfig.policy), measured with the policy on 30 random courses
+(README, session 20); Digit's are not set (untried: 2-3 of its 30 runs ended on the flat without them)."""
 
 
 def fk(m, d, qpos):
