@@ -62,6 +62,12 @@ in [s_lo, s_hi] of the foot's load, two rows per foot and knot:
     (1 - s_hi) fz_toe - s_hi fz_heel <= 0 <= (1 - s_lo) fz_toe - s_lo fz_heel.
 The CoP is then x_heel + s (x_toe - x_heel): a robot whose ankle torque cannot hold the
 CoP at the toe or heel (Digit: 42 N m against its 470 N weight) keeps it within reach.
+Kinematic box (optional, `MpcSettings.kin_x_half` = b > 0): at the end of each knot k >=
+`kin_from`, for each foot with a point in contact in knot k, the CoM's offset from the foot's
+centre along the reference heading, h . (p_{k+1} - c_foot), lies in [-b - s, b + s] with a slack
+s >= 0 per row costing kin_weight s^2 + kin_weight_l1 s (the linear term keeps the box exact while
+the forces can meet it; a state already outside it still solves). The 2D world's TO has this box
+(policies/srbd.py): the walk under the BG-policy sets it to the policy's (walk.policy_walk_config).
 
 QP: proxsuite dense, over the forces of the (knot, point) pairs in contact only
 (the others are zero by the schedule and are left out), in units of m g;

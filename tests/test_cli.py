@@ -133,3 +133,18 @@ def test_unknown_command_is_an_error():
     with pytest.raises(SystemExit) as err:
         cli.main(["no-such-command"])
     assert err.value.code == 2
+
+
+def test_bench_mpc_times_the_kinematic_box_against_the_plain_mpc_in_one_process(tmp_path, capsys):
+    import json
+
+    from bgloco.tools import cli
+
+    out = tmp_path / "b.json"
+    assert cli.main(["bench", "mpc", "--solves", "20", "--kin-x-half", "0.2", "--json", str(out)]) == 0
+    d = json.loads(out.read_text())
+    assert d["kin_box"]["kin_x_half"] == 0.2 and d["kin_box"]["n_solves"] == d["n_solves"] == 19
+    assert d["kin_box_ratio"]["median_ms"] == d["kin_box"]["median_ms"] / d["median_ms"]
+    assert "machine" in d
+    assert cli.main(["bench", "mpc", "--solves", "20", "--kin-x-half", "0"]) == 2
+    assert "--kin-x-half" in capsys.readouterr().err

@@ -147,7 +147,8 @@ def walk(mass: float, inertia_B: np.ndarray, scenario: WalkScenario = WalkScenar
 
 
 def bench_mpc(robot_mass: float, inertia_B: np.ndarray, n_solves: int = 300, mu: float = 0.6,
-              scenario: WalkScenario | None = None, single_thread_blas: bool = True) -> dict:
+              scenario: WalkScenario | None = None, single_thread_blas: bool = True,
+              settings: M.MpcSettings = M.MpcSettings()) -> dict:
     """Time MPC solves over closed-loop walking; returns a JSON-able dict (ms figures)."""
     if single_thread_blas:
         limit_blas_threads(1)
@@ -158,7 +159,7 @@ def bench_mpc(robot_mass: float, inertia_B: np.ndarray, n_solves: int = 300, mu:
     # modules) lands in one solve: max 14-20 ms against 3.7-3.8 ms frozen, the same code
     freeze_heap()
     try:
-        out = walk(robot_mass, inertia_B, sc, mu=mu)
+        out = walk(robot_mass, inertia_B, sc, mu=mu, settings=settings)
     finally:
         gc.unfreeze()
     ts = out["solve_times_s"][1:] * 1e3  # the first solve is the cold start (3 passes)
@@ -203,6 +204,9 @@ def register(subparsers) -> None:
     p.add_argument("--solves", type=int, default=300, help="number of timed solves (default 300)")
     p.add_argument("--gait", choices=[g.name.lower() for g in Gait], default="walk")
     p.add_argument("--speed", type=float, default=0.5, help="commanded speed, m/s (default 0.5)")
+    p.add_argument("--kin-x-half", type=float, default=None, metavar="M",
+                   help="also time the MPC with its kinematic box (MpcSettings.kin_x_half = M, as under the "
+                        "BG-policy) in the same process, and report both and their ratio")
     p.add_argument("--json", dest="json_out", default=None, metavar="OUT", help="write the figures here")
     p.set_defaults(func=run)
 
@@ -218,8 +222,17 @@ def run(args) -> int:
     if args.solves < 10:
         print(f"bgloco bench mpc: --solves {args.solves} is too few for a p99 (use >= 10)", file=sys.stderr)
         return 2
-    result = bench_mpc(mass, inertia, args.solves,
-                       scenario=WalkScenario(v_des=args.speed, gait=Gait[args.gait.upper()], com_height=h))
+    if args.kin_x_half is not None and not 0.0 < args.kin_x_half <= 1.0:
+        print(f"bgloco bench mpc: --kin-x-half {args.kin_x_half} must be in (0, 1] m", file=sys.stderr)
+        return 2
+    scenario = WalkScenario(v_des=args.speed, gait=Gait[args.gait.upper()], com_height=h)
+    result = bench_mpc(mass, inertia, args.solves, scenario=scenario)
+    if args.kin_x_half is not None:
+        boxed = bench_mpc(mass, inertia, args.solves, scenario=scenario,
+                          settings=M.MpcSettings(kin_x_half=args.kin_x_half))
+        result = {**result, "kin_box": {"kin_x_half": args.kin_x_half, **boxed},
+                  "kin_box_ratio": {k: boxed[k] / result[k] for k in ("median_ms", "p99_ms", "cpu_median_ms",
+                                                                       "cpu_p99_ms")}}
     result["robot"] = args.robot
     result["com_height_m"] = h
     result = write_json(args.json_out, result)
