@@ -358,7 +358,7 @@ _POLICY_WALK = {"tello": [
     "                              # 24 of 30 random courses ended on the flat without it, 12 with both)",
     "mpc_kinematic_box = true      # ... and the MPC keeps the CoM within the policy's 2D kinematic box"]}
 """Per-robot [policy] walk adjustments (RobotConfig.policy), measured with the policy on 30 random courses
-(README, session 20); Digit's are not set (untried: 2-3 of its 30 runs ended on the flat without them)."""
+(README, session 20); Digit's are not set (2-3 of its 30 runs ended on the flat without them, 26 with the box)."""
 
 
 def fk(m, d, qpos):
