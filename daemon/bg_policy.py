@@ -22,7 +22,6 @@ exactly as in the 2D world. Only numpy and onnxruntime are needed (no torch).
 
 from __future__ import annotations
 
-import json
 import math
 import os
 from pathlib import Path
@@ -50,12 +49,18 @@ def policy_box_half(path: str | Path) -> float:
     metadata: `training.kin_x_half` (a run with `bgloco train --kin-x-half`), else the training
     robot's box `srbd.kin_x_lo / kin_x_hi`, which must be symmetric. ValueError naming the file and
     the field when the metadata does not say."""
+    from bgloco.policies.runtime import read_metadata
+
     meta = Path(path).with_suffix(".json")
     try:
-        data = json.loads(meta.read_text())
+        data = read_metadata(path)
     except (OSError, ValueError) as exc:
-        raise ValueError(f"BG-policy: no readable metadata {meta} ({exc}): the kinematic box "
-                         f"(robots/<name>/config.toml [policy] mpc_kinematic_box) comes from it") from exc
+        data, why = {}, f" ({exc})"
+    else:
+        why = "" if data else " (no such file)"
+    if not data:
+        raise ValueError(f"BG-policy: no readable metadata {meta}{why}: the kinematic box "
+                         f"(robots/<name>/config.toml [policy] mpc_kinematic_box) comes from it")
     half = (data.get("training") or {}).get("kin_x_half")
     if half is None:
         srbd = data.get("srbd") or {}

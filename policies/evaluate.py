@@ -25,10 +25,9 @@ def world_of(model_path: str | Path) -> Env2dConfig:
     """The 2D world a policy was trained in, as far as success depends on it: its TO's kinematic
     box from the metadata beside the .onnx (`training.kin_x_half` / `kin_z_top`, which `bgloco
     export` copies from the run; absent: the robot's box, Env2dConfig's defaults)."""
-    import json
+    from bgloco.policies.runtime import read_metadata
 
-    meta = Path(model_path).with_suffix(".json")
-    training = json.loads(meta.read_text()).get("training", {}) if meta.exists() else {}
+    training = read_metadata(model_path).get("training", {})
     return Env2dConfig(kin_x_half=training.get("kin_x_half"), kin_z_top=training.get("kin_z_top"))
 
 

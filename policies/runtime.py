@@ -18,6 +18,13 @@ from bgloco.policies.action import decode_action
 from bgloco.policies.observation import OBS_DIM
 
 
+def read_metadata(path: str | Path) -> dict:
+    """The metadata `bgloco export` writes beside a policy file (`<name>.json` next to `<name>.onnx`);
+    {} when there is none. A file that is there but unreadable raises (OSError, ValueError)."""
+    meta = Path(path).with_suffix(".json")
+    return json.loads(meta.read_text()) if meta.exists() else {}
+
+
 class OnnxPolicy:
     """Deterministic actor from an ONNX file (input "obs" (B, 26) float32 → "action" (B, 4))."""
 
@@ -27,8 +34,7 @@ class OnnxPolicy:
         opts.intra_op_num_threads = 1
         opts.inter_op_num_threads = 1
         self.session = ort.InferenceSession(str(self.path), opts, providers=["CPUExecutionProvider"])
-        meta = self.path.with_suffix(".json")
-        self.metadata = json.loads(meta.read_text()) if meta.exists() else {}
+        self.metadata = read_metadata(self.path)
         self._in = self.session.get_inputs()[0].name
 
     def act(self, obs: np.ndarray) -> np.ndarray:
