@@ -534,6 +534,7 @@ class Daemon:
         stop = stop or threading.Event()
         self._t_start_wall = time.monotonic()
         self._cpu_start = time.process_time()
+        self.prepare_controller()
         self.apply_realtime()
         if self.lockstep:
             warning = qp.lockstep_warning()
@@ -600,6 +601,16 @@ class Daemon:
             self.faults_seen |= self.faults
         self.heartbeat.beat()
         self.publish_status(self._last_utime or 0)
+
+    def prepare_controller(self) -> None:
+        """Before the loop: let the controller finish its start-up (`prepare()`, if it has one: the
+        walk controller waits for its MPC worker process), so that no tick waits on it."""
+        prepare = getattr(self.controller, "prepare", None)
+        if prepare is not None:
+            waited = prepare()
+            if waited >= 0.05:
+                print(f"bgloco daemon: controller {self.controller.name} ready after {waited:.2f} s",
+                      file=sys.stderr, flush=True)
 
     def apply_realtime(self) -> list[str]:
         """Ask for SCHED_FIFO / affinity / mlockall (config.realtime); print each outcome."""

@@ -192,6 +192,9 @@ class Controller(Protocol):
     not allocate per tick afterwards. `step(inputs)` returns the command for this tick and
     must not block: anything slow (an MPC solve in real time) belongs in a worker.
     `mode` is what the daemon reports on BG_STATUS while this controller is in charge.
+    Optional: `prepare() -> float`, called once before the loop starts, finishes a start-up that
+    must not fall into a tick (the walk controller's MPC worker process) and returns the seconds
+    it waited.
     """
 
     name: str

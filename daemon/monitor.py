@@ -23,6 +23,7 @@ import sys
 from dataclasses import dataclass
 
 import numpy as np
+import numpy.ma  # noqa: F401  (np.median imports it on its first call: 40 ms inside a tick)
 
 from bgloco.messages import bglcm
 from bgloco.messages import channels as ch

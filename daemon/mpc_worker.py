@@ -11,7 +11,10 @@ controller keeps sampling the newest one it has.
   interpreter, no fork of the daemon's threads or LCM sockets) owning its own `ConvexMpc`;
   requests and plans travel over a socket pair (multiprocessing Connection: pickled frozen
   dataclasses, a few kB). At most one request is in flight; `poll`
-  never blocks. BLAS and OpenMP are limited to one thread in the worker (env vars set
+  never blocks. The worker's first message is "ready" (its imports done and its MPC built:
+  about a second after the start on a 2-core machine); `wait_ready` waits for it, which the
+  daemon does before its loop (`WalkController.prepare`), so no tick waits on a start-up.
+  `reset` never blocks either: an answer still in flight is dropped when it arrives. BLAS and OpenMP are limited to one thread in the worker (env vars set
   before numpy loads there, and `limit_blas_threads(1)` once it runs): multithreaded
   OpenBLAS on these small matrices is 10-50x slower on shared cores and would steal
   the tick's core.
@@ -106,6 +109,9 @@ class SyncMpc:
     def knot_times(self, t0: float):
         return self.mpc.knot_times(t0)
 
+    def wait_ready(self, timeout: float = 0.0) -> bool:
+        return True                   # (solves in the caller: nothing to wait for)
+
     def reset(self) -> None:
         self.mpc.reset()
         self._plan = None
@@ -137,6 +143,7 @@ def _worker_main(conn, model: MpcModel) -> None:
     # as the daemon does before its loop: a full collection during a solve then scans only what was
     # made since (bench mpc in the `bgloco` command's heap: solves of 14-20 ms at each full collection)
     freeze_heap()
+    conn.send("ready")
     while True:
         try:
             req = conn.recv()
@@ -180,14 +187,41 @@ class ProcessMpc:
         self.busy = False
         self.error: str | None = None
         self.solve_cpu_s: list[float] = []       # worker CPU time per solve, s (bounded)
+        self._ready = False          # the worker's "ready" has been read
+        self._stale = 0              # answers to requests sent before a reset, still to be dropped
 
     def knot_times(self, t0: float):
         return self.mpc_local.knot_times(t0)
 
-    def reset(self) -> None:
-        # drop an answer in flight, then cold-start the worker's MPC
-        if self.busy and self._conn.poll(1.0):
+    def wait_ready(self, timeout: float = 0.0) -> bool:
+        """True once the worker has said "ready" (waits up to `timeout` s for it). A worker that
+        died in its start-up (an import error: its traceback is on stderr) is a RuntimeError."""
+        if not self._ready:
+            try:
+                got = self._conn.poll(timeout)
+                msg = self._conn.recv() if got else None
+            except (EOFError, OSError):
+                got, msg = True, None
+            if got:
+                if msg != "ready":
+                    raise RuntimeError(f"MPC worker process (pid {self._proc.pid}) did not start: "
+                                       f"exit code {self._proc.poll()}, first message {msg!r}; "
+                                       "its error is on stderr")
+                self._ready = True
+        return self._ready
+
+    def _drop_stale(self) -> bool:
+        """Drop the answers that arrived to requests sent before a reset; True when none is left."""
+        while self._stale and self._conn.poll():
             self._conn.recv()
+            self._stale -= 1
+        return self._stale == 0
+
+    def reset(self) -> None:
+        """Cold-start the worker's MPC (it takes the reset after the request in flight, whose
+        answer is then dropped on arrival: no wait here)."""
+        if self.busy:
+            self._stale += 1
         self.busy = False
         self._conn.send("reset")
         self.error = None
@@ -202,7 +236,7 @@ class ProcessMpc:
 
     def poll(self) -> MpcPlan | None:
         """The newest plan if one has arrived (never blocks)."""
-        if not self.busy or not self._conn.poll():
+        if not self.busy or not self.wait_ready(0.0) or not self._drop_stale() or not self._conn.poll():
             return None
         ans, cpu = self._conn.recv()
         self.busy = False
@@ -215,9 +249,15 @@ class ProcessMpc:
         return ans
 
     def wait(self, timeout: float = 5.0) -> MpcPlan | None:
-        """Block until the plan in flight arrives (start-up only: the first plan)."""
+        """Block until the plan in flight arrives, at most `timeout` s (tests and tools; the
+        controller only polls)."""
         if self.busy:
-            self._conn.poll(timeout)
+            t_end = time.monotonic() + timeout
+            self.wait_ready(timeout)
+            while self._stale and self._conn.poll(max(t_end - time.monotonic(), 0.0)):
+                self._conn.recv()
+                self._stale -= 1
+            self._conn.poll(max(t_end - time.monotonic(), 0.0))
         return self.poll()
 
     def close(self) -> None:

@@ -81,6 +81,7 @@ from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
 
 import numpy as np
+import numpy.ma  # noqa: F401  (np.median imports it on its first call: 40 ms inside a tick)
 
 from .footholds import HeightMapLine
 from .gait import GAIT_DURATION, BgAction, Gait

@@ -28,7 +28,9 @@ Per tick at time t (the joint state's time):
    reach clip). Nothing pulls the CoM back to a lateral path: walks drift sideways.
    The commanded speed is rate-limited per action (`accel_max`).
 4. MPC (ConvexMpc) re-solved every `mpc_period` s from the estimate: synchronously in
-   lockstep, in a worker process in real time (mpc_worker.py). The reference integrates
+   lockstep, in a worker process in real time (mpc_worker.py; `prepare` waits for its start-up
+   before the daemon's loop, and the ticks after a reset hold the stance until its first plan
+   arrives: `_hold`). The reference integrates
    the action's v_des along the heading and the operator's yaw rate (omni-directional
    walking). The contact points of feet standing on their current foothold are replaced
    by the estimator's filtered contact points (where the feet really are). With
@@ -565,6 +567,7 @@ class WalkController:
         self._pending_request: MpcRequest | None = None   # built this tick, sent at its end (step)
         self.schedule: ContactSchedule | None = None
         self.plan: MpcPlan | None = None
+        self._hold_at = (np.zeros(3), np.eye(3))   # (CoM, orientation) held until the first plan (reset)
         self._next_solve = 0.0
         self._swings: dict[int, tuple[float, SwingTrajectory, float]] = {}   # lift-off, swing, yaw0
         self._early = [None, None]           # per foot: touchdown time of the swing that landed early
@@ -1117,15 +1120,27 @@ class WalkController:
         self.terrain.clear()
         self._clear_terrain_under_contacts()
         self._update_heightmap(inputs, est)
-        # first plan (cold start, a few passes) before the first tick, so that no tick waits;
-        # with the worker process this also waits for its start-up (imports)
+        # the first plan (a cold start, a few passes): in lockstep solved here, before the first
+        # tick; with the worker process (real time) only requested, as reset runs inside a tick
+        # (the daemon's first, or the first after a fault): the ticks until it arrives hold the
+        # stance (`_hold`), which a cold solve of 10-35 ms had stalled
         op = inputs.operator
         self._cover_horizon(inputs.t, est, op)
         self._pending_request = None
         self._solve_mpc(inputs.t, est, op, np.ones(self.wbc.num_contacts, bool))
         self._send_pending_request()
-        self.plan = self.mpc.wait(30.0) if self.mpc.asynchronous else self.mpc.poll()
+        self.plan = None if self.mpc.asynchronous else self.mpc.poll()
+        self._hold_at = (est.p_WCoM.copy(), rotz(self._yaw_des))
         self._next_solve = inputs.t + self.config.mpc_period
+
+    def prepare(self, timeout_s: float = 60.0) -> float:
+        """Wait until the MPC can solve (the worker process has started: its imports take about
+        a second); the daemon calls this before its loop, so that the first tick does not wait.
+        Returns the seconds waited; a worker not up within `timeout_s` is a RuntimeError."""
+        t0 = time.monotonic()
+        if not self.mpc.wait_ready(timeout_s):
+            raise RuntimeError(f"walk: the MPC worker process did not start within {timeout_s:.0f} s")
+        return time.monotonic() - t0
 
     def _contact_flags(self, t: float, est_prev: EstimatorOutput) -> tuple[np.ndarray, list, list]:
         """Planned contact corrected by early / late touch-down (module docstring, 1)."""
@@ -1266,7 +1281,7 @@ class WalkController:
             self.fault = f"mpc: {self.mpc.error}"
             return self._damp(inputs)
         if self.plan is None:
-            return self._damp(inputs)
+            return self._hold(inputs, est, contact) if self.mpc.asynchronous else self._damp(inputs)
         ps = self.plan.sample(t)
         # --- targets -----------------------------------------------------------------
         f_ref = ps.f_W
@@ -1295,13 +1310,7 @@ class WalkController:
                 ph = [p for p in self.schedule.swing_phases(f) if p.t_touchdown <= t + 1e-9][-1]
                 tgt = ph.target.p_W + np.array([0.0, 0.0, self._zoff - c.late_td_speed * (t - ph.t_touchdown)])
                 swing[foot] = (tgt, np.array([0.0, 0.0, -c.late_td_speed]), np.zeros(3), ph.target.yaw)
-        hands = {}
-        if op.carry:
-            R, p = est.R_WB, est.p_WB
-            w_W = R @ est.w_B
-            for n, p_B in self.p_B_hands.items():
-                r_W = R @ p_B
-                hands[n] = (p + r_W, est.v_WB + np.cross(w_W, r_W), np.zeros(3))
+        hands = self._hand_targets(est) if op.carry else {}
         tgt = WbicTargets(R_WB_des=ps.R_WB, w_W_des=ps.R_WB @ ps.w_B, p_WCoM_des=ps.p_WC, v_WCoM_des=ps.v_WC,
                           a_WCoM_des=a_com, swing=swing, hands=hands, swing_reach=reach,
                           swing_flat=tuple(flat))
@@ -1309,6 +1318,34 @@ class WalkController:
         self.last_wbic = out
         self.last_debug = WalkDebug(t, contact, tuple(early), tuple(late), self.plan.t0,
                                     self.schedule.action_at(t))
+        return self.wbic.joint_command(out, inputs.q, inputs.qd)
+
+    def _hand_targets(self, est: EstimatorOutput) -> dict:
+        """Hand tasks that carry a box: each hand held where it is on the body."""
+        R, p = est.R_WB, est.p_WB
+        w_W = R @ est.w_B
+        hands = {}
+        for n, p_B in self.p_B_hands.items():
+            r_W = R @ p_B
+            hands[n] = (p + r_W, est.v_WB + np.cross(w_W, r_W), np.zeros(3))
+        return hands
+
+    def _hold(self, inputs: ControllerInputs, est: EstimatorOutput, contact: np.ndarray) -> JointCommand:
+        """A tick before the first plan has come from the worker (real time, after a reset):
+        stand where the reset found the body (its CoM, level at the held heading), the weight
+        shared equally by the points in contact (the schedule starts with `start_delay` s of
+        double support). The WBIC's QP corrects the forces to the floating-base dynamics."""
+        p_hold, R_hold = self._hold_at
+        f_ref = np.zeros((self.wbc.num_contacts, 3))
+        n = int(contact.sum())
+        if n:
+            f_ref[contact, 2] = self.mass * GRAVITY / n
+        zero = np.zeros(3)
+        tgt = WbicTargets(R_WB_des=R_hold, w_W_des=zero, p_WCoM_des=p_hold, v_WCoM_des=zero,
+                          a_WCoM_des=zero, swing={}, hands=self._hand_targets(est) if inputs.operator.carry else {},
+                          swing_reach={}, swing_flat=())
+        out = self.wbic.step(est.q, est.v, contact, f_ref, tgt)
+        self.last_wbic = out
         return self.wbic.joint_command(out, inputs.q, inputs.qd)
 
     def _damp(self, inputs: ControllerInputs) -> JointCommand:

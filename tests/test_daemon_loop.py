@@ -367,6 +367,19 @@ def test_realtime_tick_damps_without_state_runs_hold_then_damps_when_stale():
     assert d.status_mode() == ControllerMode.DAMP
 
 
+def test_the_daemon_lets_its_controller_prepare_before_the_loop(monkeypatch):
+    """A controller's `prepare()` (the walk controller's MPC worker start-up, ~1 s) runs before
+    the loop, so no tick waits on it; a controller without one is fine."""
+    lc, robot, d, col = memq_daemon(clock=FakeClock())
+    calls = []
+    monkeypatch.setattr(d, "_run_loop", lambda stop: calls.append("loop"))
+    d.run()
+    assert calls == ["loop"]                          # the hold controller has no prepare
+    d.controller.prepare = lambda: (calls.append("prepare"), 0.0)[1]
+    d.run()
+    assert calls == ["loop", "prepare", "loop"]
+
+
 def test_estop_latches_damping():
     clock = FakeClock()
     lc, robot, d, col = memq_daemon(clock=clock)

@@ -15,7 +15,7 @@ import pinocchio as pin
 import pytest
 
 from bgloco import robots
-from bgloco.daemon.controller import (CONTROLLERS, Controller, OperatorRequest,
+from bgloco.daemon.controller import (CONTROLLERS, CommandMode, Controller, OperatorRequest,
                                       controller_factory, robot_facts_from_robot)
 from bgloco.daemon.footholds import HeightMapLine
 from bgloco.daemon.gait import BgAction, Gait
@@ -633,6 +633,111 @@ def test_process_worker_gives_the_same_plan_as_the_tick():
         assert not proc.busy and proc.poll() is None
     finally:
         proc.close()
+
+
+def test_process_worker_says_ready_and_a_reset_never_waits_for_the_answer_in_flight():
+    """The worker's start-up can be waited for before a loop (`wait_ready`); a reset with a request
+    in flight returns at once, and the answer to that request is dropped on arrival: the next
+    plan is the one asked for after the reset."""
+    from bgloco.daemon.mpc import MpcSettings, SrbState, make_reference
+    from bgloco.daemon.mpc_worker import MpcModel, MpcRequest, ProcessMpc
+    from bgloco.daemon.schedule import ContactSchedule
+    srbd = _robot("tello").srbd
+    model = MpcModel(float(srbd.mass), tuple(np.asarray(srbd.I_C_B).ravel()), 0.6, 0.0, 300.0, MpcSettings())
+    proc = ProcessMpc(model)
+    try:
+        sch = ContactSchedule(Foothold([0, 0.126, 0], 0.0), Foothold([0, -0.126, 0], 0.0), 0.1)
+        state = SrbState([0.0, 0.0, 0.6], np.eye(3), [0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
+
+        def request(t0):
+            tk = proc.knot_times(t0)
+            win = sch.window(tk)
+            return MpcRequest(t0, state, win, make_reference(tk, state, win.v_des, 0.0, 0.6, win.support_z))
+
+        assert proc.wait_ready(30.0)
+        assert proc.submit(request(0.02))
+        proc.reset()                                    # the answer to t0 = 0.02 is still coming
+        assert not proc.busy
+        assert proc.submit(request(0.04))
+        plan = proc.wait(30.0)
+        assert plan is not None and plan.t0 == pytest.approx(0.04)
+        assert not proc.busy and proc.poll() is None
+    finally:
+        proc.close()
+
+
+class _LateMpc:
+    """An asynchronous MPC (as the worker process is) whose answers come only when released."""
+
+    asynchronous = True
+
+    def __init__(self, sync):
+        self.sync, self.error, self.busy, self.released = sync, None, False, False
+
+    def knot_times(self, t0):
+        return self.sync.knot_times(t0)
+
+    def wait_ready(self, timeout=0.0):
+        return True
+
+    def reset(self):
+        self.sync.reset()
+        self.busy = False
+
+    def submit(self, req):
+        if self.busy:
+            return False
+        self.sync.submit(req)
+        self.busy = True
+        return True
+
+    def poll(self):
+        if not (self.busy and self.released):
+            return None
+        self.busy = False
+        return self.sync.poll()
+
+    def close(self):
+        pass
+
+
+def test_walk_controller_stands_until_the_first_plan_of_an_asynchronous_mpc_arrives():
+    """Real time: `reset` runs inside a tick, so it only asks the worker for the first plan. The
+    ticks before it arrives are commanded (ACTIVE, not damping): the WBIC holds the body with the
+    weight on the feet; the plan, once in, is used."""
+    robot = _robot("tello")
+    ctrl = WalkController(robot_facts_from_robot(robot), robot, None)
+    emu = Emulator(robot, resolve("flat"), seed=0, take_every=4)
+    inputs = InputsReader(emu).inputs
+    msg = bglcm.joint_command_t()
+    msg.joint_order_hash = joint_order_hash(robot.joint_names)
+    msg.num_joints = robot.n_joints
+    try:
+        ctrl.mpc = _LateMpc(ctrl.mpc)
+        assert ctrl.prepare() < 1.0
+        op = OperatorRequest(nominal_speed=0.5)
+        ctrl.reset(inputs(op))
+        assert ctrl.plan is None and ctrl.mpc.busy
+        z0 = float(emu.com()[0][2])
+        mg = ctrl.mass * 9.81
+        for k in range(25):                         # 50 ms without a plan
+            cmd = ctrl.step(inputs(op))
+            assert cmd.mode == CommandMode.ACTIVE, k
+            assert ctrl.plan is None
+            f = ctrl.last_wbic.f_W
+            assert ctrl.last_wbic.qp_status == 0
+            assert float(f[:, 2].sum()) == pytest.approx(mg, rel=0.15), k
+            msg.seq, msg.mode = k, int(cmd.mode)
+            msg.q_des, msg.qd_des = cmd.q_des.tolist(), cmd.qd_des.tolist()
+            msg.kp, msg.kd, msg.tau_ff = cmd.kp.tolist(), cmd.kd.tolist(), cmd.tau_ff.tolist()
+            assert emu.apply_command(bglcm.joint_command_t.decode(msg.encode()))
+            emu.advance(4)
+        assert abs(float(emu.com()[0][2]) - z0) < 0.01          # it stood: the CoM within 1 cm
+        ctrl.mpc.released = True
+        ctrl.step(inputs(op))
+        assert ctrl.plan is not None
+    finally:
+        ctrl.close()
 
 
 def test_carried_box_is_in_the_walk_controllers_model_and_mpc():

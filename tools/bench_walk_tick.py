@@ -190,6 +190,7 @@ def bench_walk_tick(robot: str = "tello", seconds: float = 10.0, *, speed: float
     try:
         inp, x0 = phys.start()
         x = x0
+        ctrl.prepare()     # as the daemon does before its loop: the MPC worker is up
         ctrl.reset(inp)
         with rt:              # the daemon's real-time requests, as before its loop (if asked for)
             freeze_heap()     # what the daemon does before its loop (no cyclic-GC pause in a tick)
