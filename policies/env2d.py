@@ -85,6 +85,10 @@ class Env2dConfig:
     0.71 m from a foot, and the shipped policy's walk steps put it more than 0.64 m from a stance
     foot in a quarter of their knots, where Tello's straight leg reaches about 0.66 m (README,
     session 20). A lower top and narrower sides keep the corners within reach."""
+    kin_reach: float | None = None
+    """m: the leg's reach in the TO, the hip within this of the ankle (SrbdParams.reach_radius, cuts
+    off the box's corners; the hip and ankle from the robot's stand pose; Tello's straight leg is
+    0.487 m); None: off, the box alone (the seed paper's TO)."""
 
 
 PROPER_GAIT = {"gap": Gait.LEAP, "platform_up": Gait.JUMP, "platform_down": Gait.JUMP,
@@ -109,6 +113,10 @@ class Env2d(gym.Env):
                 raise ValueError(f"Env2dConfig: kin_x_half {x} must be > 0 and kin_z_top {z} above the "
                                  f"box's bottom {params.kin_z_lo:.3f} m")
             params = replace(params, kin_x_lo=-x, kin_x_hi=x, kin_z_hi=z)
+        if c.kin_reach is not None:
+            if not c.kin_reach > 0.0:
+                raise ValueError(f"Env2dConfig: kin_reach {c.kin_reach} must be > 0 m (None: off)")
+            params = replace(params, reach_radius=float(c.kin_reach))
         self.params = params
         self.fixed_course = course
         self.solver = solver or to2d.SqpTO(self.params, qps=self.config.sqp_qps)

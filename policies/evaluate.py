@@ -23,12 +23,14 @@ SHIPPED_MODEL = Path(__file__).resolve().parent / "bg_policy.onnx"
 
 def world_of(model_path: str | Path) -> Env2dConfig:
     """The 2D world a policy was trained in, as far as success depends on it: its TO's kinematic
-    box from the metadata beside the .onnx (`training.kin_x_half` / `kin_z_top`, which `bgloco
-    export` copies from the run; absent: the robot's box, Env2dConfig's defaults)."""
+    box and reach from the metadata beside the .onnx (`training.kin_x_half` / `kin_z_top` /
+    `kin_reach`, which `bgloco export` copies from the run; absent: the robot's box, no reach:
+    Env2dConfig's defaults)."""
     from bgloco.policies.runtime import read_metadata
 
     training = read_metadata(model_path).get("training", {})
-    return Env2dConfig(kin_x_half=training.get("kin_x_half"), kin_z_top=training.get("kin_z_top"))
+    return Env2dConfig(kin_x_half=training.get("kin_x_half"), kin_z_top=training.get("kin_z_top"),
+                       kin_reach=training.get("kin_reach"))
 
 
 def eval2d(episodes: int = 100, seed: int = 12345,

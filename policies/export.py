@@ -108,7 +108,7 @@ def export(model_path: str | Path, out_path: str | Path, algo: str = "sac",
     if run_config.exists():
         run = json.loads(run_config.read_text())
         training = {k: run[k] for k in ("algo", "steps", "seed", "v_nominal") if k in run}
-        for key in ("vel_b", "kin_x_half", "kin_z_top"):
+        for key in ("vel_b", "kin_x_half", "kin_z_top", "kin_reach"):
             if run.get("env", {}).get(key) is not None:
                 training[key] = run["env"][key]
         extra["training"] = training

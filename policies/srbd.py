@@ -77,8 +77,29 @@ class SrbdParams:
     kin_z_lo: float = 0.765 - 0.30
     kin_z_hi: float = 0.765 + 0.30
     """Kinematic box in z: kin_z_lo ≤ p_z − foot_z ≤ kin_z_hi (CoM above the foot sole), m."""
+    reach_radius: float = 0.0
+    """m, > 0: the leg's reach in the TO, |(p − foot) − reach_centre| ≤ this for every foot the box
+    binds (the hip-to-ankle distance; `reach_rows`); 0: off (the box alone, the seed paper's TO)."""
+    reach_cx: float = 0.0
+    reach_cz: float = 0.0
+    """m: reach_centre, the ankle relative to the foot centre and sole minus the hip relative to the
+    CoM (nominal pose), so that (p − foot) − reach_centre is the hip relative to the ankle."""
+    reach_angles_deg: tuple[float, ...] = (-30.0, -15.0, 0.0, 15.0, 30.0)
+    """Directions of the reach's linear cuts, deg from vertical (forward positive): each cut is the
+    circle's tangent there, n·((p − foot) − c) ≤ reach_radius with n = (sin a, cos a). The box's
+    corners lie within ±35° of vertical for Tello, and between two cuts 15° apart the polygon
+    passes the circle by at most r (1/cos 7.5° − 1) = 0.9 % of r."""
     robot: str = "tello (precursor numbers)"
     """Where the body numbers came from (goes into the export metadata)."""
+
+    def reach_cuts(self) -> tuple[np.ndarray, np.ndarray]:
+        """(normals (m, 2), bounds (m,)): the reach as m linear cuts n·(p − foot) ≤ b on the CoM
+        relative to a foot (none when reach_radius is 0)."""
+        if not self.reach_radius > 0.0:
+            return np.zeros((0, 2)), np.zeros(0)
+        a = np.radians(np.asarray(self.reach_angles_deg, float))
+        n = np.stack([np.sin(a), np.cos(a)], axis=1)
+        return n, self.reach_radius + n @ np.array([self.reach_cx, self.reach_cz])
 
     @property
     def point_offsets(self) -> np.ndarray:
@@ -116,11 +137,31 @@ def training_srbd() -> SrbdParams:
     heel = d.site_xpos[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, site.heel)][0]
     half = 0.5 * (toe - heel)
     box = robot.config.kinematic_box
+    cx, cz = _reach_centre(robot, 0.5 * (toe + heel), float(robot.srbd.com_height))
     return SrbdParams(
         mass=float(robot.srbd.mass), inertia=float(robot.srbd.Iyy),
         com_height=float(robot.srbd.com_height), toe_x=float(half), heel_x=float(-half),
         kin_x_lo=float(-box.x_nominal - box.x_half), kin_x_hi=float(-box.x_nominal + box.x_half),
-        kin_z_lo=float(-box.z_max), kin_z_hi=float(-box.z_min), robot="tello")
+        kin_z_lo=float(-box.z_max), kin_z_hi=float(-box.z_min), reach_cx=cx, reach_cz=cz, robot="tello")
+
+
+def _reach_centre(robot, foot_x: float, com_height: float) -> tuple[float, float]:
+    """SrbdParams.reach_cx / reach_cz of the robot's left leg at the "stand" pose (pinocchio): the
+    ankle relative to the foot centre (x) and sole (z, the CoM being com_height above it) minus the
+    hip-pitch joint relative to the CoM."""
+    import pinocchio as pin
+
+    m = robot.pin_model
+    d = m.createData()
+    q = np.asarray(robot.q_pin_nominal, float)
+    pin.forwardKinematics(m, d, q)
+    com = pin.centerOfMass(m, d, q)
+    hip = d.oMi[m.getJointId("left_hip_pitch")].translation - com
+    ankle = d.oMi[m.getJointId("left_ankle_pitch")].translation - com
+    # the ankle relative to the foot centre (x) and to the sole (z = com_height below the CoM)
+    ankle_x = float(ankle[0] - (foot_x - com[0]))
+    ankle_z = float(ankle[2] + com_height)
+    return ankle_x - float(hip[0]), ankle_z - float(hip[2])
 
 
 def step(params: SrbdParams, x: np.ndarray, f: np.ndarray, p_c: np.ndarray,

@@ -13,6 +13,14 @@ c (bgloco.daemon.gait):
          z_lo ≤ p_k,z − a_jk,z ≤ z_hi                      (kinematic box, foot j on the ground)
          f_ik (1 − c_ik) = 0                               (contact, c fixed by the gait)
          |θ_k| ≤ θ_max                                     (pitch limit, training.md)
+         n_a · (p_k − a_jk) ≤ b_a                          (optional: the leg's reach)
+
+The reach (off unless SrbdParams.reach_radius > 0; not in the seed paper) keeps
+the hip within reach_radius of the ankle, |(p − a) − c| ≤ r, as linear cuts
+(SrbdParams.reach_cuts: tangents of that circle, a few directions about the
+vertical) on the same (knot, foot) pairs as the box: the box's corners lie
+beyond a leg's reach (README, session 20). Like the box, the cuts are exact in
+the condensed QP (p is affine in the forces).
 
 with x = [p_x, p_z, θ, v_x, v_z, ω] (bgloco.policies.srbd), a_jk the ankle
 of foot j on its foothold at knot k, and the weights of training.md:
@@ -223,6 +231,12 @@ def constraint_violation(problem: ToProblem, forces: np.ndarray, X: np.ndarray,
         kin = max(kin, params.kin_x_lo - dx, dx - params.kin_x_hi,
                   params.kin_z_lo - dz, dz - params.kin_z_hi)
     out["kinematic"] = float(max(0.0, kin))
+    n, b = params.reach_cuts()
+    reach = 0.0
+    if len(b):
+        for k, j, h in plan.kin:
+            reach = max(reach, float(np.max(n @ (X[k, 0:2] - problem.feet_W[j, h]) - b)))
+    out["reach"] = float(max(0.0, reach))
     return out
 
 
@@ -313,6 +327,13 @@ class IpoptTO:
             g.append(ca.vertcat(X[0, k - 1] - feet[base], X[1, k - 1] - feet[base + 1]))
             lbg += [prm.kin_x_lo, prm.kin_z_lo]
             ubg += [prm.kin_x_hi, prm.kin_z_hi]
+        n_cut, b_cut = prm.reach_cuts()
+        for k, j, h in plan.kin if len(b_cut) else ():  # the leg's reach (optional)
+            base = 4 * j + 2 * h
+            for (nx, nz), b in zip(n_cut, b_cut):
+                g.append(nx * (X[0, k - 1] - feet[base]) + nz * (X[1, k - 1] - feet[base + 1]))
+                lbg.append(-ca.inf)
+                ubg.append(float(b))
         w = ca.vertcat(ca.vec(X), ca.vec(F))
         nlp = {"x": w, "f": J, "g": ca.vertcat(*g), "p": P}
         opts = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
@@ -434,6 +455,9 @@ class SqpTO:
         self.last_guessed = 0
         self.guess_iters = guess_iters
         self.f_scale = self.params.mass * GRAVITY
+        if self.params.reach_radius > 0.0 and qp_solver != "daqp":
+            raise ValueError(f"SqpTO: the reach (reach_radius {self.params.reach_radius}) has rows on the "
+                             "'daqp' back end only; use qp_solver='daqp' or reach_radius=0")
         self._g = {}
         for g in Gait:
             self._build(g)
@@ -544,7 +568,18 @@ class SqpTO:
         pairs = [(a, b) for a in range(len(kin_k)) for b in range(a + 1, len(kin_k))
                  if kin_k[a] == kin_k[b]]
         kin_pairs = (np.array([a for a, _ in pairs], dtype=int), np.array([b for _, b in pairs], dtype=int))
+        # the leg's reach (optional): m cuts per box row, n·(p_k − a) ≤ b, as rows of X (ST: 6N × n_cut)
+        cut_dirs, cut_bounds = prm.reach_cuts()
+        m_cut = len(cut_bounds)
+        cut_kin = np.repeat(np.arange(n_kin), m_cut)
+        cut_n = np.tile(cut_dirs, (n_kin, 1))
+        cut_ST = np.zeros((NX * N, n_kin * m_cut))
+        for r, (a, (nx, nz)) in enumerate(zip(cut_kin, cut_n)):
+            k = int(plan.kin[a, 0])
+            cut_ST[NX * (k - 1), r], cut_ST[NX * (k - 1) + 1, r] = nx, nz
         extra = dict(kin_first=np.flatnonzero(kin_k == 1), kin_pairs=kin_pairs,
+                     n_cut=n_kin * m_cut, cut_kin=cut_kin, cut_n=cut_n, cut_ST=cut_ST,
+                     cut_b=np.tile(cut_bounds, n_kin), cut_dirs=cut_dirs, cut_bounds=cut_bounds,
                      n_fr=n_fr, state_rows=state_rows, state_lo=state_lo, state_hi=state_hi,
                      state_lo_first=state_lo_first, state_hi_first=state_hi_first,
                      lo_all=lo_all, hi_all=hi_all, eye=np.eye(n_u),
@@ -578,7 +613,7 @@ class SqpTO:
         so no Cholesky / triangular inverse is done here.
         """
         d = self._g[gait]
-        n_u, n_fr, n_s = d["n_u"], d["n_fr"], len(d["state_rows"])
+        n_u, n_fr, n_s = d["n_u"], d["n_fr"], len(d["state_rows"]) + d["n_cut"]
         n_in = n_fr + n_s
         fz_all = d["fz_all"]
         # whitened: the f_z bounds become rows (the F_x bounds are implied by friction
@@ -626,10 +661,12 @@ class SqpTO:
         prm, d = self.params, self._g[Gait(problem.gait)]
         tol = 1e-9
         x0 = problem.x0
-        # x_1 in the box of every foot bound to it
+        # x_1 in the box (and the reach) of every foot bound to it
         rel = x0[0:2] + DT * x0[3:5] - fk[d["kin_first"]]  # (n_first, 2) CoM − foot
         if rel.size and (rel[:, 0].min() < prm.kin_x_lo - tol or rel[:, 0].max() > prm.kin_x_hi + tol
                          or rel[:, 1].min() < prm.kin_z_lo - tol or rel[:, 1].max() > prm.kin_z_hi + tol):
+            return False
+        if rel.size and d["n_cut"] and (rel @ d["cut_dirs"].T - d["cut_bounds"]).max() > tol:
             return False
         # two boxes on the same state intersect iff their feet are within the box's width
         pa, pb = d["kin_pairs"]
@@ -695,6 +732,12 @@ class SqpTO:
         lba_s, uba_s = lba[n_fr:n_in], uba[n_fr:n_in]  # views: the state rows' bounds
         s_lo, s_hi = d["state_lo"] + fk_flat, d["state_hi"] + fk_flat
         s_lo_first, s_hi_first = d["state_lo_first"] + fk_flat, d["state_hi_first"] + fk_flat
+        n_cut, cut_ST = d["n_cut"], d["cut_ST"]
+        if n_cut:   # the reach's cuts after the state rows: n·p ≤ b + n·a (no lower bound)
+            c_lo = np.full(n_cut, -1e3)
+            c_hi = d["cut_b"] + np.einsum("ij,ij->i", d["cut_n"], fk[d["cut_kin"]])
+            s_lo, s_hi = np.concatenate([s_lo, c_lo]), np.concatenate([s_hi, c_hi])
+            s_lo_first, s_hi_first = np.concatenate([s_lo_first, c_lo]), np.concatenate([s_hi_first, c_hi])
         guess = None
         n_guess = 0
         diag = np.diag_indices(d["n_u"])
@@ -735,6 +778,10 @@ class SqpTO:
                 g -= lam * u_bar
             H[diag] += r_half
             Jr = JT[:, rows]  # (n_u × n_s): the state rows' Jacobian, transposed
+            Xr = Xb[rows]
+            if n_cut:
+                Jr = np.concatenate([Jr, JT @ cut_ST], axis=1)
+                Xr = np.concatenate([Xr, Xb @ cut_ST])
             if whiten:
                 # u = L⁻ᵀ w, H = L Lᵀ: the QP in w has the identity Hessian, its rows
                 # (force bounds included) are C L⁻ᵀ, stored transposed: L⁻¹ Cᵀ
@@ -752,7 +799,7 @@ class SqpTO:
                 np.multiply(H, s, out=Hq)
                 np.multiply(g, s, out=gq)
                 A[:, n_fr:n_in] = Jr
-            cr = Xb[rows] - u_bar @ Jr
+            cr = Xr - u_bar @ Jr
             np.subtract(s_lo_first if relax else s_lo, cr, out=lba_s)
             np.subtract(s_hi_first if relax else s_hi, cr, out=uba_s)
             w = None

@@ -82,6 +82,8 @@ class TrainConfig:
     """The 2D TO's kinematic box half-width in x, m (Env2dConfig.kin_x_half; None: the robot's)."""
     kin_z_top: float | None = None
     """The box's top, CoM above the sole, m (Env2dConfig.kin_z_top; None: the robot's)."""
+    kin_reach: float | None = None
+    """The leg's reach in the 2D TO, hip to ankle, m (Env2dConfig.kin_reach; None: off)."""
     torch_threads: int = 1
     """Learner threads. 1: on 2 shared cores a second OpenMP thread spin-waits for the
     first (measured here under load: 573 ms vs 105 ms per gradient step)."""
@@ -92,7 +94,8 @@ def env_config(cfg: TrainConfig):
     from bgloco.policies.env2d import Env2dConfig
 
     b = Env2dConfig.vel_b / cfg.v_nominal ** 2 if cfg.vel_b is None else cfg.vel_b
-    return Env2dConfig(v_nominal=cfg.v_nominal, vel_b=b, kin_x_half=cfg.kin_x_half, kin_z_top=cfg.kin_z_top)
+    return Env2dConfig(v_nominal=cfg.v_nominal, vel_b=b, kin_x_half=cfg.kin_x_half, kin_z_top=cfg.kin_z_top,
+                       kin_reach=cfg.kin_reach)
 
 
 def _make_env(rank: int, seed: int, env_cfg=None):
@@ -303,6 +306,9 @@ def add_arguments(ap) -> None:
     ap.add_argument("--kin-z-top", type=float, default=None, metavar="M",
                     help="the box's top: CoM height above the foot's sole <= M (default: the robot's "
                          "-z_min); with --kin-x-half, keeps the box's corners within the leg's reach")
+    ap.add_argument("--kin-reach", type=float, default=None, metavar="M",
+                    help="the leg's reach in the 2D TO: the hip within M of the ankle (linear cuts of "
+                         "the box's corners; Tello's straight leg: 0.487 m); default: off")
     ap.add_argument("--no-overlap", action="store_true",
                     help="SAC: SB3's serial loop (gradient step, then env step) instead of running the "
                          "gradient step while the envs step")
@@ -312,7 +318,7 @@ def run_from_args(a) -> Path:
     """Train with the options `add_arguments` declared; returns the final model's path."""
     cfg = TrainConfig(n_envs=a.n_envs, n_procs=a.n_procs, gradient_steps=a.gradient_steps,
                       eval_freq=a.eval_freq, overlap=not a.no_overlap, v_nominal=a.v_nominal,
-                      kin_x_half=a.kin_x_half, kin_z_top=a.kin_z_top)
+                      kin_x_half=a.kin_x_half, kin_z_top=a.kin_z_top, kin_reach=a.kin_reach)
     out = a.out or f"runs/{a.algo}_seed{a.seed}"
     return train(a.algo, a.steps, a.seed, out, cfg, a.vec)
 

@@ -237,6 +237,9 @@ def test_a_narrower_kinematic_box_is_the_one_the_to_keeps():
 def test_a_kinematic_box_without_room_is_refused():
     with pytest.raises(ValueError, match="kin_x_half"):
         Env2d(Env2dConfig(kin_x_half=0.0))
+    with pytest.raises(ValueError, match="kin_reach 0.0"):
+        Env2d(Env2dConfig(kin_reach=0.0))
+    assert Env2d(Env2dConfig(kin_reach=0.46)).params.reach_radius == 0.46
     with pytest.raises(ValueError, match="kin_z_top 0.3"):
         Env2d(Env2dConfig(kin_z_top=0.3))
 
@@ -250,10 +253,11 @@ def test_eval2d_scores_a_policy_in_the_box_it_was_trained_in(tmp_path):
 
     onnx = tmp_path / "p.onnx"
     onnx.write_bytes(b"")
-    onnx.with_suffix(".json").write_text(json.dumps({"training": {"kin_x_half": 0.16, "kin_z_top": 0.625}}))
+    onnx.with_suffix(".json").write_text(json.dumps({"training": {"kin_x_half": 0.16, "kin_z_top": 0.625,
+                                                                  "kin_reach": 0.46}}))
     w = world_of(onnx)
-    assert (w.kin_x_half, w.kin_z_top) == (0.16, 0.625)
+    assert (w.kin_x_half, w.kin_z_top, w.kin_reach) == (0.16, 0.625, 0.46)
     assert Env2d(w).params.kin_x_hi == 0.16
     w = world_of(SHIPPED_MODEL)
-    assert (w.kin_x_half, w.kin_z_top) == (None, None)
+    assert (w.kin_x_half, w.kin_z_top, w.kin_reach) == (None, None, None)
     assert world_of(tmp_path / "no_metadata.onnx") == Env2dConfig()

@@ -77,9 +77,9 @@ def test_export_records_the_training_run_beside_the_model(tmp_path):
     SAC("MlpPolicy", DummyVecEnv([Env2d]), buffer_size=1000, seed=0).save(tmp_path / "best_model")
     (tmp_path / "config.json").write_text(json.dumps(
         {"algo": "sac", "steps": 1000000, "seed": 4, "v_nominal": 0.5, "n_envs": 12,
-         "env": {"vel_b": 16.0, "kin_x_half": 0.16, "kin_z_top": 0.625}}))
+         "env": {"vel_b": 16.0, "kin_x_half": 0.16, "kin_z_top": 0.625, "kin_reach": 0.46}}))
     out = tmp_path / "p.onnx"
     export.export(tmp_path / "best_model.zip", out, "sac", n_check=50)
     meta = json.loads(out.with_suffix(".json").read_text())
     assert meta["training"] == {"algo": "sac", "steps": 1000000, "seed": 4, "v_nominal": 0.5, "vel_b": 16.0,
-                                "kin_x_half": 0.16, "kin_z_top": 0.625}
+                                "kin_x_half": 0.16, "kin_z_top": 0.625, "kin_reach": 0.46}

@@ -210,3 +210,60 @@ def test_cost_rule_fixes_slow_sqp_convergence(solvers, params):
     assert sf.success and sf.iterations > 3
     assert sf.cost <= si.cost * 1.005
     assert sf.cost < s3.cost
+
+
+def test_the_legs_reach_cuts_the_box_in_both_solvers(params):
+    """SrbdParams.reach_radius: the hip within r of the ankle, as linear cuts. Both solvers keep
+    it, agree on which problems it makes infeasible and on the cost (0.5 %); problems whose
+    unconstrained solutions break it (by up to 5 cm here) still have solutions within it."""
+    import dataclasses
+
+    reach = dataclasses.replace(params, reach_radius=0.46)
+    n_cut, b_cut = reach.reach_cuts()
+    # the cuts are tangents of the circle about reach_centre (points on it meet one with equality)
+    a = np.radians(np.asarray(reach.reach_angles_deg))
+    on = np.stack([np.sin(a), np.cos(a)], 1) * 0.46 + [reach.reach_cx, reach.reach_cz]
+    np.testing.assert_allclose(np.einsum("ij,ij->i", n_cut, on), b_cut, atol=1e-12)
+    assert params.reach_cuts()[1].size == 0                       # off by default
+    ipopt, fast, plain = to2d.IpoptTO(reach), to2d.SqpTO(reach), to2d.SqpTO(params)
+    rng = np.random.default_rng(7)
+    broke = solved = 0
+    for gait in Gait:
+        n = 0
+        while n < 8:
+            p = to2d.sample_problem(rng, gait, params)
+            s0 = plain.solve(p)
+            if not s0.success:
+                continue
+            n += 1
+            broke += to2d.constraint_violation(p, s0.forces, s0.X, reach)["reach"] > 1e-3
+            si, sf = ipopt.solve(p), fast.solve(p)
+            assert si.success == sf.success, (gait, si.success, sf.success)
+            if not sf.success:
+                continue
+            solved += 1
+            for sol in (si, sf):
+                v = to2d.constraint_violation(p, sol.forces, sol.X, reach)
+                assert v["reach"] < 1e-6 and v["kinematic"] < 1e-5, v
+            assert sf.cost <= si.cost * 1.005 + 1e-9 and sf.cost >= si.cost * 0.99
+            assert sf.cost >= s0.cost * (1 - 1e-3)                   # a constraint more costs
+    assert broke >= 3 and solved >= 15, (broke, solved)
+    with pytest.raises(ValueError, match="daqp"):
+        to2d.SqpTO(reach, qp_solver="proxsuite")
+
+
+def test_a_step_out_of_the_legs_reach_is_infeasible(params):
+    """A walk from the CoM 0.2 m ahead of the standing (right) foot at standing height: inside the
+    box (+-0.219 m), beyond the reach (|hip - ankle| 0.4625 m > 0.46 m). The box alone allows it;
+    with the reach both solvers call it infeasible."""
+    import dataclasses
+
+    reach = dataclasses.replace(params, reach_radius=0.46)
+    h = params.com_height
+    x0 = np.array([0.2, h, 0.0, 0.0, 0.0, 0.0])
+    feet = np.array([[[-0.05, 0.0], [0.3, 0.0]], [[0.0, 0.0], [0.5, 0.0]]])
+    p = to2d.ToProblem(Gait.WALK, x0, to2d.reference(x0, 0.0, 0, 0, params), feet)
+    assert np.hypot(0.2 - reach.reach_cx, h - reach.reach_cz) > 0.46
+    assert to2d.SqpTO(params).solve(p).success
+    assert not to2d.SqpTO(reach).solve(p).success
+    assert not to2d.IpoptTO(reach).solve(p).success

@@ -72,7 +72,8 @@ def test_train_refuses_a_kinematic_box_without_room(capsys):
     """--kin-x-half / --kin-z-top are checked before the training extra (CI has no torch)."""
     from bgloco.tools import cli
 
-    for flag, bad in (("--kin-x-half", "0"), ("--kin-x-half", "-0.1"), ("--kin-z-top", "0.3")):
+    for flag, bad in (("--kin-x-half", "0"), ("--kin-x-half", "-0.1"), ("--kin-z-top", "0.3"),
+                      ("--kin-reach", "0"), ("--kin-reach", "-0.4")):
         assert cli.main(["train", "--steps", "24", flag, bad]) == 2
         assert flag in capsys.readouterr().err
 
@@ -80,6 +81,6 @@ def test_train_refuses_a_kinematic_box_without_room(capsys):
 def test_the_kinematic_box_reaches_the_env_config():
     from bgloco.policies.train import TrainConfig, env_config
 
-    cfg = env_config(TrainConfig(kin_x_half=0.16, kin_z_top=0.625))
-    assert (cfg.kin_x_half, cfg.kin_z_top) == (0.16, 0.625)
+    cfg = env_config(TrainConfig(kin_x_half=0.16, kin_z_top=0.625, kin_reach=0.46))
+    assert (cfg.kin_x_half, cfg.kin_z_top, cfg.kin_reach) == (0.16, 0.625, 0.46)
     assert env_config(TrainConfig()).kin_x_half is None

@@ -42,7 +42,8 @@ def _train(args) -> int:
     for flag, value, ok, rule in (
             ("--kin-x-half", args.kin_x_half, lambda v: 0.0 < v <= 1.0, "in (0, 1] m"),
             ("--kin-z-top", args.kin_z_top, lambda v: z_lo < v <= 1.5,
-             f"above the box's bottom ({z_lo:.3f} m, the robot's [kinematic_box] -z_max) and <= 1.5 m")):
+             f"above the box's bottom ({z_lo:.3f} m, the robot's [kinematic_box] -z_max) and <= 1.5 m"),
+            ("--kin-reach", args.kin_reach, lambda v: 0.0 < v <= 2.0, "in (0, 2] m (the hip-to-ankle distance)")):
         if value is not None and not ok(value):
             print(f"bgloco train: {flag} {value} must be {rule}", file=sys.stderr)
             return 2
@@ -99,7 +100,8 @@ def _eval2d(args) -> int:
     result = eval2d(args.episodes, args.seed, OnnxPolicy(str(model)).act, config=world, purpose=args.courses)
     result = write_json(args.json_out, {"model": str(model), "episodes": args.episodes, "seed": args.seed,
                                         "kinematic_box": {"kin_x_half": world.kin_x_half,
-                                                          "kin_z_top": world.kin_z_top},
+                                                          "kin_z_top": world.kin_z_top,
+                                                          "kin_reach": world.kin_reach},
                                         **result})
     print(json.dumps(result, indent=2))
     return 0
