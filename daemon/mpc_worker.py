@@ -10,14 +10,14 @@ controller keeps sampling the newest one it has.
 - `ProcessMpc`: one worker process (`python -m bgloco.daemon.mpc_worker`: a fresh
   interpreter, no fork of the daemon's threads or LCM sockets) owning its own `ConvexMpc`;
   requests and plans travel over a socket pair (multiprocessing Connection: pickled frozen
-  dataclasses, a few kB). At most one request is in flight; `poll`
-  never blocks. The worker's first message is "ready" (its imports done and its MPC built:
-  about a second after the start on a 2-core machine); `wait_ready` waits for it, which the
-  daemon does before its loop (`WalkController.prepare`), so no tick waits on a start-up.
-  `reset` never blocks either: an answer still in flight is dropped when it arrives. BLAS and OpenMP are limited to one thread in the worker (env vars set
-  before numpy loads there, and `limit_blas_threads(1)` once it runs): multithreaded
-  OpenBLAS on these small matrices is 10-50x slower on shared cores and would steal
-  the tick's core.
+  dataclasses, a few kB). At most one request is in flight; `poll` never blocks. The
+  worker's first message is "ready" (its imports done and its MPC built: about a second after
+  the start on a 2-core machine); `wait_ready` waits for it, which the daemon does before its
+  loop (`WalkController.prepare`), so no tick waits on a start-up. `reset` never blocks
+  either: an answer still in flight is dropped when it arrives. BLAS and OpenMP are limited
+  to one thread in the worker (env vars set before numpy loads there, and
+  `limit_blas_threads(1)` once it runs): multithreaded OpenBLAS on these small matrices is
+  10-50x slower on shared cores and would steal the tick's core.
 """
 
 from __future__ import annotations
@@ -210,9 +210,10 @@ class ProcessMpc:
                 self._ready = True
         return self._ready
 
-    def _drop_stale(self) -> bool:
-        """Drop the answers that arrived to requests sent before a reset; True when none is left."""
-        while self._stale and self._conn.poll():
+    def _drop_stale(self, t_end: float | None = None) -> bool:
+        """Drop the answers to requests sent before a reset that have arrived (by the monotonic time
+        t_end, waiting; None: without waiting); True when none is left."""
+        while self._stale and self._conn.poll(0.0 if t_end is None else max(t_end - time.monotonic(), 0.0)):
             self._conn.recv()
             self._stale -= 1
         return self._stale == 0
@@ -254,9 +255,7 @@ class ProcessMpc:
         if self.busy:
             t_end = time.monotonic() + timeout
             self.wait_ready(timeout)
-            while self._stale and self._conn.poll(max(t_end - time.monotonic(), 0.0)):
-                self._conn.recv()
-                self._stale -= 1
+            self._drop_stale(t_end)
             self._conn.poll(max(t_end - time.monotonic(), 0.0))
         return self.poll()
 

@@ -79,7 +79,7 @@ class SrbdParams:
     """Kinematic box in z: kin_z_lo ≤ p_z − foot_z ≤ kin_z_hi (CoM above the foot sole), m."""
     reach_radius: float = 0.0
     """m, > 0: the leg's reach in the TO, |(p − foot) − reach_centre| ≤ this for every foot the box
-    binds (the hip-to-ankle distance; `reach_rows`); 0: off (the box alone, the seed paper's TO)."""
+    binds (the hip-to-ankle distance; `reach_cuts`); 0: off (the box alone, the seed paper's TO)."""
     reach_cx: float = 0.0
     reach_cz: float = 0.0
     """m: reach_centre, the ankle relative to the foot centre and sole minus the hip relative to the
