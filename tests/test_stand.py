@@ -243,6 +243,7 @@ def test_bench_tick_writes_json(tmp_path):
             assert st["n"] == 60 and 0 < st["median_ms"] <= st["p99_ms"] <= st["max_ms"]
     assert data["tello"]["last_wbic_qp_status"] == QP_STATUS_SOLVED
     assert res["period_ms"] == 0.0 and res["realtime"] == []
+    assert data["tello"]["blas_one_thread"] is True       # numpy's OpenBLAS on one thread, as the daemon
     # paced on the daemon's 2 ms period: 80 ticks take at least 79 periods
     import time
     t0 = time.perf_counter()

@@ -120,13 +120,14 @@ def bench_tick(robot: str, n_ticks: int = 30000, json_out: str | Path | None = N
     the 2 ms period (None: when `rt_priority` is set)."""
     from bgloco import robots
     from bgloco.daemon.controller import robot_facts_from_robot
-    from bgloco.daemon.realtime import freeze_heap
+    from bgloco.daemon.realtime import freeze_heap, limit_blas_threads
     from bgloco.daemon.stand import StandController
     from bgloco.messages import bglcm, joint_order_hash
     from bgloco.tools.benchmarks import machine
 
     rt = RealtimeRequests(rt_priority, lock_memory)    # (a bad priority is an error here, first)
     rob = robots.load(robot)
+    blas_one = limit_blas_threads(1)     # as the daemon does (daemon.app.run), and the other benches
     ctrl = StandController(robot_facts_from_robot(rob), rob)
     inputs = _inputs(rob, n_ticks + warmup, seed)
     msg = bglcm.joint_command_t()
@@ -165,6 +166,7 @@ def bench_tick(robot: str, n_ticks: int = 30000, json_out: str | Path | None = N
         "force_qp_ticks": int(qp_used),
         "wbic_proxsuite_ticks": int(wbic_qp_used),
         "gc_disabled": bool(disable_gc),
+        "blas_one_thread": bool(blas_one),
         "realtime": rt_lines,
         "period_ms": period * 1e3,      # 0: ticks back to back
         "last_wbic_qp_status": int(out.qp_status),
