@@ -148,11 +148,13 @@ def test_stairs_are_not_jumped():
 
 
 # ----------------------------------------------------------------------------- slow
-def _crossed(course, seconds):
-    log = run_walking("tello", seconds, course=course, speed=0.5)
+def _crossed(course, seconds, robot="tello", log_out=None):
+    log = run_walking(robot, seconds, course=course, speed=0.5)
     v = log["verdict"]
-    print(f"tello {course}: verdict {v}, x {log['x'][-1] - log['x'][0]:.2f} m, t {log['t'][-1]:.1f} s, "
+    print(f"{robot} {course}: verdict {v}, x {log['x'][-1] - log['x'][0]:.2f} m, t {log['t'][-1]:.1f} s, "
           f"{len(log['vetoes'])} safety vetoes {log['vetoes'][:2]}")
+    if log_out is not None:
+        log_out.update(log)
     return v
 
 
@@ -169,6 +171,17 @@ def test_tello_jumps_onto_and_off_the_platform_scripted():
     """Scripted planner, lockstep in-process: Tello crosses platform_0.15 (judge's success)."""
     v = _crossed("platform_0.15", 30.0)
     assert v is not None and v.status == judge_mod.SUCCESS, v
+
+
+@pytest.mark.slow
+def test_digit_leaps_the_gap_scripted():
+    """Scripted planner, lockstep in-process: Digit crosses gap_0.3 (judge's success), and with a
+    leap, not a walk over it (robots/digit/walk.toml: its leap reach and its trailing foot landing
+    beside the leading one)."""
+    log = {}
+    v = _crossed("gap_0.3", 30.0, "digit", log)
+    assert v is not None and v.status == judge_mod.SUCCESS, v
+    assert any(a.gait == Gait.LEAP for _, a in log["ctrl"].actions)
 
 
 def _walk_leap_walk(cfg):
