@@ -148,28 +148,27 @@ def test_stairs_are_not_jumped():
 
 
 # ----------------------------------------------------------------------------- slow
-def _crossed(course, seconds, robot="tello", log_out=None):
+def _run(course, seconds, robot="tello"):
+    """run_walking's log of a scripted walk over `course`, its verdict printed."""
     log = run_walking(robot, seconds, course=course, speed=0.5)
     v = log["verdict"]
     print(f"{robot} {course}: verdict {v}, x {log['x'][-1] - log['x'][0]:.2f} m, t {log['t'][-1]:.1f} s, "
           f"{len(log['vetoes'])} safety vetoes {log['vetoes'][:2]}")
-    if log_out is not None:
-        log_out.update(log)
-    return v
+    return log
 
 
 @pytest.mark.slow
 def test_tello_leaps_the_gap_scripted():
     """Scripted planner, lockstep in-process: Tello crosses gap_0.3 (judge: CoM past the end, no
     fall, no foot in the gap)."""
-    v = _crossed("gap_0.3", 30.0)
+    v = _run("gap_0.3", 30.0)["verdict"]
     assert v is not None and v.status == judge_mod.SUCCESS, v
 
 
 @pytest.mark.slow
 def test_tello_jumps_onto_and_off_the_platform_scripted():
     """Scripted planner, lockstep in-process: Tello crosses platform_0.15 (judge's success)."""
-    v = _crossed("platform_0.15", 30.0)
+    v = _run("platform_0.15", 30.0)["verdict"]
     assert v is not None and v.status == judge_mod.SUCCESS, v
 
 
@@ -178,8 +177,8 @@ def test_digit_leaps_the_gap_scripted():
     """Scripted planner, lockstep in-process: Digit crosses gap_0.3 (judge's success), and with a
     leap, not a walk over it (robots/digit/walk.toml: its leap reach and its trailing foot landing
     beside the leading one)."""
-    log = {}
-    v = _crossed("gap_0.3", 30.0, "digit", log)
+    log = _run("gap_0.3", 30.0, "digit")
+    v = log["verdict"]
     assert v is not None and v.status == judge_mod.SUCCESS, v
     assert any(a.gait == Gait.LEAP for _, a in log["ctrl"].actions)
 
