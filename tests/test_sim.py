@@ -427,6 +427,44 @@ def test_eval_per_terrain_breakdown_counts_where_runs_failed():
     assert per_terrain(old)["stairs_up"]["failed_at"] == 1
 
 
+def test_eval_one_course_over_device_seeds(monkeypatch, tmp_path):
+    """`bgloco eval --course NAME`: run i is that course with device seed SEED + i (each passed to
+    `bgloco sim` as its --course and --seed), the rows and the JSON name the course, and a course
+    that does not exist fails before any run with the flag, the value and the known courses."""
+    from bgloco.tools import eval_cmd, sim_cmd
+
+    calls = []
+
+    from bgloco.sim_harness.courses import resolve
+
+    def fake_run(cfg):
+        calls.append((cfg.course, cfg.seed, cfg.goal, cfg.mode))
+        ok = cfg.seed % 2 == 0
+        obstacles = [{"passed": True, "x_start": o.x_start, "x_end": o.x_end}
+                     for o in resolve(cfg.course, cfg.seed).obstacles]
+        x = obstacles[-1]["x_end"] + (2.0 if ok else 0.1)          # a failure 0.1 m past the last one
+        return {"success": ok, "reason": "" if ok else "torso too low", "distance_m": x,
+                "sim_time_s": 7.0, "wall_time_s": 1.0, "harness": {"obstacles": obstacles, "com_x_final": x}}
+
+    monkeypatch.setattr(sim_cmd, "run", fake_run)
+    out = tmp_path / "eval.json"
+    r = eval_cmd.evaluate("tello", 4, 10, course="gap_0.3", json_out=str(out), out=open(tmp_path / "log", "w"))
+    assert sorted(calls) == [("gap_0.3", s, "cross", "lockstep") for s in (10, 11, 12, 13)]
+    assert [row["seed"] for row in r["runs"]] == [10, 11, 12, 13]
+    assert {row["course"] for row in r["runs"]} == {"gap_0.3"}
+    assert all(row["obstacles"] == ["gap"] for row in r["runs"])
+    assert r["course"] == "gap_0.3" and r["successes"] == 2
+    assert r["per_terrain"]["gap"] == {"passed": 2, "failed_at": 0, "failed_after": 2, "not_reached": 0}
+    assert json.loads(out.read_text())["course"] == "gap_0.3"
+    # random courses: the course is drawn per seed, as before
+    calls.clear()
+    eval_cmd.evaluate("tello", 2, 2024, out=open(tmp_path / "log2", "w"))
+    assert sorted(calls) == [("random", 2024, "cross", "lockstep"), ("random", 2025, "cross", "lockstep")]
+    with pytest.raises(ValueError, match=r"--course 'no_such_course'.*gap_0\.3"):
+        eval_cmd.evaluate("tello", 2, 0, course="no_such_course")
+    assert len(calls) == 2
+
+
 def test_exit_with_parent_contract(monkeypatch):
     """No variable: nothing asked; a malformed one: an error naming it; a dead parent: SIGTERM
     at once; a live one that is not the direct parent (a wrapper between): asked, no signal."""

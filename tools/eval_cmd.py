@@ -1,9 +1,14 @@
-"""`bgloco eval`: success rate of the walking controller on random validation courses.
+"""`bgloco eval`: success rate of the walking controller on random validation courses, or on one
+course over many device seeds.
 
     bgloco eval --robot tello --courses 30 --seed 2024 --planner scripted --jobs 2 --json out/eval_tello.json
+    bgloco eval --robot tello --course gap_0.3 --courses 16 --seed 0 --jobs 2 --json out/eval_gap.json
 
-Course i is `--course random --seed SEED + i` (the seed paper's validation courses:
-3 obstacles, gaps / platforms / stairs, 1-1.5 m apart; sim_harness/courses.py). Each runs
+Run i is `--course random --seed SEED + i` (the seed paper's validation courses:
+3 obstacles, gaps / platforms / stairs, 1-1.5 m apart; sim_harness/courses.py). With
+`--course NAME` (a shipped course such as gap_0.3 or platform_0.15, or a .toml / .json file),
+run i is that course with device seed SEED + i (the sensors' noise, the height map's samples):
+lockstep runs of one course differ only there, and their count is how often it is crossed. Each runs
 as one `bgloco sim` (harness + daemon, two processes, lockstep: deterministic for a seed)
 with the `walk` controller and the chosen high-level planner, `--goal cross`: success when
 the robot reaches the course's end, failure with the judge's reason (torso too low, a body
@@ -53,15 +58,17 @@ def _x_end(summary: dict) -> float | None:
 def evaluate(robot: str = "tello", n_courses: int = 30, seed: int = 2024, planner: str = "scripted",
              speed: float = 0.5, carry_box_kg: float | None = None, min_speed: float = 0.2,
              slack: float = 10.0, json_out: str | None = None, log_dir: str | None = None,
-             out=None, jobs: int = 1, plot_dir: str | None = None) -> dict:
-    """Run the courses (`jobs` at a time); returns (and writes) the figures. Progress goes to `out`
-    (None: sys.stderr as it is at the call, not at import: a caller may have replaced it since)."""
+             out=None, jobs: int = 1, plot_dir: str | None = None, course: str = "random") -> dict:
+    """Run the courses (`jobs` at a time); returns (and writes) the figures. `course`: "random"
+    (run i: the validation course of seed `seed` + i) or one course for every run (run i: device
+    seed `seed` + i). Progress goes to `out` (None: sys.stderr as it is at the call, not at
+    import: a caller may have replaced it since)."""
     out = sys.stderr if out is None else out
     import shutil
     import tempfile
     from concurrent.futures import ThreadPoolExecutor
 
-    from bgloco.sim_harness.courses import resolve
+    from bgloco.sim_harness.courses import CourseError, resolve
     from bgloco.tools import sim_cmd
 
     from bgloco.daemon.walk import WALK_PLANNERS as PLANNERS
@@ -74,6 +81,12 @@ def evaluate(robot: str = "tello", n_courses: int = 30, seed: int = 2024, planne
         raise ValueError(f"--speed {speed} / --min-speed {min_speed}: must be > 0 m/s")
     if jobs < 1:
         raise ValueError(f"--jobs {jobs}: must be >= 1")
+    if course != "random":
+        try:
+            resolve(course, seed)                  # a bad name or file fails here, before any run
+        except CourseError as exc:
+            raise ValueError(str(exc)) from None
+    tag = "" if course == "random" else f"{resolve(course, seed).name}_"   # log and figure names
     # a failure's figures are drawn from its log: without --log-dir the logs go to a scratch
     # folder, removed at the end
     scratch = tempfile.mkdtemp(prefix="bgloco_eval_") if plot_dir and not log_dir else None
@@ -84,16 +97,16 @@ def evaluate(robot: str = "tello", n_courses: int = 30, seed: int = 2024, planne
 
     def one(i: int) -> dict:
         s = seed + i
-        course = resolve("random", s)
-        duration = course.length / min_speed + slack
-        log = os.path.join(logs_in, f"{robot}_seed{s}.lcmlog") if logs_in else ""
-        cfg = sim_cmd.SimConfig(robot=robot, course="random", seed=s, mode="lockstep",
+        crs = resolve(course, s)
+        duration = crs.length / min_speed + slack
+        log = os.path.join(logs_in, f"{robot}_{tag}seed{s}.lcmlog") if logs_in else ""
+        cfg = sim_cmd.SimConfig(robot=robot, course=course, seed=s, mode="lockstep",
                                 duration_s=duration, controller="walk", planner=planner, speed=speed,
                                 carry_box_kg=carry_box_kg, goal="cross", log=log, progress=False)
         r = sim_cmd.run(cfg)
         obstacles = list((r.get("harness") or {}).get("obstacles") or [])
-        row = {"seed": s, "course": course.name,
-               "obstacles": [o.kind for o in course.obstacles],
+        row = {"seed": s, "course": crs.name,
+               "obstacles": [o.kind for o in crs.obstacles],
                "obstacles_passed": [bool(o.get("passed")) for o in obstacles],
                "obstacle_x_start": [float(o.get("x_start", 0.0)) for o in obstacles],
                "obstacle_x_end": [float(o.get("x_end", o.get("x_start", 0.0))) for o in obstacles],
@@ -104,14 +117,14 @@ def evaluate(robot: str = "tello", n_courses: int = 30, seed: int = 2024, planne
         if plot_dir and not row["success"] and log and os.path.exists(log):
             from bgloco.tools.log_tools import plot_log
             try:
-                row["plots"] = [str(x) for x in plot_log(log, plot_dir, prefix=f"{robot}_seed{s}_")]
+                row["plots"] = [str(x) for x in plot_log(log, plot_dir, prefix=f"{robot}_{tag}seed{s}_")]
             except Exception as exc:  # noqa: BLE001 - a figure must not lose the course's result
                 row["plots_error"] = f"{type(exc).__name__}: {exc}"
         with lock:
             finished.append(row)
             done = sum(x["success"] for x in finished)
             print(f"[{len(finished)}/{n_courses}] seed {s} {'+'.join(row['obstacles'])}: "
-                  f"{'SUCCESS' if row['success'] else 'FAILURE'} ({row['reason']}, "
+                  f"{'SUCCESS (' if row['success'] else 'FAILURE (' + row['reason'] + ', '}"
                   f"{(row['distance_m'] or 0.0):.2f} m) — {done}/{len(finished)} so far, "
                   f"{time.monotonic() - t0:.0f} s", file=out, flush=True)
         return row
@@ -126,8 +139,8 @@ def evaluate(robot: str = "tello", n_courses: int = 30, seed: int = 2024, planne
             shutil.rmtree(scratch, ignore_errors=True)
     n_ok = sum(r["success"] for r in runs)
     result = {
-        "benchmark": "eval_courses", "robot": robot, "planner": planner, "courses": n_courses,
-        "seed": seed, "speed": speed, "carry_box_kg": carry_box_kg, "jobs": jobs, "successes": n_ok,
+        "benchmark": "eval_courses", "robot": robot, "planner": planner, "course": course,
+        "courses": n_courses, "seed": seed, "speed": speed, "carry_box_kg": carry_box_kg, "jobs": jobs, "successes": n_ok,
         "success_rate": n_ok / n_courses,
         "failure_reasons": dict(Counter(r["reason"] for r in runs if not r["success"])),
         "per_terrain": per_terrain(runs),
@@ -184,12 +197,16 @@ def per_terrain(runs: list[dict]) -> dict:
 
 
 def register(sub) -> None:
-    p = sub.add_parser("eval", help="success rate on random validation courses (walk controller)",
+    p = sub.add_parser("eval", help="success rate on random validation courses, or on one course over device seeds (walk controller)",
                        description=__doc__.split("\n\n")[1],
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--robot", default="tello", help="robot name (default tello)")
-    p.add_argument("--courses", type=int, default=30, help="number of courses (default 30)")
-    p.add_argument("--seed", type=int, default=2024, help="seed of the first course (default 2024)")
+    p.add_argument("--course", default="random",
+                   help="random (default: run i is the validation course of seed SEED + i), or one "
+                        "course for every run: a shipped name (gap_0.3, platform_0.15, ...) or a "
+                        ".toml / .json file, run i with device seed SEED + i")
+    p.add_argument("--courses", type=int, default=30, help="number of runs (default 30)")
+    p.add_argument("--seed", type=int, default=2024, help="seed of the first run (default 2024)")
     p.add_argument("--planner", default="scripted",
                    help="high-level planner of the walk controller: scripted (the rules) or bg_policy "
                         "(the ONNX BG-policy, $BGLOCO_POLICY or policies/bg_policy.onnx); default scripted")
@@ -211,11 +228,11 @@ def _main(args) -> int:
             os.makedirs(args.log_dir, exist_ok=True)
         result = evaluate(args.robot, args.courses, args.seed, args.planner, args.speed, args.carry_box,
                           args.min_speed, args.slack, args.json_out, args.log_dir, jobs=args.jobs,
-                          plot_dir=args.plot_dir)
+                          plot_dir=args.plot_dir, course=args.course)
     except ValueError as exc:
         print(f"bgloco eval: {exc}", file=sys.stderr)
         return 2
-    summary = {k: result[k] for k in ("robot", "planner", "courses", "successes", "success_rate",
+    summary = {k: result[k] for k in ("robot", "planner", "course", "courses", "successes", "success_rate",
                                       "failure_reasons", "per_terrain")}
     print(json.dumps(summary, indent=2))
     return 0
