@@ -81,12 +81,12 @@ def evaluate(robot: str = "tello", n_courses: int = 30, seed: int = 2024, planne
         raise ValueError(f"--speed {speed} / --min-speed {min_speed}: must be > 0 m/s")
     if jobs < 1:
         raise ValueError(f"--jobs {jobs}: must be >= 1")
+    tag = ""                                       # in log and figure names: the named course's
     if course != "random":
         try:
-            resolve(course, seed)                  # a bad name or file fails here, before any run
+            tag = f"{resolve(course, seed).name}_"  # a bad name or file fails here, before any run
         except CourseError as exc:
             raise ValueError(str(exc)) from None
-    tag = "" if course == "random" else f"{resolve(course, seed).name}_"   # log and figure names
     # a failure's figures are drawn from its log: without --log-dir the logs go to a scratch
     # folder, removed at the end
     scratch = tempfile.mkdtemp(prefix="bgloco_eval_") if plot_dir and not log_dir else None
