@@ -431,11 +431,10 @@ def test_eval_one_course_over_device_seeds(monkeypatch, tmp_path):
     """`bgloco eval --course NAME`: run i is that course with device seed SEED + i (each passed to
     `bgloco sim` as its --course and --seed), the rows and the JSON name the course, and a course
     that does not exist fails before any run with the flag, the value and the known courses."""
+    from bgloco.sim_harness.courses import resolve
     from bgloco.tools import eval_cmd, sim_cmd
 
     calls = []
-
-    from bgloco.sim_harness.courses import resolve
 
     def fake_run(cfg):
         calls.append((cfg.course, cfg.seed, cfg.goal, cfg.mode))

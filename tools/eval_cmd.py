@@ -81,12 +81,13 @@ def evaluate(robot: str = "tello", n_courses: int = 30, seed: int = 2024, planne
         raise ValueError(f"--speed {speed} / --min-speed {min_speed}: must be > 0 m/s")
     if jobs < 1:
         raise ValueError(f"--jobs {jobs}: must be >= 1")
-    tag = ""                                       # in log and figure names: the named course's
+    fixed = None                                   # the one course of every run (None: random)
     if course != "random":
         try:
-            tag = f"{resolve(course, seed).name}_"  # a bad name or file fails here, before any run
+            fixed = resolve(course, seed)          # a bad name or file fails here, before any run
         except CourseError as exc:
             raise ValueError(str(exc)) from None
+    tag = "" if fixed is None else f"{fixed.name}_"   # in log and figure names
     # a failure's figures are drawn from its log: without --log-dir the logs go to a scratch
     # folder, removed at the end
     scratch = tempfile.mkdtemp(prefix="bgloco_eval_") if plot_dir and not log_dir else None
@@ -97,7 +98,7 @@ def evaluate(robot: str = "tello", n_courses: int = 30, seed: int = 2024, planne
 
     def one(i: int) -> dict:
         s = seed + i
-        crs = resolve(course, s)
+        crs = fixed if fixed is not None else resolve("random", s)
         duration = crs.length / min_speed + slack
         log = os.path.join(logs_in, f"{robot}_{tag}seed{s}.lcmlog") if logs_in else ""
         cfg = sim_cmd.SimConfig(robot=robot, course=course, seed=s, mode="lockstep",
@@ -123,8 +124,8 @@ def evaluate(robot: str = "tello", n_courses: int = 30, seed: int = 2024, planne
         with lock:
             finished.append(row)
             done = sum(x["success"] for x in finished)
-            print(f"[{len(finished)}/{n_courses}] seed {s} {'+'.join(row['obstacles'])}: "
-                  f"{'SUCCESS (' if row['success'] else 'FAILURE (' + row['reason'] + ', '}"
+            verdict = "SUCCESS (" if row["success"] else f"FAILURE ({row['reason']}, "
+            print(f"[{len(finished)}/{n_courses}] seed {s} {'+'.join(row['obstacles'])}: {verdict}"
                   f"{(row['distance_m'] or 0.0):.2f} m) — {done}/{len(finished)} so far, "
                   f"{time.monotonic() - t0:.0f} s", file=out, flush=True)
         return row
@@ -140,7 +141,8 @@ def evaluate(robot: str = "tello", n_courses: int = 30, seed: int = 2024, planne
     n_ok = sum(r["success"] for r in runs)
     result = {
         "benchmark": "eval_courses", "robot": robot, "planner": planner, "course": course,
-        "courses": n_courses, "seed": seed, "speed": speed, "carry_box_kg": carry_box_kg, "jobs": jobs, "successes": n_ok,
+        "courses": n_courses, "seed": seed, "speed": speed, "carry_box_kg": carry_box_kg, "jobs": jobs,
+        "successes": n_ok,
         "success_rate": n_ok / n_courses,
         "failure_reasons": dict(Counter(r["reason"] for r in runs if not r["success"])),
         "per_terrain": per_terrain(runs),
@@ -197,7 +199,8 @@ def per_terrain(runs: list[dict]) -> dict:
 
 
 def register(sub) -> None:
-    p = sub.add_parser("eval", help="success rate on random validation courses, or on one course over device seeds (walk controller)",
+    p = sub.add_parser("eval", help="success rate on random validation courses, or on one course "
+                                    "over device seeds (walk controller)",
                        description=__doc__.split("\n\n")[1],
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--robot", default="tello", help="robot name (default tello)")
