@@ -4,6 +4,7 @@
     bgloco log plot run.lcmlog [--out DIR] [--prefix log_]
     bgloco log export run.lcmlog [--out DIR]
     bgloco log estimator run.lcmlog [--config EST.toml ...] [--json OUT]
+    bgloco log flights run.lcmlog [more.lcmlog ...] [--json OUT]
 
 `summary`: channels, message counts, rates, gaps (largest inter-message gap per channel,
 count of gaps > 3x the median period) and duration.
@@ -15,6 +16,9 @@ q_0, q_1, f_W_3_2), the run config event as JSON. Default DIR: <log>_csv/.
 `estimator`: the state estimator re-run on the log's joint states, IMU and contact flags with
 other EstimatorConfig settings, against the truth and the logged estimate
 (bgloco.tools.log_estimator).
+`flights`: each flight phase of simulated runs (leaps, jumps) from the truth: the CoM relative
+to the take-off and landing feet, velocities, support time and step length, with each run's
+verdict (bgloco.tools.log_flights).
 """
 
 from __future__ import annotations
@@ -95,6 +99,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     pr = sub.add_parser("estimator", help="replay the state estimator on a log with other settings (open loop)",
                         description=log_estimator.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     log_estimator.add_arguments(pr)
+    from bgloco.tools import log_flights
+
+    pf = sub.add_parser("flights", help="flight phases of sim runs: the body at take-off and touch-down",
+                        description=log_flights.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    log_flights.add_arguments(pf)
 
 
 def register(subparsers) -> None:
