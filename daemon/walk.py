@@ -141,7 +141,8 @@ class WalkConfig:
     com_height_drop_step: float = 0.0  # ... and lower by this where the support height in that window
                                      # rises by a step (> 5 cm; faded in from 3 cm): going up, m
     flight_ground_ballistic: str = "off"  # the MPC's height reference over a flight phase on the ballistic
-                                     # arc between the two levels: "down" (onto a lower level only), "all",
+                                     # arc between the two levels: "down" (onto a lower level only),
+                                     # "not_up" (all but onto a higher level: leaps and jumps down), "all",
                                      # "off" (the support-height line)
     com_height_drop_flight: float = 0.0  # extra drop of the MPC's height reference during an action
                                      # with a flight phase (leap, jump) and `flight_drop_after` s
@@ -506,8 +507,8 @@ class WalkController:
             raise ValueError(f"walk: unknown planner {c.planner!r}; known: {list(WALK_PLANNERS)}")
         if c.mpc_worker not in ("sync", "process"):
             raise ValueError(f"walk: mpc_worker must be 'sync' or 'process', got {c.mpc_worker!r}")
-        if c.flight_ground_ballistic not in ("off", "down", "all"):
-            raise ValueError(f"walk: flight_ground_ballistic must be 'off', 'down' or 'all', "
+        if c.flight_ground_ballistic not in ("off", "down", "not_up", "all"):
+            raise ValueError(f"walk: flight_ground_ballistic must be 'off', 'down', 'not_up' or 'all', "
                              f"got {c.flight_ground_ballistic!r}")
         if not 0.0 < c.swing_xy_end_down <= 1.0:
             raise ValueError(f"walk: swing_xy_end_down must be in (0, 1] (fraction of a step-down swing), "
@@ -839,7 +840,7 @@ class WalkController:
         ground = self._ground_ref(tk, window) - self._flight_drop(tk)
         v_z = None
         if self.config.flight_ground_ballistic != "off" and self._has_flight():   # as the flight settings
-            ground, v_z = self._ballistic_flight_ref(tk, window, ground, self.config.flight_ground_ballistic == "down")
+            ground, v_z = self._ballistic_flight_ref(tk, window, ground, self.config.flight_ground_ballistic)
         # the reference is built on the solver's side (ReferenceSpec: off the tick in real time)
         ref = ReferenceSpec(tk, ref_from, window.v_des, float(op.yaw_rate), self.com_height, ground,
                             *self._landing_limits(tk), q_f=self._flight_force_weight(tk), v_z=v_z)
@@ -854,11 +855,13 @@ class WalkController:
         self._solve_contact = np.array(contact_now, bool)
 
     @staticmethod
-    def _ballistic_flight_ref(tk: np.ndarray, window, ground: np.ndarray, down_only: bool = False
+    def _ballistic_flight_ref(tk: np.ndarray, window, ground: np.ndarray, which: str = "all"
                               ) -> tuple[np.ndarray, np.ndarray | None]:
         """`ground` (N+1,) with each flight phase inside the horizon (knots with no contact,
         supported knots on both sides) on the ballistic arc from the level before it to the one
-        after it: z_a + (z_b - z_a) s + g T^2/2 s (1 - s), s = (t - t_a) / T. The support-height
+        after it: z_a + (z_b - z_a) s + g T^2/2 s (1 - s), s = (t - t_a) / T. `which` flights:
+        "all"; "down", those onto a level more than LEVEL_STEP lower; "not_up", all but those
+        onto a level more than LEVEL_STEP higher (the others keep the support line). The support-height
         line between the two levels asks a jump down to descend at a constant rate from the
         take-off on, which no ballistic flight does: the MPC lowered the body before it (Tello,
         platform_0.15: by 10-12 cm, the knees at 1.7-1.9 rad and torque-bound at the push-off).
@@ -879,7 +882,7 @@ class WalkController:
             if k1 >= n:
                 break
             z_a, z_b = float(ground[k - 1]), float(ground[k1])
-            if down_only and z_b > z_a - LEVEL_STEP:
+            if (which == "down" and z_b > z_a - LEVEL_STEP) or (which == "not_up" and z_b > z_a + LEVEL_STEP):
                 k = k1
                 continue
             if out is None:

@@ -329,7 +329,7 @@ def test_ballistic_flight_reference_is_a_free_fall_between_the_two_levels(z_b):
     """`flight_ground_ballistic`: over a flight phase the height reference is the ballistic arc
     that leaves the level before it and reaches the level after it in the flight's time, with
     its own vertical velocity (z'' = -g; dz/dt the returned v_z); the knots outside keep theirs
-    and v_z 0. "down" leaves a level or upward flight on the support line."""
+    and v_z 0. "down" leaves a level or upward flight on the support line, "not_up" an upward one."""
     from bgloco.daemon.walk import WalkController
     g = 9.81
     window, tk, ground, (k0, k1) = _flight_window((0.0, z_b))
@@ -343,11 +343,16 @@ def test_ballistic_flight_reference_is_a_free_fall_between_the_two_levels(z_b):
     out = np.r_[0:k0, k1 + 1:len(tk)]
     np.testing.assert_array_equal(z[out], ground[out])
     assert not vz[out].any()
-    zd, vzd = WalkController._ballistic_flight_ref(tk, window, ground, down_only=True)
+    zd, vzd = WalkController._ballistic_flight_ref(tk, window, ground, "down")
     if z_b < 0.0:
         np.testing.assert_array_equal(zd, z)
     else:
         assert vzd is None and np.array_equal(zd, ground)
+    zn, vzn = WalkController._ballistic_flight_ref(tk, window, ground, "not_up")
+    if z_b <= 0.0:
+        np.testing.assert_array_equal(zn, z)
+    else:
+        assert vzn is None and np.array_equal(zn, ground)
     # no flight with support on both sides in the window: unchanged
     stance = type(window)(contact=np.ones_like(window.contact))
     assert WalkController._ballistic_flight_ref(tk, stance, ground)[1] is None

@@ -963,7 +963,7 @@ def swing_target_of(cfg, phase, *, flight: bool, z0: float):
 
 def test_flight_ground_ballistic_unknown_value_is_a_clear_error():
     robot = _robot("tello")
-    with pytest.raises(ValueError, match=r"flight_ground_ballistic must be 'off', 'down' or 'all', got 'up'"):
+    with pytest.raises(ValueError, match=r"flight_ground_ballistic must be 'off', 'down', 'not_up' or 'all', got 'up'"):
         WalkController(robot_facts_from_robot(robot), robot, replace(WalkConfig(), flight_ground_ballistic="up"))
 
 
