@@ -868,6 +868,8 @@ class WalkController:
         Also the arc's vertical velocity, (N+1,) m/s (0 outside the flights; None: no flight):
         with a zero vertical-velocity reference through a flight the MPC's cheapest flight is
         symmetric about vz = 0, a take-off at +g T/2 from a crouch."""
+        if which not in ("all", "down", "not_up"):
+            raise ValueError(f"_ballistic_flight_ref: which = {which!r}: 'all', 'down' or 'not_up'")
         sup = np.asarray(window.contact, bool).any(axis=1)
         n = sup.size
         out = vz = None

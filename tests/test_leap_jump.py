@@ -353,6 +353,8 @@ def test_ballistic_flight_reference_is_a_free_fall_between_the_two_levels(z_b):
         np.testing.assert_array_equal(zn, z)
     else:
         assert vzn is None and np.array_equal(zn, ground)
+    with pytest.raises(ValueError, match="which = 'up'"):
+        WalkController._ballistic_flight_ref(tk, window, ground, "up")
     # no flight with support on both sides in the window: unchanged
     stance = type(window)(contact=np.ones_like(window.contact))
     assert WalkController._ballistic_flight_ref(tk, stance, ground)[1] is None

@@ -55,14 +55,24 @@ def tello():
         pytest.skip(f"tello unavailable: {exc}")
 
 
-def _sole_offsets(robot) -> dict[str, float]:
-    """x of each foot's sole midpoint (toe and heel sites' mean) less the base x, nominal pose
+def _pose(robot, left_hip_pitch: float = 0.0) -> list[float]:
+    """The nominal qpos, with the left hip pitch moved by this (the feet then differ in x)."""
+    import mujoco
+
+    qpos = list(robot.qpos_nominal)
+    j = mujoco.mj_name2id(robot.mj_model, mujoco.mjtObj.mjOBJ_JOINT, "left_hip_pitch")
+    qpos[int(robot.mj_model.jnt_qposadr[j])] += left_hip_pitch
+    return qpos
+
+
+def _sole_offsets(robot, left_hip_pitch: float = 0.0) -> dict[str, float]:
+    """x of each foot's sole midpoint (toe and heel sites' mean) less the base x in `_pose`
     (MuJoCo forward kinematics here, independent of the tool's reading)."""
     import mujoco
 
     m = robot.mj_model
     d = mujoco.MjData(m)
-    d.qpos[:] = robot.qpos_nominal
+    d.qpos[:] = _pose(robot, left_hip_pitch)
     mujoco.mj_kinematics(m, d)
     out = {}
     for side in ("left", "right"):
@@ -72,8 +82,8 @@ def _sole_offsets(robot) -> dict[str, float]:
     return out
 
 
-@pytest.fixture(scope="module")
-def flight_log(tmp_path_factory, tello):
+def _make_log(path, tello, contact, left_hip_pitch: float = 0.0):
+    """A log of 150 truth samples, the base moving along x in `_pose`, the feet down per contact(k)."""
     from bgloco.messages import bglcm
 
     events = [(1_000_000, "BGLOCO_RUN_CONFIG",
@@ -81,24 +91,44 @@ def flight_log(tmp_path_factory, tello):
     for k in range(150):
         m = bglcm.sim_truth_t()
         m.utime, m.seq = int(round(k * DT * 1e6)), k
-        qpos = list(tello.qpos_nominal)
+        qpos = _pose(tello, left_hip_pitch)
         qpos[0] += _base_x(k)
         m.nq, m.qpos = len(qpos), qpos
         m.nv, m.qvel = tello.nv, [0.0] * tello.nv
         m.p_WCoM = [_com_x(k), 0.0, 0.6 + 0.001 * k]
         m.v_WCoM = [1.0 + 0.01 * k, 0.0, 0.5 - 0.01 * k]
-        m.foot_contact = list(_contact(k))
+        m.foot_contact = list(contact(k))
         m.judge = m.JUDGE_FAILURE if k == 149 else m.JUDGE_RUNNING
         m.reason = "torso too low" if k == 149 else ""
         m.distance = 1.25
         events.append((1_000_100 + m.utime, "BG_SIM_TRUTH", m.encode()))
-    path = tmp_path_factory.mktemp("flights") / "leap.lcmlog"
     _write_log(path, events)
     return path
 
 
+@pytest.fixture(scope="module")
+def flight_log(tmp_path_factory, tello):
+    return _make_log(tmp_path_factory.mktemp("flights") / "leap.lcmlog", tello, _contact, left_hip_pitch=0.3)
+
+
+def test_a_two_foot_jump_is_read_against_the_right_foot(tmp_path, tello):
+    """Both feet leave together (k 30) and land together (k 70): "both", states against the right
+    foot, no single support."""
+    off = _sole_offsets(tello, 0.3)
+    assert abs(off["left"] - off["right"]) > 0.05, off      # the feet apart in x: which one is read shows
+    path = _make_log(tmp_path / "jump.lcmlog", tello, lambda k: (False, False) if 30 <= k < 70 else (True, True),
+                     left_hip_pitch=0.3)
+    (f,) = log_flights.read_flights(path).flights
+    assert f.takeoff_foot == f.landing_foot == "both"
+    assert math.isnan(f.support_s) and f.support_start is None
+    assert f.takeoff.dx == pytest.approx(_com_x(29) - _base_x(29) - off["right"], abs=1e-9)
+    assert f.landing.dx == pytest.approx(_com_x(70) - _base_x(70) - off["right"], abs=1e-9)
+    assert f.step == pytest.approx(_base_x(70) - _base_x(29), abs=1e-9)
+
+
 def test_one_flight_with_its_take_off_and_landing_states(flight_log, tello):
-    off = _sole_offsets(tello)
+    off = _sole_offsets(tello, 0.3)
+    assert abs(off["left"] - off["right"]) > 0.05, off      # the feet apart in x: which one is read shows
     r = log_flights.read_flights(flight_log)
     assert (r.robot, r.course, r.seed) == ("tello", "gap_0.3", 7)
     assert r.verdict == "failure: torso too low" and r.distance_m == pytest.approx(1.25)

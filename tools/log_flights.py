@@ -12,7 +12,8 @@ the joint configuration, whose forward kinematics on the robot's MJCF gives the 
 of the feet, the toe and heel sites' mean). A robot's own log has no truth: it is refused with a
 clear error. The courses run along world x, so "ahead" is +x.
 
-Per flight (neither foot in contact for at least `--min-flight` s):
+Per flight (neither foot in contact for at least `--min-flight` s; where both feet take off or
+land together, "both", the states are given against the right foot):
 - take-off: the foot (or feet) down on the last truth sample before it; the time that foot had
   stood alone since the other foot lifted (`support_s`); and, at the other foot's lift-off (the
   start of that single support) and at the take-off, the CoM's x and height relative to the
@@ -165,7 +166,7 @@ def find_flights(t: np.ndarray, contact: np.ndarray, feet: dict, com: np.ndarray
             td = float(t[b])
             d = contact[b]
             landing_foot = "both" if d.all() else FEET[int(np.flatnonzero(d)[0])]
-            lref = "left" if landing_foot == "both" else landing_foot
+            lref = "right" if landing_foot == "both" else landing_foot
             landing = rel(b, lref)
             step = float(feet[lref][b, 0] - feet[ref][i0, 0])
         out.append(Flight(float(t[a]), td, (td if b < len(t) else float(t[-1])) - float(t[a]), side,
