@@ -23,8 +23,9 @@ land together, "both", the states are given against the right foot):
 - the run's verdict (the judge's, from the last truth sample) is given per log.
 
 A contact that lasts less than `--min-flight` between two flights does not split them: a foot
-that grazes the ground for one tick does not end a flight. Truth samples come from the
-harness at its publishing rate (every physics step in lockstep).
+that grazes the ground for one sample does not end a flight. The harness publishes the truth
+every `truth_every`-th control period (lockstep default: 100 Hz of simulated time), so times
+and states are to that sample spacing (10 ms by default).
 """
 
 from __future__ import annotations
