@@ -124,8 +124,9 @@ def load_config(path: str | Path, base):
 def log_context(path: str | Path, robot: str | None = None, controller: str | None = None):
     """(robot, controller, baseline EstimatorConfig) of log `path`: the given names, else the
     log's run config (BGLOCO_RUN_CONFIG), else tello / walk."""
-    rc = _run_config(Path(path))
-    sim = rc.get("sim", {}) if isinstance(rc.get("sim"), dict) else {}
+    from bgloco.tools.log_tools import sim_section
+
+    sim = sim_section(_run_config(Path(path)))
     robot = robot or sim.get("robot") or "tello"
     controller = controller or sim.get("controller") or "walk"
     return robot, controller, baseline_config(robot, controller)

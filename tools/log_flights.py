@@ -106,19 +106,13 @@ def _truth_series(data, robot_name: str):
     feet = _feet_from_truth(truth, robot_name, missing)
     if not feet:
         raise ValueError(f"{data.path}: no foot positions from the truth ({'; '.join(missing) or 'no robot'}); "
-                         "pass --robot when the log has no run config event")
-    msgs = sorted((m for _, m in truth), key=lambda m: m.utime)
+                         "--robot R names the robot when the log's run config does not")
+    msgs = sorted((m for _, m in truth), key=lambda m: m.utime)     # the order of `feet`'s samples
     t = np.array([m.utime * 1e-6 for m in msgs])
-    contact = np.array([m.foot_contact for m in msgs], dtype=bool).reshape(-1, 2)
+    contact = np.stack([feet[s]["contact"] for s in FEET], axis=1)
     com = np.array([m.p_WCoM for m in msgs], dtype=float)
     vcom = np.array([m.v_WCoM for m in msgs], dtype=float)
     return t, contact, {s: feet[s]["p"] for s in FEET}, com, vcom, msgs[-1]
-
-
-def _runs_of(flag: np.ndarray) -> list[tuple[int, int]]:
-    """Half-open index runs [a, b) where `flag` is True."""
-    d = np.diff(np.r_[0, flag.astype(np.int8), 0])
-    return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist()))
 
 
 def find_flights(t: np.ndarray, contact: np.ndarray, feet: dict, com: np.ndarray, vcom: np.ndarray,
@@ -127,8 +121,9 @@ def find_flights(t: np.ndarray, contact: np.ndarray, feet: dict, com: np.ndarray
     right); feet {"left", "right": (k, 3) sole midpoints, m}; com, vcom (k, 3)."""
     if min_flight < 0 or not math.isfinite(min_flight):
         raise ValueError(f"--min-flight {min_flight!r}: must be a finite time >= 0 s")
-    air = ~contact.any(axis=1)
-    runs = _runs_of(air)
+    from bgloco.tools.log_tools import index_runs
+
+    runs = index_runs(~contact.any(axis=1))
     # join flights separated by a contact shorter than min_flight; then drop the short ones
     joined: list[list[int]] = []
     for a, b in runs:
@@ -177,14 +172,14 @@ def find_flights(t: np.ndarray, contact: np.ndarray, feet: dict, com: np.ndarray
 
 def read_flights(path: str | Path, robot: str | None = None, min_flight: float = 0.02) -> RunFlights:
     """The flights of one log (module docstring). robot: overrides the log's run config."""
-    from bgloco.tools.log_tools import _run_info, read_log
+    from bgloco.tools.log_tools import _run_info, read_log, sim_section
 
     data = read_log(path)
     robot_name = robot or _run_info(data)[0]
     if not robot_name:
         raise ValueError(f"{path}: the log names no robot (no run config event): pass --robot")
     t, contact, feet, com, vcom, last = _truth_series(data, robot_name)
-    sim = (data.run_config or {}).get("sim", {}) if isinstance((data.run_config or {}).get("sim"), dict) else {}
+    sim = sim_section(data.run_config)
     from bgloco.messages import bglcm
 
     judge = {bglcm.sim_truth_t.JUDGE_SUCCESS: "success", bglcm.sim_truth_t.JUDGE_FAILURE: "failure"}

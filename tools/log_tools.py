@@ -292,10 +292,17 @@ def _min_span(ax, span: float) -> None:
         ax.set_ylim(c - span / 2, c + span / 2)
 
 
+def sim_section(run_config: dict | None) -> dict:
+    """The run config event's "sim" table (robot, course, seed, mode, controller, ...); {} if
+    there is none."""
+    sim = (run_config or {}).get("sim")
+    return sim if isinstance(sim, dict) else {}
+
+
 def _run_info(data: LogData) -> tuple[str, str]:
     """(robot, title line) from the run config event."""
     rc = data.run_config or {}
-    sim = rc.get("sim", {}) if isinstance(rc.get("sim"), dict) else {}
+    sim = sim_section(rc)
     robot = sim.get("robot") or rc.get("robot") or ""
     parts = [f"{k} {sim[k]}" for k in ("robot", "course", "seed", "mode", "controller") if k in sim]
     return robot, (", ".join(parts) if parts else "no run config event in the log")
@@ -306,14 +313,14 @@ def _course(data: LogData):
     from bgloco.sim_harness import courses
 
     rc = data.run_config or {}
-    for src in (rc, rc.get("sim", {}) if isinstance(rc.get("sim"), dict) else {}):
+    sim = sim_section(rc)
+    for src in (rc, sim):
         text = src.get("course_json") if isinstance(src, dict) else None
         if text:
             try:
                 return courses.Course.from_json(text), "course JSON of the run config"
             except Exception as exc:  # noqa: BLE001 - reported in the figure
                 return None, f"course JSON unreadable: {exc}"
-    sim = rc.get("sim", {}) if isinstance(rc.get("sim"), dict) else {}
     if "course" in sim:
         try:
             return (courses.resolve(sim["course"], int(sim.get("seed", 0))),
@@ -603,18 +610,18 @@ _GAIT_NAMES = {0: "walk", 1: "leap", 2: "jump"}     # policy_t.GAIT_*
 _GAIT_COLORS = {0: "tab:green", 1: "tab:purple", 2: "tab:orange"}
 
 
+def index_runs(flag: np.ndarray) -> list[tuple[int, int]]:
+    """Half-open index runs [a, b) where `flag` (k,) is True."""
+    d = np.diff(np.r_[0, np.asarray(flag, bool).astype(np.int8), 0])
+    return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist()))
+
+
 def _runs(t: np.ndarray, flag: np.ndarray) -> list[tuple[float, float]]:
     """(t_start, t_end) of each run of True in flag (k,) sampled at t (k,); a run ends at the
     next sample's time (or its own last sample)."""
-    out = []
     if not t.size:
-        return out
-    f = np.r_[False, np.asarray(flag, bool), False]
-    starts = np.flatnonzero(f[1:-1] & ~f[:-2])
-    ends = np.flatnonzero(f[1:-1] & ~f[2:])
-    for a, b in zip(starts, ends):
-        out.append((float(t[a]), float(t[min(b + 1, t.size - 1)])))
-    return out
+        return []
+    return [(float(t[a]), float(t[min(b, t.size - 1)])) for a, b in index_runs(flag)]
 
 
 def _crossing_figure(plt, title, course, how, truth, est, plan_ok, policy, feet):
@@ -751,7 +758,8 @@ def _state_command_latency(data: LogData) -> np.ndarray:
 
 def _feet_from_truth(truth, robot_name: str, missing: list[str]) -> dict:
     """Per foot: world positions (k, 3) of the sole midpoint (toe/heel sites) from the truth
-    qpos by MuJoCo forward kinematics, and the indices of touchdowns (contact rising edges)."""
+    qpos by MuJoCo forward kinematics, its true contact flags (k,), and the indices of
+    touchdowns (contact rising edges); samples in utime order."""
     if not truth or not robot_name:
         return {}
     try:
@@ -789,5 +797,5 @@ def _feet_from_truth(truth, robot_name: str, missing: list[str]) -> dict:
         td = np.flatnonzero(c[1:] & ~c[:-1]) + 1
         if c[0]:
             td = np.r_[0, td]
-        out[side] = {"p": pos[side], "touchdowns": td}
+        out[side] = {"p": pos[side], "touchdowns": td, "contact": c}
     return out
