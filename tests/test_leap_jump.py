@@ -183,6 +183,31 @@ def test_digit_leaps_the_gap_scripted():
     assert any(a.gait == Gait.LEAP for _, a in log["ctrl"].actions)
 
 
+@pytest.mark.slow
+def test_mit_humanoid_leaps_the_gap_in_most_device_seeds(tmp_path):
+    """The product path (`bgloco eval --robot mit_humanoid --course gap_0.3 --courses 8 --seed 0`:
+    daemon and harness over LCM, lockstep, scripted planner): the MIT Humanoid crosses gap_0.3 in at
+    least half of device seeds 0-7, each crossing with a leap (robots/mit_humanoid/walk.toml: Digit's
+    leap settings). Whether one run crosses depends on its device seed (sensor noise) as for Tello, so
+    one in-process run is no measure: seeds 0-7 cross 5 of 8 and seeds 8-23 14 of 16 (session 25);
+    in-process seed 0 falls at 1.95 m. About 2 minutes on two cores."""
+    import io
+
+    from bgloco.tools import eval_cmd
+
+    r = eval_cmd.evaluate("mit_humanoid", 8, 0, course="gap_0.3", jobs=2, json_out=str(tmp_path / "e.json"),
+                          log_dir=str(tmp_path / "logs"), out=io.StringIO())
+    print("mit_humanoid gap_0.3, device seeds 0-7:", [(row["seed"], row["success"], row["reason"]) for row in r["runs"]])
+    assert r["successes"] >= 4, r["runs"]
+    from bgloco.tools.log_tools import read_log
+
+    for row in r["runs"]:
+        if row["success"]:
+            log = next((tmp_path / "logs").glob(f"*seed{row['seed']}.lcmlog"))
+            gaits = {int(m.gait) for _, m in read_log(str(log)).decoded("BG_POLICY")}
+            assert int(Gait.LEAP) in gaits, (row["seed"], gaits)
+
+
 def _walk_leap_walk(cfg):
     """A Tello walk controller (config `cfg`) whose schedule is walk [0, 0.6), leap [0.6, 1.2)
     (flight 0.8-1.0 s), walk [1.2, 1.8)."""
