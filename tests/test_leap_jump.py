@@ -194,13 +194,12 @@ def test_mit_humanoid_leaps_the_gap_in_most_device_seeds(tmp_path):
     import io
 
     from bgloco.tools import eval_cmd
+    from bgloco.tools.log_tools import read_log
 
     r = eval_cmd.evaluate("mit_humanoid", 8, 0, course="gap_0.3", jobs=2, json_out=str(tmp_path / "e.json"),
                           log_dir=str(tmp_path / "logs"), out=io.StringIO())
     print("mit_humanoid gap_0.3, device seeds 0-7:", [(row["seed"], row["success"], row["reason"]) for row in r["runs"]])
     assert r["successes"] >= 4, r["runs"]
-    from bgloco.tools.log_tools import read_log
-
     for row in r["runs"]:
         if row["success"]:
             log = next((tmp_path / "logs").glob(f"*seed{row['seed']}.lcmlog"))
