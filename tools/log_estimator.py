@@ -40,6 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from bgloco.messages import bglcm, channels
+from bgloco.tools.log_tools import RUN_CONFIG_CHANNEL, sim_section
 
 
 @dataclass
@@ -74,8 +75,6 @@ def _events(path: Path):
 
 
 def _run_config(path: Path) -> dict:
-    from bgloco.tools.log_tools import RUN_CONFIG_CHANNEL
-
     for ch, data in _events(path):
         if ch == RUN_CONFIG_CHANNEL:
             try:
@@ -124,8 +123,6 @@ def load_config(path: str | Path, base):
 def log_context(path: str | Path, robot: str | None = None, controller: str | None = None):
     """(robot, controller, baseline EstimatorConfig) of log `path`: the given names, else the
     log's run config (BGLOCO_RUN_CONFIG), else tello / walk."""
-    from bgloco.tools.log_tools import sim_section
-
     sim = sim_section(_run_config(Path(path)))
     robot = robot or sim.get("robot") or "tello"
     controller = controller or sim.get("controller") or "walk"

@@ -37,6 +37,8 @@ from pathlib import Path
 
 import numpy as np
 
+from bgloco.tools.log_tools import _feet_from_truth, _run_info, index_runs, read_log, sim_section
+
 FEET = ("left", "right")
 
 
@@ -96,8 +98,6 @@ class RunFlights:
 
 def _truth_series(data, robot_name: str):
     """(t (k,), contact (k, 2) bool, feet {side: (k, 3)}, com (k, 3), vcom (k, 3), last message)."""
-    from bgloco.tools.log_tools import _feet_from_truth
-
     truth = data.decoded("BG_SIM_TRUTH")
     if not truth:
         raise ValueError(f"{data.path}: no BG_SIM_TRUTH messages: flights are read from the simulator's "
@@ -121,8 +121,6 @@ def find_flights(t: np.ndarray, contact: np.ndarray, feet: dict, com: np.ndarray
     right); feet {"left", "right": (k, 3) sole midpoints, m}; com, vcom (k, 3)."""
     if min_flight < 0 or not math.isfinite(min_flight):
         raise ValueError(f"--min-flight {min_flight!r}: must be a finite time >= 0 s")
-    from bgloco.tools.log_tools import index_runs
-
     runs = index_runs(~contact.any(axis=1))
     # join flights separated by a contact shorter than min_flight; then drop the short ones
     joined: list[list[int]] = []
@@ -172,8 +170,6 @@ def find_flights(t: np.ndarray, contact: np.ndarray, feet: dict, com: np.ndarray
 
 def read_flights(path: str | Path, robot: str | None = None, min_flight: float = 0.02) -> RunFlights:
     """The flights of one log (module docstring). robot: overrides the log's run config."""
-    from bgloco.tools.log_tools import _run_info, read_log, sim_section
-
     data = read_log(path)
     robot_name = robot or _run_info(data)[0]
     if not robot_name:

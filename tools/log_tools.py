@@ -315,7 +315,7 @@ def _course(data: LogData):
     rc = data.run_config or {}
     sim = sim_section(rc)
     for src in (rc, sim):
-        text = src.get("course_json") if isinstance(src, dict) else None
+        text = src.get("course_json")
         if text:
             try:
                 return courses.Course.from_json(text), "course JSON of the run config"
@@ -549,7 +549,6 @@ def plot_log(path: str | Path, out_dir: str | Path, prefix: str = "log_", dpi: i
         ax.legend(fontsize=8)
     else:
         _missing_note(ax, ["BG_STATUS: not in this log"])
-    missing_t = [] if status else ["BG_STATUS"]
     ax.set_xlabel("tick runtime [ms]")
     ax.set_ylabel("count")
     ax.grid(alpha=0.3)
