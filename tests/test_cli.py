@@ -42,11 +42,21 @@ SMOKE = {
                                "--json", str(tmp / "a.json")],
     "eval": lambda tmp: ["eval", "--courses", "1", "--min-speed", "100", "--slack", "0.3",
                          "--json", str(tmp / "ev.json")],
+    "eval-compare": lambda tmp: ["eval-compare", "--base", _eval_json(tmp / "a.json", True),
+                                 "--new", _eval_json(tmp / "b.json", False), "--json", str(tmp / "c.json")],
     "bench": lambda tmp: ["bench", "mpc", "--solves", "20", "--json", str(tmp / "b.json")],
 }
 
 
 _TRAINED: dict[str, str] = {}
+
+
+def _eval_json(path, success: bool) -> str:
+    """A one-run `bgloco eval --json` result (for eval-compare's smoke run)."""
+    import json
+    path.write_text(json.dumps({"benchmark": "eval_courses", "robot": "tello", "course": "gap_0.3",
+                                "planner": "scripted", "runs": [{"seed": 0, "success": success}]}))
+    return str(path)
 
 
 def _has_torch() -> bool:

@@ -453,6 +453,8 @@ def test_eval_one_course_over_device_seeds(monkeypatch, tmp_path):
     assert {row["course"] for row in r["runs"]} == {"gap_0.3"}
     assert all(row["obstacles"] == ["gap"] for row in r["runs"])
     assert r["course"] == "gap_0.3" and r["successes"] == 2
+    lo, hi = r["success_rate_ci95"]                     # Wilson 95 % of 2 of 4
+    assert lo == pytest.approx(0.150, abs=1e-3) and hi == pytest.approx(0.850, abs=1e-3)
     assert r["per_terrain"]["gap"] == {"passed": 2, "failed_at": 0, "failed_after": 2, "not_reached": 0}
     assert json.loads(out.read_text())["course"] == "gap_0.3"
     # random courses: the course is drawn per seed, as before

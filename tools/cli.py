@@ -22,6 +22,7 @@ COMMAND_MODULES = [
     "bgloco.tools.can_bridge_cmd",
     "bgloco.tools.policy_cmds",
     "bgloco.tools.eval_cmd",
+    "bgloco.tools.eval_compare",
 ]
 
 

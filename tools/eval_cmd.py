@@ -16,7 +16,8 @@ other than the feet touching, a foot in a gap, timeout). The duration allowed is
 course length at `--min-speed` plus `--slack` seconds. `--jobs N` runs N courses at a time
 (each is its own pair of processes; lockstep keeps every course's result independent of N).
 
-Figures (JSON, `--json`): success rate, per-course verdict / reason / distance / sim time /
+Figures (JSON, `--json`): success rate (with its Wilson 95 % interval; `bgloco eval-compare`
+tells whether two results differ by more than chance), per-course verdict / reason / distance / sim time /
 obstacles passed, the failure reasons counted, a per-terrain breakdown (for each obstacle
 kind: passed, failed at, failed after it (within `LANDING_M` past its far end: a landing), not
 reached; and the falls on the flat between obstacles), the machine line. `--plot-dir DIR`: for
@@ -36,6 +37,7 @@ import time
 from collections import Counter
 
 from bgloco.tools.benchmarks import write_json
+from bgloco.tools.eval_compare import wilson_interval
 
 
 
@@ -144,6 +146,9 @@ def evaluate(robot: str = "tello", n_courses: int = 30, seed: int = 2024, planne
         "courses": n_courses, "seed": seed, "speed": speed, "carry_box_kg": carry_box_kg, "jobs": jobs,
         "successes": n_ok,
         "success_rate": n_ok / n_courses,
+        # Wilson 95 % interval of the rate: with 16 runs near 50 % it spans about 50 points
+        # (`bgloco eval-compare` pairs two results by seed)
+        "success_rate_ci95": list(wilson_interval(n_ok, n_courses)),
         "failure_reasons": dict(Counter(r["reason"] for r in runs if not r["success"])),
         "per_terrain": per_terrain(runs),
         "runs": runs, "wall_time_s": time.monotonic() - t0,
@@ -236,7 +241,7 @@ def _main(args) -> int:
         print(f"bgloco eval: {exc}", file=sys.stderr)
         return 2
     summary = {k: result[k] for k in ("robot", "planner", "course", "courses", "successes", "success_rate",
-                                      "failure_reasons", "per_terrain")}
+                                      "success_rate_ci95", "failure_reasons", "per_terrain")}
     print(json.dumps(summary, indent=2))
     return 0
 
