@@ -11,10 +11,10 @@ from bgloco.tools import cli
 from bgloco.tools.eval_compare import compare, mcnemar_exact, wilson_interval
 
 
-def _eval(path, successes: dict[int, bool], course="gap_0.3", robot="tello", planner="scripted"):
+def _eval(path, successes: dict[int, bool], course="gap_0.3", robot="tello", planner="scripted", **extra):
     runs = [{"seed": s, "success": ok, "reason": "" if ok else "foot in gap"} for s, ok in successes.items()]
     path.write_text(json.dumps({"benchmark": "eval_courses", "robot": robot, "course": course,
-                                "planner": planner, "runs": runs}))
+                                "planner": planner, "runs": runs, **extra}))
     return str(path)
 
 
@@ -88,3 +88,19 @@ def test_cli_prints_the_table_and_names_a_missing_file(tmp_path, capsys):
     assert "only new 1 [1]" in out and "no evidence of a difference" in out
     assert cli.main(["eval-compare", "--base", str(tmp_path / "none.json"), "--new", new]) == 2
     assert "--base" in capsys.readouterr().err
+
+
+def test_the_settings_that_differ_are_named(tmp_path, capsys):
+    cfg = {"mpc_period": 0.03, "mpc": {"toe_share": [0.0, 1.0], "q_f": 0.1}, "scripted": {"leap_reach": 0.6}}
+    new_cfg = {**cfg, "mpc": {**cfg["mpc"], "toe_share": [0.1, 0.8]}}
+    base = _eval(tmp_path / "b.json", {0: True}, machine={"commit": "aaaa"}, walk_config=cfg)
+    new = _eval(tmp_path / "n.json", {0: False}, machine={"commit": "bbbb+changes"}, walk_config=new_cfg)
+    r = compare([base], [new])
+    assert r["settings"] == {"code": ["aaaa", "bbbb+changes"],
+                             "walk_config": {"mpc.toe_share": [[0.0, 1.0], [0.1, 0.8]]}}
+    assert cli.main(["eval-compare", "--base", base, "--new", new]) == 0
+    out = capsys.readouterr().out
+    assert "code: base aaaa, new bbbb+changes" in out and "mpc.toe_share [0.0, 1.0] -> [0.1, 0.8]" in out
+    same = _eval(tmp_path / "s.json", {0: True}, machine={"commit": "aaaa"}, walk_config=cfg)
+    assert compare([base], [same])["settings"]["walk_config"] == {}
+    assert compare([base], [_eval(tmp_path / "o.json", {0: True})])["settings"]["walk_config"] is None

@@ -455,6 +455,9 @@ def test_eval_one_course_over_device_seeds(monkeypatch, tmp_path):
     assert r["course"] == "gap_0.3" and r["successes"] == 2
     lo, hi = r["success_rate_ci95"]                     # Wilson 95 % of 2 of 4
     assert lo == pytest.approx(0.150, abs=1e-3) and hi == pytest.approx(0.850, abs=1e-3)
+    # what the runs were made with: Tello's walk.toml on WalkConfig, no overlay
+    assert r["walk_config"]["scripted"]["jump_up_clearance"] == 0.15 and r["walk_config_overlay"] is None
+    assert r["walk_config"]["planner"] == "scripted"
     assert r["per_terrain"]["gap"] == {"passed": 2, "failed_at": 0, "failed_after": 2, "not_reached": 0}
     assert json.loads(out.read_text())["course"] == "gap_0.3"
     # random courses: the course is drawn per seed, as before
@@ -464,6 +467,18 @@ def test_eval_one_course_over_device_seeds(monkeypatch, tmp_path):
     with pytest.raises(ValueError, match=r"--course 'no_such_course'.*gap_0\.3"):
         eval_cmd.evaluate("tello", 2, 0, course="no_such_course")
     assert len(calls) == 2
+    # an overlay ($BGLOCO_WALK_CONFIG) is recorded with its text and in the effective config; a bad
+    # one fails before any run
+    overlay = tmp_path / "over.toml"
+    overlay.write_text("mpc_period = 0.02\n")
+    monkeypatch.setenv("BGLOCO_WALK_CONFIG", str(overlay))
+    r = eval_cmd.evaluate("tello", 1, 0, course="gap_0.3", out=open(tmp_path / "log3", "w"))
+    assert r["walk_config"]["mpc_period"] == 0.02
+    assert r["walk_config_overlay"] == {"path": str(overlay), "toml": "mpc_period = 0.02\n"}
+    overlay.write_text("mpc_perod = 0.02\n")
+    with pytest.raises(ValueError, match="walk config: .*mpc_perod"):
+        eval_cmd.evaluate("tello", 1, 0, course="gap_0.3")
+    assert len(calls) == 3
 
 
 def test_exit_with_parent_contract(monkeypatch):

@@ -28,9 +28,15 @@ def machine() -> dict:
                 break
     except OSError:
         pass
+    # the checkout's commit, "+changes" when tracked files differ from it (a figure measured on a
+    # patched tree says so); "" outside a git checkout
+    root = Path(__file__).resolve().parents[1]
     try:
         commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
-                                cwd=Path(__file__).resolve().parents[1], timeout=5).stdout.strip()
+                                cwd=root, timeout=5).stdout.strip()
+        if commit and subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"],
+                                     capture_output=True, text=True, cwd=root, timeout=5).stdout.strip():
+            commit += "+changes"
     except (OSError, subprocess.SubprocessError):
         commit = ""
     load = os.getloadavg()

@@ -16,8 +16,9 @@ other than the feet touching, a foot in a gap, timeout). The duration allowed is
 course length at `--min-speed` plus `--slack` seconds. `--jobs N` runs N courses at a time
 (each is its own pair of processes; lockstep keeps every course's result independent of N).
 
-Figures (JSON, `--json`): success rate (with its Wilson 95 % interval; `bgloco eval-compare`
-tells whether two results differ by more than chance), per-course verdict / reason / distance / sim time /
+Figures (JSON, `--json`): the `$BGLOCO_WALK_CONFIG` overlay and the effective walk config the
+runs used; success rate (with its Wilson 95 % interval; `bgloco
+eval-compare` tells whether two results differ by more than chance), per-course verdict / reason / distance / sim time /
 obstacles passed, the failure reasons counted, a per-terrain breakdown (for each obstacle
 kind: passed, failed at, failed after it (within `LANDING_M` past its far end: a landing), not
 reached; and the falls on the flat between obstacles), the machine line. `--plot-dir DIR`: for
@@ -90,6 +91,7 @@ def evaluate(robot: str = "tello", n_courses: int = 30, seed: int = 2024, planne
         except CourseError as exc:
             raise ValueError(str(exc)) from None
     tag = "" if fixed is None else f"{fixed.name}_"   # in log and figure names
+    settings = run_settings(robot, planner)        # a bad walk config fails here, before any run
     # a failure's figures are drawn from its log: without --log-dir the logs go to a scratch
     # folder, removed at the end
     scratch = tempfile.mkdtemp(prefix="bgloco_eval_") if plot_dir and not log_dir else None
@@ -152,8 +154,34 @@ def evaluate(robot: str = "tello", n_courses: int = 30, seed: int = 2024, planne
         "failure_reasons": dict(Counter(r["reason"] for r in runs if not r["success"])),
         "per_terrain": per_terrain(runs),
         "runs": runs, "wall_time_s": time.monotonic() - t0,
+        **settings,
     }
     return write_json(json_out, result)
+
+
+def run_settings(robot: str, planner: str) -> dict:
+    """What the runs of an evaluation are made with, for its JSON (the machine line has the commit):
+    the overlay file of $BGLOCO_WALK_CONFIG (path and text) and the effective walk config
+    (WalkConfig's defaults, the robot's walk.toml, the overlay; `bgloco eval-compare` lists the
+    keys in which two results differ). The daemons of the runs inherit the variable and build the
+    same config."""
+    from bgloco.daemon.walk import walk_config_from_env
+    from bgloco.robots.model import ROBOTS_DIR, names
+    from bgloco.tools import typed_config
+
+    if robot not in names():
+        raise ValueError(f"--robot {robot!r}: unknown; known robots: {list(names())}")
+    try:
+        cfg = typed_config.to_dict(walk_config_from_env(ROBOTS_DIR / robot))
+    except typed_config.ConfigError as exc:
+        raise ValueError(f"walk config: {exc}") from None
+    cfg["planner"] = planner                        # the daemon's --planner, as each run passes it
+    path = os.environ.get("BGLOCO_WALK_CONFIG")
+    overlay = None
+    if path:
+        from pathlib import Path
+        overlay = {"path": path, "toml": Path(path).read_text()}
+    return {"walk_config_overlay": overlay, "walk_config": cfg}
 
 
 def per_terrain(runs: list[dict]) -> dict:

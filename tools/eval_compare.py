@@ -17,8 +17,13 @@ finding, in either direction. Counts of 16 runs near a 50 % rate have a standard
 The two sides must be the same robot, course and planner (the field that differs is named);
 seeds on one side only are left out and counted.
 
+What each side ran with is read from the first file of each side (`bgloco eval` records its
+commit, "+changes" on a patched tree, and its effective walk config): a differing commit is named,
+and so is each walk-config
+key whose value differs (`mpc.toe_share [0.0, 1.0] -> [0.1, 0.8]`).
+
 Figures (`--json OUT`): both sides' successes, runs and intervals, the paired table with its
-seeds, the p-value, the verdict line and the machine line.
+seeds, the p-value, the verdict line, the settings that differ and the machine line.
 """
 
 from __future__ import annotations
@@ -92,6 +97,30 @@ def _load(paths: list[str], side: str) -> tuple[dict, dict[int, dict]]:
     return header, runs
 
 
+def _flat(d: dict, prefix: str = "") -> dict:
+    """{"mpc.q_f": 0.1, ...}: a nested config as dotted keys."""
+    out = {}
+    for k, v in d.items():
+        if isinstance(v, dict):
+            out.update(_flat(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
+
+
+def config_differences(base: dict, new: dict) -> dict:
+    """What the two sides ran with, where recorded (`bgloco eval` JSON's machine commit and
+    walk_config): the commits and {key: [base value, new value]} for each walk-config key that
+    differs (None: the side's JSON does not record its config)."""
+    cb, cn = base.get("walk_config"), new.get("walk_config")
+    keys = None
+    if isinstance(cb, dict) and isinstance(cn, dict):
+        fb, fn = _flat(cb), _flat(cn)
+        keys = {k: [fb.get(k), fn.get(k)] for k in sorted(set(fb) | set(fn)) if fb.get(k) != fn.get(k)}
+    code = [(d.get("machine") or {}).get("commit") or None for d in (base, new)]
+    return {"code": code, "walk_config": keys}
+
+
 def compare(base_paths: list[str], new_paths: list[str], json_out: str | None = None) -> dict:
     """The paired comparison of two sides' eval results (module docstring); writes `json_out`."""
     hb, rb = _load(base_paths, "base")
@@ -128,6 +157,7 @@ def compare(base_paths: list[str], new_paths: list[str], json_out: str | None = 
         "base": sides["base"], "new": sides["new"],
         "pairs": {k: {"count": len(v), "seeds": v} for k, v in groups.items()},
         "difference": diff, "p_value": p, "test": "McNemar exact, two-sided", "verdict": verdict,
+        "settings": config_differences(hb, hn),
     }
     return write_json(json_out, result)
 
@@ -147,6 +177,19 @@ def format_text(r: dict) -> str:
     lo = r["left_out"]
     if lo["base_only_seeds"] or lo["new_only_seeds"]:
         lines.append(f"  left out (one side only): base {len(lo['base_only_seeds'])}, new {len(lo['new_only_seeds'])}")
+    st = r.get("settings") or {}
+    code = st.get("code") or [None, None]
+    if code[0] != code[1]:
+        lines.append(f"  code: base {code[0] or 'not recorded'}, new {code[1] or 'not recorded'}")
+    keys = st.get("walk_config")
+    if keys is None:
+        lines.append("  walk config: not recorded on both sides (older eval JSON)")
+    elif keys:
+        shown = list(keys.items())[:12]
+        lines.append("  walk config differs: " + "; ".join(f"{k} {a!r} -> {b!r}" for k, (a, b) in shown)
+                     + (f"; and {len(keys) - len(shown)} more" if len(keys) > len(shown) else ""))
+    else:
+        lines.append("  walk config: the same on both sides")
     lines.append(f"  {r['verdict']}")
     return "\n".join(lines)
 
