@@ -75,6 +75,10 @@ def test_mismatched_or_unpaired_results_are_refused_with_the_field(tmp_path):
         compare([gap, _eval(tmp_path / "g3.json", {0: False})], [gap])
     with pytest.raises(ValueError, match="robot 'digit'"):
         compare([gap, _eval(tmp_path / "d.json", {1: True}, robot="digit")], [gap])
+    (tmp_path / "r.json").write_text(json.dumps({"benchmark": "eval_courses", "robot": "tello", "course": "gap_0.3",
+                                                 "planner": "scripted", "runs": [{"seed": 0}]}))
+    with pytest.raises(ValueError, match=r"r\.json: runs\[0\] has no seed and success"):
+        compare([str(tmp_path / "r.json")], [gap])
     (tmp_path / "x.json").write_text(json.dumps({"benchmark": "tick"}))
     with pytest.raises(ValueError, match="not a `bgloco eval --json` result"):
         compare([str(tmp_path / "x.json")], [gap])

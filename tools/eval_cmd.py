@@ -17,9 +17,9 @@ course length at `--min-speed` plus `--slack` seconds. `--jobs N` runs N courses
 (each is its own pair of processes; lockstep keeps every course's result independent of N).
 
 Figures (JSON, `--json`): the `$BGLOCO_WALK_CONFIG` overlay and the effective walk config the
-runs used; success rate (with its Wilson 95 % interval; `bgloco
-eval-compare` tells whether two results differ by more than chance), per-course verdict / reason / distance / sim time /
-obstacles passed, the failure reasons counted, a per-terrain breakdown (for each obstacle
+runs used; the success rate with its Wilson 95 % interval (`bgloco eval-compare` tells whether
+two results differ by more than chance); per-course verdict / reason / distance / sim time /
+obstacles passed; the failure reasons counted, a per-terrain breakdown (for each obstacle
 kind: passed, failed at, failed after it (within `LANDING_M` past its far end: a landing), not
 reached; and the falls on the flat between obstacles), the machine line. `--plot-dir DIR`: for
 each failed course the log's figures (`bgloco log plot`: the footsteps over the terrain profile, CoM
@@ -36,6 +36,7 @@ import sys
 import threading
 import time
 from collections import Counter
+from pathlib import Path
 
 from bgloco.tools.benchmarks import write_json
 from bgloco.tools.eval_compare import wilson_interval
@@ -179,7 +180,6 @@ def run_settings(robot: str, planner: str) -> dict:
     path = os.environ.get("BGLOCO_WALK_CONFIG")
     overlay = None
     if path:
-        from pathlib import Path
         overlay = {"path": path, "toml": Path(path).read_text()}
     return {"walk_config_overlay": overlay, "walk_config": cfg}
 

@@ -87,9 +87,12 @@ def _load(paths: list[str], side: str) -> tuple[dict, dict[int, dict]]:
             if data.get(f) != header.get(f):
                 raise ValueError(f"--{side}: {path} has {f} {data.get(f)!r}, {paths[0]} {header.get(f)!r}: "
                                  f"pool runs of one {f} per side")
-        for r in data["runs"]:
-            s = int(r["seed"])
-            if s in runs and bool(runs[s]["success"]) != bool(r["success"]):
+        for i, r in enumerate(data["runs"]):
+            try:
+                s, ok = int(r["seed"]), r["success"]
+            except (KeyError, TypeError, ValueError):
+                raise ValueError(f"--{side} {path}: runs[{i}] has no seed and success: {r!r:.80}") from None
+            if s in runs and bool(runs[s]["success"]) != bool(ok):
                 raise ValueError(f"--{side}: seed {s} is in two files with different results (lockstep "
                                  f"runs repeat: were the files made by different code or settings?)")
             runs[s] = r
