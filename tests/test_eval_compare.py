@@ -107,4 +107,10 @@ def test_the_settings_that_differ_are_named(tmp_path, capsys):
     assert "code: base aaaa, new bbbb+changes" in out and "mpc.toe_share [0.0, 1.0] -> [0.1, 0.8]" in out
     same = _eval(tmp_path / "s.json", {0: True}, machine={"commit": "aaaa"}, walk_config=cfg)
     assert compare([base], [same])["settings"]["walk_config"] == {}
+    boxed = _eval(tmp_path / "k.json", {0: True}, machine={"commit": "aaaa"}, walk_config=cfg, carry_box_kg=2.0)
+    assert compare([base], [boxed])["settings"]["walk_config"] == {"eval.carry_box_kg": [None, 2.0]}
+    (tmp_path / "e.json").write_text(json.dumps({"benchmark": "eval_courses", "robot": "tello", "course": "gap_0.3",
+                                                 "planner": "scripted", "runs": []}))
+    with pytest.raises(ValueError, match="--new: its files hold no runs"):
+        compare([base], [str(tmp_path / "e.json")])
     assert compare([base], [_eval(tmp_path / "o.json", {0: True})])["settings"]["walk_config"] is None

@@ -39,6 +39,9 @@ from bgloco.tools.benchmarks import write_json
 MATCH_FIELDS = ("robot", "course", "planner")
 """Fields both sides must share: pairs by seed mean nothing across them."""
 
+RUN_FIELDS = ("speed", "carry_box_kg")
+"""Run settings of `bgloco eval` that may differ between the sides: named with the walk config's."""
+
 
 def wilson_interval(successes: int, n: int, z: float = 1.959963984540054) -> tuple[float, float]:
     """Wilson score interval of a binomial rate (95 % for the default z); (0, 1) for n = 0."""
@@ -119,6 +122,9 @@ def config_differences(base: dict, new: dict) -> dict:
     keys = None
     if isinstance(cb, dict) and isinstance(cn, dict):
         fb, fn = _flat(cb), _flat(cn)
+        # the operator's side of the runs too (`bgloco eval --speed / --carry-box`)
+        fb.update({f"eval.{k}": base.get(k) for k in RUN_FIELDS})
+        fn.update({f"eval.{k}": new.get(k) for k in RUN_FIELDS})
         keys = {k: [fb.get(k), fn.get(k)] for k in sorted(set(fb) | set(fn)) if fb.get(k) != fn.get(k)}
     code = [(d.get("machine") or {}).get("commit") or None for d in (base, new)]
     return {"code": code, "walk_config": keys}
@@ -132,6 +138,9 @@ def compare(base_paths: list[str], new_paths: list[str], json_out: str | None = 
         if hb.get(f) != hn.get(f):
             raise ValueError(f"{f} differs: base {hb.get(f)!r}, new {hn.get(f)!r}; a paired comparison "
                              f"needs the same {f} on both sides")
+    for side, runs in (("base", rb), ("new", rn)):
+        if not runs:
+            raise ValueError(f"--{side}: its files hold no runs")
     seeds = sorted(set(rb) & set(rn))
     if not seeds:
         raise ValueError(f"no seed on both sides (base {min(rb)}..{max(rb)}, new {min(rn)}..{max(rn)}): "
