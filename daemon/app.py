@@ -40,7 +40,7 @@ systemd (daemon/sdnotify.py): READY=1 after the first tick (lockstep: or once th
 waits for its first state), WATCHDOG=1 from inside the tick at half of $WATCHDOG_USEC, so
 a hung tick stops the pings and systemd's WatchdogSec= kills the daemon. In lockstep the
 idle branch of the loop (no state for `lockstep_idle_s`) pings too: waiting for a harness
-is not a hang. Real-time set-up (daemon/realtime.py: SCHED_FIFO, CPU affinity, mlockall)
+is not a hang. Real-time set-up (daemon/realtime.py: SCHED_FIFO, CPU affinity, mlockall, CPU latency)
 comes from `DaemonConfig.realtime`; each request's outcome is printed on stderr (and
 what to change when it was not permitted) and kept in the summary.
 
@@ -83,6 +83,7 @@ from .loop import Clock, FixedRateLoop, MonotonicClock
 from .monitor import MonitorPublisher
 from .realtime import RealtimeConfig
 from .realtime import apply as apply_realtime
+from .realtime import release_cpu_latency
 from .safety import Fault, KinematicBox, SafetyChecker, SafetyConfig, fault_names
 from .sdnotify import Heartbeat, Notifier
 
@@ -113,7 +114,7 @@ class DaemonConfig:
     duration_s: float = 0.0                                # stop after this long, s (lockstep: simulated time); 0 = until stopped
     rates: RatesConfig = field(default_factory=RatesConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
-    realtime: RealtimeConfig = field(default_factory=RealtimeConfig)  # SCHED_FIFO / affinity / mlockall requests
+    realtime: RealtimeConfig = field(default_factory=RealtimeConfig)  # SCHED_FIFO / affinity / mlockall / CPU latency
     lockstep_idle_s: float = 0.5                           # lockstep: no joint state for this long (wall) -> harness gone, s
     resume_ticks: int = 10                                 # a controller damped by stale inputs alone (STALE_STATE,
                                                            # OVERRUN) for at most this many ticks goes on without a
@@ -552,6 +553,8 @@ class Daemon:
             self._run_loop(stop)
         finally:
             gc.unfreeze()
+            if self.config.realtime.cpu_latency_us >= 0:
+                release_cpu_latency()      # the PM QoS request lasts the loop (several daemons in one process)
         return self.summary()
 
     def _run_loop(self, stop: threading.Event) -> None:
@@ -613,7 +616,7 @@ class Daemon:
                       file=sys.stderr, flush=True)
 
     def apply_realtime(self) -> list[str]:
-        """Ask for SCHED_FIFO / affinity / mlockall (config.realtime); print each outcome."""
+        """Ask for SCHED_FIFO / affinity / mlockall / a CPU latency limit (config.realtime); print each outcome."""
         if not self.realtime_report:
             self.realtime_report = apply_realtime(self.config.realtime)
             for line in self.realtime_report:

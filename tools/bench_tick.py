@@ -105,7 +105,7 @@ def _loop(inputs, est, wbic, dist, ctrl, contact, msg, wall, cpu, pc, tt, period
 
 def bench_tick(robot: str, n_ticks: int = 30000, json_out: str | Path | None = None, *,
                warmup: int = 500, seed: int = 0, disable_gc: bool = True, rt_priority: int = 0,
-               lock_memory: bool = False, paced: bool | None = None) -> dict:
+               lock_memory: bool = False, paced: bool | None = None, cpu_latency_us: int = -1) -> dict:
     """Time `n_ticks` control ticks of `robot` (a robot name); returns (and, with `json_out`,
     merges into that JSON file under the robot's name) per-stage wall and CPU statistics.
 
@@ -116,8 +116,9 @@ def bench_tick(robot: str, n_ticks: int = 30000, json_out: str | Path | None = N
     --rt-priority N --lock-memory`, as the systemd unit runs it; daemon.realtime.apply) for the
     timed loop, which then runs paced on the daemon's 2 ms period (back to back, a SCHED_FIFO loop
     would hold its core until the kernel's real-time throttling stopped it); the scheduler is given
-    back after the loop. Each request's outcome is in the figures ("realtime"). `paced`: run on
-    the 2 ms period (None: when `rt_priority` is set)."""
+    back after the loop. `cpu_latency_us` >= 0: the daemon's CPU latency limit (`--cpu-latency-us`,
+    daemon.realtime.request_cpu_latency), held for the timed loop. Each request's outcome is in the
+    figures ("realtime"). `paced`: run on the 2 ms period (None: when `rt_priority` is set)."""
     from bgloco import robots
     from bgloco.daemon.controller import robot_facts_from_robot
     from bgloco.daemon.realtime import freeze_heap, limit_blas_threads
@@ -125,7 +126,7 @@ def bench_tick(robot: str, n_ticks: int = 30000, json_out: str | Path | None = N
     from bgloco.messages import bglcm, joint_order_hash
     from bgloco.tools.benchmarks import machine
 
-    rt = RealtimeRequests(rt_priority, lock_memory)    # (a bad priority is an error here, first)
+    rt = RealtimeRequests(rt_priority, lock_memory, cpu_latency_us)    # (a bad request is an error here, first)
     rob = robots.load(robot)
     blas_one = limit_blas_threads(1)     # as the daemon does (daemon.app.run), and the other benches
     ctrl = StandController(robot_facts_from_robot(rob), rob)
@@ -195,10 +196,11 @@ def _print(result: dict) -> None:
 
 
 def run(*, robots_: list[str], n_ticks: int, json_out: str | None, rt_priority: int = 0,
-        lock_memory: bool = False, paced: bool | None = None) -> int:
+        lock_memory: bool = False, paced: bool | None = None, cpu_latency_us: int = -1) -> int:
     try:
         for r in robots_:
-            _print(bench_tick(r, n_ticks, json_out, rt_priority=rt_priority, lock_memory=lock_memory, paced=paced))
+            _print(bench_tick(r, n_ticks, json_out, rt_priority=rt_priority, lock_memory=lock_memory, paced=paced,
+                              cpu_latency_us=cpu_latency_us))
     except ValueError as exc:
         print(f"bgloco bench tick: {exc}", file=sys.stderr)
         return 2
@@ -209,9 +211,12 @@ def register(subparsers) -> None:
     """Adds `tick` to `bgloco bench`'s sub-commands (tools/bench_cmd.py's BENCH_MODULES)."""
     p = subparsers.add_parser("tick", help="control tick: estimator + WBIC + joint_command_t encode")
     _add_args(p)
-    p.set_defaults(func=lambda a: run(robots_=a.robot or _all_robots(), n_ticks=a.ticks, json_out=a.json_out,
-                                      rt_priority=a.rt_priority, lock_memory=a.lock_memory,
-                                      paced=True if a.paced else None))
+    p.set_defaults(func=_run_args)
+
+
+def _run_args(a) -> int:
+    return run(robots_=a.robot or _all_robots(), n_ticks=a.ticks, json_out=a.json_out, rt_priority=a.rt_priority,
+               lock_memory=a.lock_memory, paced=True if a.paced else None, cpu_latency_us=a.cpu_latency_us)
 
 
 def _add_args(p) -> None:
@@ -223,6 +228,9 @@ def _add_args(p) -> None:
                    help="SCHED_FIFO priority 1..99 for the timed loop, as `bgloco daemon --rt-priority` (the "
                         "systemd unit: 80); the loop then runs paced on the daemon's 2 ms period")
     p.add_argument("--lock-memory", action="store_true", help="mlockall, as the daemon's --lock-memory")
+    p.add_argument("--cpu-latency-us", type=int, default=-1, metavar="US",
+                   help="hold a CPU wake-up latency limit for the timed loop, as the daemon's --cpu-latency-us (the "
+                        "systemd unit: 0); default -1, none")
     p.add_argument("--paced", action="store_true", help="run the ticks on the daemon's 2 ms period (as with "
                                                         "--rt-priority) instead of back to back")
 
@@ -235,9 +243,7 @@ def _all_robots() -> list[str]:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="bench_tick", description=__doc__.splitlines()[0])
     _add_args(parser)
-    a = parser.parse_args(argv)
-    return run(robots_=a.robot or _all_robots(), n_ticks=a.ticks, json_out=a.json_out, rt_priority=a.rt_priority,
-               lock_memory=a.lock_memory, paced=True if a.paced else None)
+    return _run_args(parser.parse_args(argv))
 
 
 if __name__ == "__main__":

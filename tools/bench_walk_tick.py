@@ -144,12 +144,13 @@ class _ProcessPhysics:
 
 def bench_walk_tick(robot: str = "tello", seconds: float = 10.0, *, speed: float = 0.5, course: str = "flat_12",
                     seed: int = 0, warmup_s: float = 0.5, mpc_worker: str = "process", physics: str = "process",
-                    rt_priority: int = 0, lock_memory: bool = False, json_out: str | None = None,
-                    progress=None) -> dict:
+                    rt_priority: int = 0, lock_memory: bool = False, cpu_latency_us: int = -1,
+                    json_out: str | None = None, progress=None) -> dict:
     """Run the walk controller for `seconds` of real time (module docstring); return the figures
     (and write them, with the machine line, to `json_out`). progress: optional callable(t_s).
-    rt_priority, lock_memory: the daemon's real-time requests (`bgloco daemon --rt-priority N
-    --lock-memory`, as the systemd unit runs it) for the timed loop's process, asked for after the
+    rt_priority, lock_memory, cpu_latency_us: the daemon's real-time requests (`bgloco daemon
+    --rt-priority N --lock-memory --cpu-latency-us US`, as the systemd unit runs it) for the timed loop's
+    process (the latency limit, a PM QoS request, holds for the whole machine), asked for after the
     MPC worker and the physics process have started (they keep the normal scheduler); each
     request's outcome is in the figures ("realtime")."""
     from bgloco import robots
@@ -166,7 +167,7 @@ def bench_walk_tick(robot: str = "tello", seconds: float = 10.0, *, speed: float
         raise ValueError(f"--speed {speed}: must be > 0 m/s")
     if physics not in ("process", "inline"):
         raise ValueError(f"--physics {physics!r}: use 'process' or 'inline'")
-    rt = RealtimeRequests(rt_priority, lock_memory)    # (a bad priority is an error here, first)
+    rt = RealtimeRequests(rt_priority, lock_memory, cpu_latency_us)    # (a bad request is an error here, first)
     rob = robots.load(robot)       # (a bad robot or course name is an error here, not in the child)
     resolve(course, seed)
     limit_blas_threads(1)          # as the daemon does (daemon.app.run)
@@ -275,6 +276,9 @@ def _add_args(p) -> None:
                         "systemd unit: 80); default 0, the normal scheduler")
     p.add_argument("--lock-memory", action="store_true", help="mlockall the loop's process, as the daemon's "
                                                               "--lock-memory")
+    p.add_argument("--cpu-latency-us", type=int, default=-1, metavar="US",
+                   help="hold a CPU wake-up latency limit while timing, as the daemon's --cpu-latency-us (the "
+                        "systemd unit: 0); default -1, none")
     p.add_argument("--json", dest="json_out", metavar="OUT", help="write the figures here")
 
 
@@ -294,7 +298,7 @@ def _run(a) -> int:
 def _bench(a) -> dict:
     return bench_walk_tick(a.robot, a.seconds, speed=a.speed, course=a.course, seed=a.seed, mpc_worker=a.mpc,
                            physics=a.physics, rt_priority=a.rt_priority, lock_memory=a.lock_memory,
-                           json_out=a.json_out,
+                           cpu_latency_us=a.cpu_latency_us, json_out=a.json_out,
                            progress=lambda t: print(f"\r  {t:5.1f} / {a.seconds:.0f} s", end="", file=sys.stderr,
                                                     flush=True))
 

@@ -92,28 +92,37 @@ def wait_until(t: float, clock=None) -> None:
 
 
 class RealtimeRequests:
-    """`with RealtimeRequests(rt_priority, lock_memory) as lines:` the daemon's real-time requests
-    (`bgloco daemon --rt-priority N --lock-memory`, daemon.realtime.apply) for a timed loop; `lines`
-    says what was granted (for the figures). On exit a granted SCHED_FIFO goes back to the normal
-    scheduler (the memory lock stays: the process ends soon after). A priority other than 0 (off)
-    or 1..99 is a ValueError naming the option, when made (before the bench's set-up)."""
+    """`with RealtimeRequests(rt_priority, lock_memory, cpu_latency_us) as lines:` the daemon's
+    real-time requests (`bgloco daemon --rt-priority N --lock-memory --cpu-latency-us US`,
+    daemon.realtime.apply) for a timed loop; `lines` says what was granted (for the figures). On
+    exit a granted SCHED_FIFO goes back to the normal scheduler and a CPU latency request ends (the
+    memory lock stays: the process ends soon after). A priority other than 0 (off) or 1..99, or a
+    latency other than -1 (off) or 0.., is a ValueError naming the option, when made (before the
+    bench's set-up)."""
 
-    def __init__(self, rt_priority: int = 0, lock_memory: bool = False):
+    def __init__(self, rt_priority: int = 0, lock_memory: bool = False, cpu_latency_us: int = -1):
         if not 0 <= rt_priority <= 99:
             raise ValueError(f"--rt-priority {rt_priority}: must be 0 (off) or 1..99")
-        self.rt_priority, self.lock_memory = rt_priority, lock_memory
+        if cpu_latency_us < -1:
+            raise ValueError(f"--cpu-latency-us {cpu_latency_us}: must be -1 (off) or >= 0 us")
+        self.rt_priority, self.lock_memory, self.cpu_latency_us = rt_priority, lock_memory, cpu_latency_us
         self.lines: list[str] = []
 
     def __enter__(self) -> list[str]:
-        if self.rt_priority or self.lock_memory:
+        if self.rt_priority or self.lock_memory or self.cpu_latency_us >= 0:
             from bgloco.daemon.realtime import RealtimeConfig, apply
 
-            self.lines[:] = apply(RealtimeConfig(fifo_priority=self.rt_priority, lock_memory=self.lock_memory))
+            self.lines[:] = apply(RealtimeConfig(fifo_priority=self.rt_priority, lock_memory=self.lock_memory,
+                                                 cpu_latency_us=self.cpu_latency_us))
         return self.lines
 
     def __exit__(self, *exc) -> None:
         if self.rt_priority and any("SCHED_FIFO" in ln and "granted" in ln for ln in self.lines):
             os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        if self.cpu_latency_us >= 0:
+            from bgloco.daemon.realtime import release_cpu_latency
+
+            release_cpu_latency()
 
 
 __all__ = ["machine", "stats_ms", "write_json", "statistics", "wait_until", "RealtimeRequests"]

@@ -4,8 +4,9 @@
 
 Stops cleanly on SIGINT/SIGTERM (or after --duration), writing its summary JSON.
 Real-time set-up: --rt-priority N (SCHED_FIFO), --cpus 2,3, --lock-memory (mlockall),
-or the [realtime] table of a --config file; each request's outcome is printed, and one
-that is not permitted says what to change (LimitRTPRIO=, LimitMEMLOCK=) and runs on.
+--cpu-latency-us 0 (idle cores poll: the PM QoS request), or the [realtime] table of a
+--config file; each request's outcome is printed, and one that is not permitted says what
+to change (LimitRTPRIO=, LimitMEMLOCK=, the udev rule) and runs on.
 Under systemd (Type=notify) it sends READY=1 after the first tick and WATCHDOG=1 from the
 loop (systemd/bgloco-daemon.service, docs/install-systemd.md).
 Also runnable as `python -m bgloco.tools.daemon_cmd ...` (what `bgloco sim` starts).
@@ -40,6 +41,8 @@ def _config(args) -> "DaemonConfig":  # noqa: F821
         rt["cpus"] = parse_cpus(args.cpus)
     if args.lock_memory:
         rt["lock_memory"] = True
+    if args.cpu_latency_us is not None:
+        rt["cpu_latency_us"] = args.cpu_latency_us
     if rt:
         changes["realtime"] = dataclasses.replace(base.realtime, **rt)
     return dataclasses.replace(base, **changes)
@@ -115,6 +118,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--cpus", help="pin the daemon to these CPUs (e.g. 2,3 or 2-3; empty = leave it)")
     p.add_argument("--lock-memory", dest="lock_memory", action="store_true",
                    help="mlockall the process (needs LimitMEMLOCK=infinity / ulimit -l unlimited)")
+    p.add_argument("--cpu-latency-us", dest="cpu_latency_us", type=int, metavar="US",
+                   help="hold a CPU wake-up latency limit of US microseconds while running (0: idle cores "
+                        "poll; -1 = leave it alone, the default); needs write access to /dev/cpu_dma_latency")
     p.add_argument("--summary-json", dest="summary_json", help="write the run summary JSON here")
     p.add_argument("--quiet", action="store_true", help="no summary line on stderr")
 
