@@ -70,7 +70,7 @@ def test_the_variable_chooses_the_build_and_a_bad_value_is_named():
 
 def _args(mode=None, config=None):
     return argparse.Namespace(mode=mode, config=config, robot=None, controller=None, lcm_url=None,
-                              duration=None, rt_priority=None, cpus=None, lock_memory=False)
+                              duration=None, rt_priority=None, cpus=None, lock_memory=False, cpu_latency_us=None)
 
 
 def test_the_daemon_asks_for_the_plain_build_in_lockstep(tmp_path):
