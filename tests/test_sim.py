@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import random
+import re
 import subprocess
 import sys
 import time
@@ -512,3 +514,81 @@ def test_exit_with_parent_contract(monkeypatch):
         import ctypes
         ctypes.CDLL(None).prctl(1, 0, 0, 0, 0)                         # this pytest: no death signal
         signal.signal(signal.SIGTERM, old)
+
+
+def test_private_ports_stay_below_the_ephemeral_range(monkeypatch, tmp_path):
+    """A run's private LCM / CAN ports are drawn below the kernel's first ephemeral port (a sender's
+    auto-bound socket there blocks LCM's bind); a low or unreadable range falls back."""
+    from bgloco.tools import sim_cmd
+
+    f = tmp_path / "ip_local_port_range"
+    monkeypatch.setattr(sim_cmd, "EPHEMERAL_PORTS_FILE", str(f))
+    f.write_text("32768\t60999\n")
+    assert sim_cmd.private_port_range() == (20000, 32767)
+    rng = random.Random(5)
+    ports = [int(sim_cmd.private_url(rng).rsplit(":", 1)[1].split("?")[0]) for _ in range(200)]
+    assert min(ports) >= 20000 and max(ports) <= 32767
+    group, port = sim_cmd.private_can_bus("udpm://239.255.76.67:25000?ttl=0", rng)
+    assert 20000 <= port <= 32757 and not port - 5 <= 25000 <= port + 10
+    f.write_text("15000 60999\n")
+    assert sim_cmd.private_port_range() == (20000, 60000)
+    f.unlink()
+    assert sim_cmd.private_port_range() == (20000, 32767)
+
+
+def test_a_port_lcm_cannot_bind_is_an_error_and_a_private_one_is_drawn_again(monkeypatch):
+    """When LCM cannot bind its receive socket (a socket without SO_REUSEADDR holds the port),
+    `subscribe` gives nothing: the recorder says so instead of running deaf, and a run on a private
+    URL draws another one."""
+    import socket
+
+    from bgloco.messages.transport import LcmUnavailable
+    from bgloco.tools import sim_cmd
+
+    blocker = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    blocker.bind(("0.0.0.0", 0))                    # no SO_REUSEADDR: LCM's bind of this port fails
+    port = blocker.getsockname()[1]
+    blocked = f"udpm://239.255.76.67:{port}?ttl=0"
+    try:
+        with pytest.raises(LcmUnavailable, match=f"cannot subscribe on '{re.escape(blocked)}.*could not bind"):
+            sim_cmd._Recorder(blocked, None)
+        drawn = iter([blocked, sim_cmd.private_url()])
+        monkeypatch.setattr(sim_cmd, "private_url", lambda rng=None: next(drawn))
+        url, rec = sim_cmd._recorder_for(sim_cmd.SimConfig(robot="tello", course="flat"))
+        assert url != blocked and rec.lc is not None
+        with pytest.raises(LcmUnavailable):           # a URL given by the user is not replaced
+            sim_cmd._recorder_for(sim_cmd.SimConfig(robot="tello", course="flat", lcm_url=blocked))
+    finally:
+        blocker.close()
+
+
+def test_eval_keeps_the_other_runs_when_one_cannot_start(monkeypatch, tmp_path, capsys):
+    """A run that raises (its LCM could not start, say) becomes a row with `run_error` and the
+    error; the evaluation finishes, counts it in `run_errors`, exits 1 from the CLI, and
+    `bgloco eval-compare` leaves that seed out."""
+    from bgloco.sim_harness.courses import resolve
+    from bgloco.tools import cli, eval_cmd, sim_cmd
+    from bgloco.tools.eval_compare import compare
+
+    def fake_run(cfg):
+        if cfg.seed == 11:
+            raise RuntimeError("cannot subscribe")
+        obstacles = [{"passed": True, "x_start": o.x_start, "x_end": o.x_end}
+                     for o in resolve(cfg.course, cfg.seed).obstacles]
+        x = obstacles[-1]["x_end"] + 2.0
+        return {"success": True, "reason": "", "distance_m": x, "sim_time_s": 7.0, "wall_time_s": 1.0,
+                "harness": {"obstacles": obstacles, "com_x_final": x}}
+
+    monkeypatch.setattr(sim_cmd, "run", fake_run)
+    out = tmp_path / "eval.json"
+    r = eval_cmd.evaluate("tello", 3, 10, course="gap_0.3", json_out=str(out), out=open(tmp_path / "log", "w"))
+    assert [row["seed"] for row in r["runs"]] == [10, 11, 12]
+    bad = r["runs"][1]
+    assert bad["run_error"] and not bad["success"] and bad["error"] == "RuntimeError: cannot subscribe"
+    assert r["run_errors"] == 1 and r["successes"] == 2
+    assert "seed 11 gap: ERROR (RuntimeError: cannot subscribe" in (tmp_path / "log").read_text()
+    cmp = compare([str(out)], [str(out)])
+    assert cmp["paired_seeds"] == 2 and cmp["left_out"]["base_only_seeds"] == []
+    assert cli.main(["eval", "--robot", "tello", "--course", "gap_0.3", "--courses", "3", "--seed", "10",
+                     "--json", str(tmp_path / "e2.json")]) == 1
+    assert "1 of 3 runs did not start" in capsys.readouterr().err

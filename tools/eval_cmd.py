@@ -109,7 +109,11 @@ def evaluate(robot: str = "tello", n_courses: int = 30, seed: int = 2024, planne
         cfg = sim_cmd.SimConfig(robot=robot, course=course, seed=s, mode="lockstep",
                                 duration_s=duration, controller="walk", planner=planner, speed=speed,
                                 carry_box_kg=carry_box_kg, goal="cross", log=log, progress=False)
-        r = sim_cmd.run(cfg)
+        try:
+            r = sim_cmd.run(cfg)
+        except Exception as exc:  # noqa: BLE001 - a run that cannot start must not lose the others' results
+            r = {"success": False, "reason": f"run error: {type(exc).__name__}",
+                 "error": f"{type(exc).__name__}: {exc}", "run_error": True}
         obstacles = list((r.get("harness") or {}).get("obstacles") or [])
         row = {"seed": s, "course": crs.name,
                "obstacles": [o.kind for o in crs.obstacles],
@@ -120,6 +124,8 @@ def evaluate(robot: str = "tello", n_courses: int = 30, seed: int = 2024, planne
                "success": bool(r["success"]), "reason": r["reason"],
                "distance_m": r.get("distance_m"), "sim_time_s": r.get("sim_time_s"),
                "wall_time_s": r.get("wall_time_s"), "error": r.get("error", ""), "plots": []}
+        if r.get("run_error"):
+            row["run_error"] = True           # no result: `bgloco eval-compare` leaves it out
         if plot_dir and not row["success"] and log and os.path.exists(log):
             from bgloco.tools.log_tools import plot_log
             try:
@@ -129,7 +135,8 @@ def evaluate(robot: str = "tello", n_courses: int = 30, seed: int = 2024, planne
         with lock:
             finished.append(row)
             done = sum(x["success"] for x in finished)
-            verdict = "SUCCESS (" if row["success"] else f"FAILURE ({row['reason']}, "
+            verdict = ("SUCCESS (" if row["success"] else f"ERROR ({row['error']}; "
+                       if row.get("run_error") else f"FAILURE ({row['reason']}, ")
             print(f"[{len(finished)}/{n_courses}] seed {s} {'+'.join(row['obstacles'])}: {verdict}"
                   f"{(row['distance_m'] or 0.0):.2f} m) — {done}/{len(finished)} so far, "
                   f"{time.monotonic() - t0:.0f} s", file=out, flush=True)
@@ -153,6 +160,7 @@ def evaluate(robot: str = "tello", n_courses: int = 30, seed: int = 2024, planne
         # (`bgloco eval-compare` pairs two results by seed)
         "success_rate_ci95": list(wilson_interval(n_ok, n_courses)),
         "failure_reasons": dict(Counter(r["reason"] for r in runs if not r["success"])),
+        "run_errors": sum(bool(r.get("run_error")) for r in runs),   # runs that did not start (no result)
         "per_terrain": per_terrain(runs),
         "runs": runs, "wall_time_s": time.monotonic() - t0,
         **settings,
@@ -269,7 +277,12 @@ def _main(args) -> int:
         print(f"bgloco eval: {exc}", file=sys.stderr)
         return 2
     summary = {k: result[k] for k in ("robot", "planner", "course", "courses", "successes", "success_rate",
-                                      "success_rate_ci95", "failure_reasons", "per_terrain")}
+                                      "success_rate_ci95", "failure_reasons", "per_terrain", "run_errors")}
     print(json.dumps(summary, indent=2))
+    if result["run_errors"]:
+        print(f"bgloco eval: {result['run_errors']} of {result['courses']} runs did not start (their rows have "
+              "'run_error' and the error; counted as failures here, left out by `bgloco eval-compare`): "
+              "run those seeds again", file=sys.stderr)
+        return 1
     return 0
 

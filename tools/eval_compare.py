@@ -91,6 +91,8 @@ def _load(paths: list[str], side: str) -> tuple[dict, dict[int, dict]]:
                 raise ValueError(f"--{side}: {path} has {f} {data.get(f)!r}, {paths[0]} {header.get(f)!r}: "
                                  f"pool runs of one {f} per side")
         for i, r in enumerate(data["runs"]):
+            if r.get("run_error"):
+                continue            # a run that did not start has no result: its seed is left out
             try:
                 s, ok = int(r["seed"]), r["success"]
             except (KeyError, TypeError, ValueError):

@@ -59,10 +59,31 @@ from bgloco.tools.lifetime import child_env
 from bgloco.tools.typed_config import to_dict
 
 
+EPHEMERAL_PORTS_FILE = "/proc/sys/net/ipv4/ip_local_port_range"
+
+
+def private_port_range() -> tuple[int, int]:
+    """Ports a run's private buses (LCM, CAN over UDP) are drawn from: [20000, the kernel's first
+    ephemeral port). A socket that another process bound to an ephemeral port without
+    SO_REUSEADDR (a sender's auto-bound socket) blocks LCM's bind of the same port ("bind: Address
+    already in use", after which LCM subscribes nothing): seen once in 48 runs of `bgloco eval
+    --jobs 2` with the old range [20000, 60000]. Where the ephemeral range starts too low to leave
+    1000 ports below it, the old range."""
+    try:
+        first = int(Path(EPHEMERAL_PORTS_FILE).read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        first = 32768
+    return (20000, first - 1) if first > 21000 else (20000, 60000)
+
+
 def private_url(rng: random.Random | None = None) -> str:
-    """A udpm URL on a random port in [20000, 60000] that stays on this host (ttl=0)."""
-    port = (rng or random.SystemRandom()).randint(20000, 60000)
+    """A udpm URL on a random port of `private_port_range` that stays on this host (ttl=0)."""
+    port = (rng or random.SystemRandom()).randint(*private_port_range())
     return f"udpm://239.255.76.67:{port}?ttl=0"
+
+
+PRIVATE_URL_TRIES = 5
+"""Private URLs tried for one run before its LCM error is raised (`run`)."""
 
 
 RECORDER_RECV_BUF = 4 << 20
@@ -178,12 +199,20 @@ class _Recorder:
         self.lc = connect(url)
         self.log = None
         if log_path is not None:
-            log_path.parent.mkdir(parents=True, exist_ok=True)
-            self.log = lcm.EventLog(str(log_path), "w", overwrite=True)
             subs = [self.lc.subscribe(".*", self._on_any)]
         else:
             subs = [self.lc.subscribe(self._status_ch, self._on_any),
                     self.lc.subscribe(self._truth_ch, self._on_any)]
+        if any(sub is None for sub in subs):
+            # LCM binds its receive socket at the first subscribe; when that fails it prints
+            # "bind: ..." and returns no subscription: nothing of the run would be heard
+            from bgloco.messages.transport import LcmUnavailable
+
+            raise LcmUnavailable(f"cannot subscribe on {url!r}: LCM could not bind its receive socket "
+                                 "(another socket holds that port?); choose another --lcm-url port")
+        if log_path is not None:
+            log_path.parent.mkdir(parents=True, exist_ok=True)
+            self.log = lcm.EventLog(str(log_path), "w", overwrite=True)
         for sub in subs:
             # LCM drops a subscription's messages beyond its queue capacity (default 30): a
             # recorder starved for a few periods would lose them. Bounded, not unlimited.
@@ -284,8 +313,9 @@ def private_can_bus(lcm_url: str, rng: random.Random | None = None) -> tuple[str
     tail = lcm_url.rsplit(":", 1)[-1].split("?")[0] if lcm_url.startswith("udpm://") else ""
     if tail.isdigit():
         lcm_port = int(tail)
+    lo, hi = private_port_range()
     while True:
-        port = rng.randint(20000, 59990)
+        port = rng.randint(lo, hi - 10)
         if not port - 5 <= lcm_port <= port + 10:
             return f"239.74.163.{rng.randint(2, 254)}", port
 
@@ -598,12 +628,30 @@ def _unsupported_harness_flags(config: SimConfig, env: dict) -> list[str]:
     return [f for f in wanted if f not in text]
 
 
+def _recorder_for(config: SimConfig) -> tuple[str, "_Recorder"]:
+    """The run's LCM URL and its recorder on it: `config.lcm_url`, else a private URL, drawn
+    again (up to PRIVATE_URL_TRIES) when LCM cannot bind the one drawn."""
+    from bgloco.messages.transport import LcmUnavailable
+
+    log = Path(config.log) if config.log else None
+    if config.lcm_url:
+        return config.lcm_url, _Recorder(config.lcm_url, log)
+    for _ in range(PRIVATE_URL_TRIES - 1):
+        url = private_url()
+        try:
+            return url, _Recorder(url, log)
+        except LcmUnavailable:
+            pass
+    url = private_url()
+    return url, _Recorder(url, log)
+
+
 def run(config: SimConfig, *, stop: threading.Event | None = None, out=None) -> dict:
     """Run one simulation (see the module docstring); returns the merged summary. Progress goes to
     `out` (None: sys.stderr as it is at the call)."""
     out = sys.stderr if out is None else out
     stop = stop or threading.Event()
-    url = config.lcm_url or private_url()
+    url, recorder = _recorder_for(config)
     env = child_env(dict(os.environ, LCM_DEFAULT_URL=url))   # the children stop if this process dies
     if config.planner:
         env["BGLOCO_WALK_PLANNER"] = config.planner     # daemon/walk.py: walk_config_from_env
@@ -623,7 +671,6 @@ def run(config: SimConfig, *, stop: threading.Event | None = None, out=None) -> 
         motor_map = (relaxed_motor_map(config.robot, config.can_reply_fault_cycles, work / "motors.toml")
                      if config.can_reply_fault_cycles else None)
         bridge_cmd = bridge_command(config, bridge_json, url, can_bus[0], can_bus[1], motor_map)
-    recorder = _Recorder(url, Path(config.log) if config.log else None)
     from bgloco.sim_harness.courses import resolve as resolve_course
 
     run_config = {"sim": to_dict(config), "lcm_url": url,
