@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import random
 
 import pytest
 
@@ -20,8 +19,9 @@ os.environ.setdefault(_PROXSUITE_BUILD_ENV, "plain")
 @pytest.fixture
 def private_lcm_url(monkeypatch):
     """A udpm URL on a random port, so parallel runs on this host do not hear each other."""
-    port = random.SystemRandom().randint(20000, 60000)
-    url = f"udpm://239.255.76.67:{port}?ttl=0"
+    from bgloco.tools.sim_cmd import private_url
+
+    url = private_url()      # a port below the ephemeral range (sim_cmd.private_port_range)
     monkeypatch.setenv("LCM_DEFAULT_URL", url)
     return url
 

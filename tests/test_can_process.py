@@ -25,7 +25,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import random
 import re
 import signal
 import subprocess
@@ -91,13 +90,12 @@ while time.monotonic() - t0 < float(sys.argv[7]):  # an orphan (test runner kill
 
 
 def _ports() -> tuple[int, int]:
-    """(LCM port, first of three CAN-bus UDP ports), random in 20000-60000 and apart."""
-    rng = random.SystemRandom()
-    lcm_port = rng.randint(20000, 60000)
-    while True:
-        udp = rng.randint(20000, 59990)
-        if not udp - 5 <= lcm_port <= udp + 5:
-            return lcm_port, udp
+    """(LCM port, first of three CAN-bus UDP ports): random below the ephemeral range and apart
+    (the ports `bgloco sim` draws, tools/sim_cmd.py)."""
+    from bgloco.tools.sim_cmd import private_can_bus, private_url
+
+    url = private_url()
+    return int(url.rsplit(":", 1)[1].split("?")[0]), private_can_bus(url)[1]
 
 
 def _multicast_or_skip(url: str, udp_port: int) -> None:

@@ -83,8 +83,8 @@ def _tiny_onnx(tmp) -> str:
 
 
 def _private_url() -> str:
-    import random
-    return f"udpm://239.255.76.67:{random.randint(20000, 60000)}?ttl=0"
+    from bgloco.tools.sim_cmd import private_url
+    return private_url()
 
 
 def _tiny_log(tmp) -> str:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import random
 import threading
 import time
 
@@ -400,7 +399,8 @@ def test_estop_latches_damping():
 
 
 def private_url() -> str:
-    return f"udpm://239.255.76.67:{random.randint(20000, 60000)}?ttl=0"
+    from bgloco.tools.sim_cmd import private_url as url
+    return url()
 
 
 def test_lockstep_daemon_answers_each_state_with_its_seq():

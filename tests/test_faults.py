@@ -382,7 +382,8 @@ def test_refused_realtime_request_is_reported(monkeypatch, capsys):
 
 # ============================================================================ processes
 def private_url() -> str:
-    return f"udpm://239.255.76.67:{random.SystemRandom().randint(20000, 60000)}?ttl=0"
+    from bgloco.tools.sim_cmd import private_url as url
+    return url()
 
 
 class Listener:

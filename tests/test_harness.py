@@ -9,7 +9,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import random
 import signal
 import subprocess
 import sys
@@ -41,7 +40,8 @@ def tello():
 
 
 def _url() -> str:
-    return f"udpm://239.255.76.67:{random.SystemRandom().randint(20000, 60000)}?ttl=0"
+    from bgloco.tools.sim_cmd import private_url
+    return private_url()
 
 
 def _hold(robot, kp_scale=1.0, mode=bglcm.joint_command_t.MODE_ACTIVE):

@@ -207,14 +207,15 @@ def test_sim_ctrl_c_stops_both_and_writes_the_summary(tmp_path):
 
 @needs_robot
 def test_daemon_cmd_sigterm_writes_summary(tmp_path):
-    import random
     import signal
+
+    from bgloco.tools import sim_cmd
 
     import lcm
 
     from bgloco.messages import channels
 
-    url = f"udpm://239.255.76.67:{random.randint(20000, 60000)}?ttl=0"
+    url = sim_cmd.private_url()
     lc = lcm.LCM(url)
     heard = []
     lc.subscribe(channels.STATUS, lambda c, d: heard.append(d))
@@ -260,10 +261,11 @@ def test_daemon_stops_when_its_parent_is_killed():
     """A daemon started with tools.lifetime.child_env (as `bgloco sim` starts it, in a session of
     its own) stops when its parent is SIGKILLed, instead of publishing on as an orphan."""
     import os
-    import random
     import signal
 
-    url = f"udpm://239.255.76.67:{random.randint(20000, 60000)}?ttl=0"
+    from bgloco.tools import sim_cmd
+
+    url = sim_cmd.private_url()
     parent = subprocess.Popen([sys.executable, "-c", PARENT, url], stdout=subprocess.PIPE, text=True)
     child = int(parent.stdout.readline())
     try:

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import json
 import os
-import random
 import signal
 import subprocess
 import sys
@@ -50,7 +49,9 @@ def vm_rss_kb(pid: int) -> int | None:
 @pytest.mark.slow
 @pytest.mark.timeout(int(SOAK_MINUTES * 60) + 300)  # the suite's 600 s cap would cut the soak short
 def test_soak_lockstep_standing_no_fall_no_rss_growth(tmp_path):
-    url = f"udpm://239.255.76.67:{random.SystemRandom().randint(20000, 60000)}?ttl=0"
+    from bgloco.tools.sim_cmd import private_url
+
+    url = private_url()
     wall_s = SOAK_MINUTES * 60.0
     env = child_env(dict(os.environ, LCM_DEFAULT_URL=url))   # the children stop if pytest is killed
     d_out, h_out = open(tmp_path / "daemon.out", "wb"), open(tmp_path / "harness.out", "wb")

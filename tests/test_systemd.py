@@ -18,7 +18,6 @@ send READY=1 and then WATCHDOG=1 at about WATCHDOG_USEC / 2; a stall injected in
 from __future__ import annotations
 
 import os
-import random
 import shutil
 import signal
 import socket
@@ -36,7 +35,8 @@ INSTALLED = "/opt/bgloco/venv/bin/bgloco"
 
 
 def private_url() -> str:
-    return f"udpm://239.255.76.67:{random.SystemRandom().randint(20000, 60000)}?ttl=0"
+    from bgloco.tools.sim_cmd import private_url as url
+    return url()
 
 
 def test_the_three_units_and_the_env_file_exist():
