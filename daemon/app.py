@@ -71,7 +71,7 @@ from typing import Literal
 import numpy as np
 
 from bgloco.messages import bglcm, channels, decode, joint_order_hash
-from bgloco.messages.transport import connect, lcm_url
+from bgloco.messages.transport import connect, lcm_url, subscribe
 from bgloco.messages.validate import ValidationError, validate
 from bgloco.tools.typed_config import to_dict
 
@@ -259,10 +259,10 @@ class Daemon:
         self._status.controller = controller.name
         self._status.period = self.loop.period
         self._subs = [
-            lc.subscribe(channels.JOINT_STATE, self._on_joint_state),
-            lc.subscribe(channels.IMU, self._on_imu),
-            lc.subscribe(channels.HEIGHTMAP, self._on_heightmap),
-            lc.subscribe(channels.OPERATOR, self._on_operator),
+            subscribe(lc, channels.JOINT_STATE, self._on_joint_state),
+            subscribe(lc, channels.IMU, self._on_imu),
+            subscribe(lc, channels.HEIGHTMAP, self._on_heightmap),
+            subscribe(lc, channels.OPERATOR, self._on_operator),
         ]
         self._t_start_wall = time.monotonic()
         self._cpu_start = time.process_time()

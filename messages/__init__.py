@@ -15,9 +15,9 @@ except ImportError as exc:  # pragma: no cover - exercised only on a fresh clone
 
 from .channels import CHANNELS, Channel  # noqa: E402
 from .validate import ValidationError, validate, decode  # noqa: E402
-from .transport import DEFAULT_URL, connect, joint_order_hash  # noqa: E402
+from .transport import DEFAULT_URL, connect, joint_order_hash, subscribe  # noqa: E402
 
 __all__ = [
     "CHANNELS", "Channel", "ValidationError", "validate", "decode",
-    "DEFAULT_URL", "connect", "joint_order_hash", "bglcm",
+    "DEFAULT_URL", "connect", "joint_order_hash", "subscribe", "bglcm",
 ]

@@ -39,6 +39,18 @@ def connect(url: str | None = None) -> lcm.LCM:
     return lc
 
 
+def subscribe(lc: lcm.LCM, channel: str, handler):
+    """`lc.subscribe(channel, handler)`, or LcmUnavailable when LCM could not bind its receive socket
+    (it binds at the first subscribe; on failure it prints "bind: ..." and returns no subscription,
+    and the process would hear nothing): another socket holds the URL's port without
+    SO_REUSEADDR (a sender's auto-bound socket on an ephemeral port, say)."""
+    sub = lc.subscribe(channel, handler)
+    if sub is None:
+        raise LcmUnavailable(f"cannot subscribe to {channel!r}: LCM could not bind its receive socket (another "
+                             "socket holds the URL's port?); use another port in LCM_DEFAULT_URL / --lcm-url")
+    return sub
+
+
 def joint_order_hash(joint_names) -> int:
     """A stable signed 63-bit hash of the comma-joined joint names (CRC-32 of both halves)."""
     text = ",".join(joint_names).encode()

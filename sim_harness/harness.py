@@ -283,14 +283,14 @@ class Harness:
         self._given_lc = lc is not None
         self.lc = lc if lc is not None else messages.connect(config.lcm_url or None)
         self._subs = [
-            self.lc.subscribe(channels.JOINT_COMMAND, self._on_command),
-            self.lc.subscribe(channels.SIM_CONTROL, self._on_control),
+            messages.subscribe(self.lc, channels.JOINT_COMMAND, self._on_command),
+            messages.subscribe(self.lc, channels.SIM_CONTROL, self._on_control),
         ]
         self._can_lockstep = self.can_bus is not None and config.mode == "lockstep"
         self._bridge_state_seq = -1  # via CAN, lockstep: seq of the newest BG_JOINT_STATE heard from the bridge
         self._bridge_state_utime = -1  # ... and its utime
         if self._can_lockstep:
-            self._subs.append(self.lc.subscribe(channels.JOINT_STATE, self._on_bridge_state))
+            self._subs.append(messages.subscribe(self.lc, channels.JOINT_STATE, self._on_bridge_state))
         self.truth_every = _truth_every(config)
         self._enc = Encoders()  # byte-exact fast encoders of the outgoing messages
         self._commands = CommandCache()  # decode + validate, cached for a repeated command

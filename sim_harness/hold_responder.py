@@ -44,10 +44,10 @@ class HoldResponder:
         self.answer_limit: int | None = None  # stop answering after this many answers (None: never)
         self.recorded: list[tuple[str, bytes]] = []
         self._record = record
-        self._subs = [lc.subscribe(channels.JOINT_STATE, self._on_state)]
+        self._subs = [messages.subscribe(lc, channels.JOINT_STATE, self._on_state)]
         if record:
             for ch in (channels.OPERATOR, channels.IMU, channels.HEIGHTMAP, channels.SIM_TRUTH):
-                self._subs.append(lc.subscribe(ch, self._on_other))
+                self._subs.append(messages.subscribe(lc, ch, self._on_other))
 
     def _on_other(self, channel, data):
         self.recorded.append((channel, data))

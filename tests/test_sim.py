@@ -552,7 +552,7 @@ def test_a_port_lcm_cannot_bind_is_an_error_and_a_private_one_is_drawn_again(mon
     port = blocker.getsockname()[1]
     blocked = f"udpm://239.255.76.67:{port}?ttl=0"
     try:
-        with pytest.raises(LcmUnavailable, match=f"cannot subscribe on '{re.escape(blocked)}.*could not bind"):
+        with pytest.raises(LcmUnavailable, match=f"on '{re.escape(blocked)}.*cannot subscribe.*could not bind"):
             sim_cmd._Recorder(blocked, None)
         drawn = iter([blocked, sim_cmd.private_url()])
         monkeypatch.setattr(sim_cmd, "private_url", lambda rng=None: next(drawn))
@@ -594,3 +594,28 @@ def test_eval_keeps_the_other_runs_when_one_cannot_start(monkeypatch, tmp_path, 
     assert cli.main(["eval", "--robot", "tello", "--course", "gap_0.3", "--courses", "3", "--seed", "10",
                      "--json", str(tmp_path / "e2.json")]) == 1
     assert "1 of 3 runs did not start" in capsys.readouterr().err
+
+
+def test_daemon_on_a_port_lcm_cannot_bind_exits_with_the_reason(capsys):
+    """messages.subscribe: the daemon (and the harness and CAN bridge, which subscribe the same
+    way) on a URL whose port LCM cannot bind stops with exit 3 and the reason, instead of running
+    deaf (its safety damping for ever on stale inputs)."""
+    import socket
+
+    import lcm
+
+    from bgloco.messages import subscribe
+    from bgloco.messages.transport import LcmUnavailable
+    from bgloco.tools import cli
+
+    blocker = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    blocker.bind(("0.0.0.0", 0))
+    blocked = f"udpm://239.255.76.67:{blocker.getsockname()[1]}?ttl=0"
+    try:
+        with pytest.raises(LcmUnavailable, match="cannot subscribe to 'BG_IMU'"):
+            subscribe(lcm.LCM(blocked), "BG_IMU", lambda c, d: None)
+        assert cli.main(["daemon", "--robot", "tello", "--mode", "realtime", "--duration", "0.1",
+                         "--lcm-url", blocked, "--quiet"]) == 3
+        assert "could not bind its receive socket" in capsys.readouterr().err
+    finally:
+        blocker.close()

@@ -184,7 +184,7 @@ class _Recorder:
         import lcm
 
         from bgloco.messages import bglcm, channels
-        from bgloco.messages.transport import connect
+        from bgloco.messages.transport import LcmUnavailable, connect, subscribe
 
         self._bglcm = bglcm
         self._status_ch, self._truth_ch = channels.STATUS, channels.SIM_TRUTH
@@ -198,18 +198,14 @@ class _Recorder:
         url = with_recv_buffer(url)
         self.lc = connect(url)
         self.log = None
-        if log_path is not None:
-            subs = [self.lc.subscribe(".*", self._on_any)]
-        else:
-            subs = [self.lc.subscribe(self._status_ch, self._on_any),
-                    self.lc.subscribe(self._truth_ch, self._on_any)]
-        if any(sub is None for sub in subs):
-            # LCM binds its receive socket at the first subscribe; when that fails it prints
-            # "bind: ..." and returns no subscription: nothing of the run would be heard
-            from bgloco.messages.transport import LcmUnavailable
-
-            raise LcmUnavailable(f"cannot subscribe on {url!r}: LCM could not bind its receive socket "
-                                 "(another socket holds that port?); choose another --lcm-url port")
+        try:
+            if log_path is not None:
+                subs = [subscribe(self.lc, ".*", self._on_any)]
+            else:
+                subs = [subscribe(self.lc, self._status_ch, self._on_any),
+                        subscribe(self.lc, self._truth_ch, self._on_any)]
+        except LcmUnavailable as exc:
+            raise LcmUnavailable(f"on {url!r}: {exc}") from None
         if log_path is not None:
             log_path.parent.mkdir(parents=True, exist_ok=True)
             self.log = lcm.EventLog(str(log_path), "w", overwrite=True)

@@ -95,7 +95,7 @@ import numpy as np
 
 from bgloco.daemon import sdnotify
 from bgloco.daemon.loop import FixedRateLoop, MonotonicClock
-from bgloco.messages import bglcm, channels, connect, joint_order_hash
+from bgloco.messages import bglcm, channels, connect, joint_order_hash, subscribe
 from bgloco.messages.transport import lcm_url
 from bgloco.messages.validate import ValidationError, decode
 from bgloco.tools.typed_config import to_dict
@@ -325,11 +325,11 @@ class BridgeProcess:
         self._cmd_state_seq = -1  # the newest command's state_seq (lockstep waits on it)
         self._imu_seq = -1  # lockstep: the newest BG_IMU seq heard (the harness's period)
         self._subs = [
-            self.lc.subscribe(channels.JOINT_COMMAND, self._on_joint_command),
-            self.lc.subscribe(channels.OPERATOR, self._on_operator),
+            subscribe(self.lc, channels.JOINT_COMMAND, self._on_joint_command),
+            subscribe(self.lc, channels.OPERATOR, self._on_operator),
         ]
         if config.lockstep:
-            self._subs.append(self.lc.subscribe(channels.IMU, self._on_imu))
+            self._subs.append(subscribe(self.lc, channels.IMU, self._on_imu))
 
     # ------------------------------------------------------------------ LCM in
     def _reject(self, reason: str, text: str) -> None:
