@@ -110,6 +110,8 @@ def test_bench_requests_end_with_the_block(device):
 
     with pytest.raises(ValueError, match="--cpu-latency-us -3"):
         RealtimeRequests(cpu_latency_us=-3)
+    with pytest.raises(ValueError, match="--cpu-latency-us 2000000001"):
+        RealtimeRequests(cpu_latency_us=realtime.CPU_LATENCY_MAX_US + 1)
     with RealtimeRequests(cpu_latency_us=0) as lines:
         assert lines == [f"CPU latency limit 0 us ({device}): granted"] and realtime.cpu_latency_held()
     assert not realtime.cpu_latency_held()

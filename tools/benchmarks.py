@@ -103,8 +103,10 @@ class RealtimeRequests:
     def __init__(self, rt_priority: int = 0, lock_memory: bool = False, cpu_latency_us: int = -1):
         if not 0 <= rt_priority <= 99:
             raise ValueError(f"--rt-priority {rt_priority}: must be 0 (off) or 1..99")
-        if cpu_latency_us < -1:
-            raise ValueError(f"--cpu-latency-us {cpu_latency_us}: must be -1 (off) or >= 0 us")
+        from bgloco.daemon.realtime import CPU_LATENCY_MAX_US
+
+        if not -1 <= cpu_latency_us <= CPU_LATENCY_MAX_US:
+            raise ValueError(f"--cpu-latency-us {cpu_latency_us}: must be -1 (off) or 0..{CPU_LATENCY_MAX_US} us")
         self.rt_priority, self.lock_memory, self.cpu_latency_us = rt_priority, lock_memory, cpu_latency_us
         self.lines: list[str] = []
 
