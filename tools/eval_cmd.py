@@ -109,11 +109,13 @@ def evaluate(robot: str = "tello", n_courses: int = 30, seed: int = 2024, planne
         cfg = sim_cmd.SimConfig(robot=robot, course=course, seed=s, mode="lockstep",
                                 duration_s=duration, controller="walk", planner=planner, speed=speed,
                                 carry_box_kg=carry_box_kg, goal="cross", log=log, progress=False)
+        run_error = False
         try:
             r = sim_cmd.run(cfg)
         except Exception as exc:  # noqa: BLE001 - a run that cannot start must not lose the others' results
+            run_error = True
             r = {"success": False, "reason": f"run error: {type(exc).__name__}",
-                 "error": f"{type(exc).__name__}: {exc}", "run_error": True}
+                 "error": f"{type(exc).__name__}: {exc}"}
         obstacles = list((r.get("harness") or {}).get("obstacles") or [])
         row = {"seed": s, "course": crs.name,
                "obstacles": [o.kind for o in crs.obstacles],
@@ -124,7 +126,7 @@ def evaluate(robot: str = "tello", n_courses: int = 30, seed: int = 2024, planne
                "success": bool(r["success"]), "reason": r["reason"],
                "distance_m": r.get("distance_m"), "sim_time_s": r.get("sim_time_s"),
                "wall_time_s": r.get("wall_time_s"), "error": r.get("error", ""), "plots": []}
-        if r.get("run_error"):
+        if run_error:
             row["run_error"] = True           # no result: `bgloco eval-compare` leaves it out
         if plot_dir and not row["success"] and log and os.path.exists(log):
             from bgloco.tools.log_tools import plot_log
