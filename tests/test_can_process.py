@@ -92,10 +92,10 @@ while time.monotonic() - t0 < float(sys.argv[7]):  # an orphan (test runner kill
 def _ports() -> tuple[int, int]:
     """(LCM port, first of three CAN-bus UDP ports): random below the ephemeral range and apart
     (the ports `bgloco sim` draws, tools/sim_cmd.py)."""
-    from bgloco.tools.sim_cmd import private_can_bus, private_url
+    from bgloco.tools.sim_cmd import private_can_bus, private_url, url_port
 
     url = private_url()
-    return int(url.rsplit(":", 1)[1].split("?")[0]), private_can_bus(url)[1]
+    return url_port(url), private_can_bus(url)[1]
 
 
 def _multicast_or_skip(url: str, udp_port: int) -> None:

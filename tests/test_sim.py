@@ -528,7 +528,7 @@ def test_private_ports_stay_below_the_ephemeral_range(monkeypatch, tmp_path):
     f.write_text("32768\t60999\n")
     assert sim_cmd.private_port_range() == (20000, 32767)
     rng = random.Random(5)
-    ports = [int(sim_cmd.private_url(rng).rsplit(":", 1)[1].split("?")[0]) for _ in range(200)]
+    ports = [sim_cmd.url_port(sim_cmd.private_url(rng)) for _ in range(200)]
     assert min(ports) >= 20000 and max(ports) <= 32767
     group, port = sim_cmd.private_can_bus("udpm://239.255.76.67:25000?ttl=0", rng)
     assert 20000 <= port <= 32757 and not port - 5 <= 25000 <= port + 10

@@ -82,6 +82,12 @@ def private_url(rng: random.Random | None = None) -> str:
     return f"udpm://239.255.76.67:{port}?ttl=0"
 
 
+def url_port(lcm_url: str) -> int:
+    """The port of a udpm URL ("udpm://239.255.76.67:7667?ttl=0" -> 7667); 0 for other providers."""
+    tail = lcm_url.rsplit(":", 1)[-1].split("?")[0] if lcm_url.startswith("udpm://") else ""
+    return int(tail) if tail.isdigit() else 0
+
+
 PRIVATE_URL_TRIES = 5
 """Private URLs tried for one run before its LCM error is raised (`run`)."""
 
@@ -305,10 +311,7 @@ def private_can_bus(lcm_url: str, rng: random.Random | None = None) -> tuple[str
     with a margin) keep clear of the LCM URL's port. Python-can binds each bus to its port
     on every address, so it is the port that keeps runs apart."""
     rng = rng or random.SystemRandom()
-    lcm_port = 0
-    tail = lcm_url.rsplit(":", 1)[-1].split("?")[0] if lcm_url.startswith("udpm://") else ""
-    if tail.isdigit():
-        lcm_port = int(tail)
+    lcm_port = url_port(lcm_url)
     lo, hi = private_port_range()
     while True:
         port = rng.randint(lo, hi - 10)
