@@ -30,7 +30,8 @@ Per tick at time t (the joint state's time):
 4. MPC (ConvexMpc) re-solved every `mpc_period` s from the estimate: synchronously in
    lockstep, in a worker process in real time (mpc_worker.py; `prepare` waits for its start-up
    before the daemon's loop, and the ticks after a reset hold the stance until its first plan
-   arrives: `_hold`). The reference integrates
+   arrives: `_hold`). In real time steps 3 and 4 come after the command (step 6), one slice
+   per tick (`_plan_ahead`). The reference integrates
    the action's v_des along the heading and the operator's yaw rate (omni-directional
    walking). The contact points of feet standing on their current foothold are replaced
    by the estimator's filtered contact points (where the feet really are). With
@@ -123,6 +124,9 @@ _FLIGHT_GAITS = frozenset(g for g, seq in GAITS.items() if seq.has_flight())
 G_W = np.array([0.0, 0.0, -GRAVITY])
 LEVEL_STEP = 0.02
 """m: a height change larger than this between two footholds (or support levels) is a step up or down."""
+SLICE_COVER = 0.02
+"""s: the real-time loop ends its share of a re-plan between dropping the queued actions and
+queueing new ones only while the running action lasts this long (`_cover_horizon_steps`)."""
 
 
 @dataclass(frozen=True)
@@ -393,42 +397,25 @@ class TerrainMemory:
 
     def heights_at_xy(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """`height_at_xy` at many points at once (the same rule and result per point; the test
-        compares the two). The lines are read newest first in blocks (lines × points), the first
-        block of `fuse` + 2 lines, then the rest for the points not yet covered `fuse` times.
-        Both forms are kept: one point costs ~10 µs in the scalar loop (footholds, swing
-        clearance samples) against ~0.3 ms here, a whole planner line 0.4 ms here against
-        several ms in the loop."""
+        compares the two), in one pass over all lines (lines × points; newest first). One point
+        costs ~10 µs in the scalar loop (footholds, swing clearance samples) against ~0.2 ms
+        here, a whole planner line ~0.2 ms here against several ms in the loop. (Reading the
+        newest `fuse` + 2 lines first and the rest only for the points they left short took
+        1.5x as long: the cost is numpy's per-call overhead, not the elements.)"""
         x, y = np.asarray(x, float).ravel(), np.asarray(y, float).ravel()
         n_pts = x.size
         if not self._lines:
             return np.full(n_pts, np.nan)
         o, c, s, res, m, h = self._arrays()
-        n_lines, fuse = len(o), self.fuse
-        count = np.zeros(n_pts, int)
-        first = np.full(n_pts, np.nan)          # the newest covering line's value
-        seen = np.zeros(n_pts, bool)
-        vals = np.full((fuse, n_pts), np.inf)   # the used values (+inf: none)
-        todo = np.arange(n_pts)
-        start, block = 0, fuse + 2
-        while todo.size and start < n_lines:
-            sl = slice(start, min(n_lines, start + block))
-            a = (x[todo][None] - o[sl, :1]) * c[sl, None] + (y[todo][None] - o[sl, 1:]) * s[sl, None]
-            r, mm = res[sl, None], m[sl, None]
-            cover = (a >= -0.5 * r) & (a < (mm - 0.5) * r)
-            v = np.take_along_axis(h[sl], np.clip(np.floor(a / r + 0.5).astype(int), 0, mm - 1), axis=1)
-            cum = count[todo][None] + np.cumsum(cover, axis=0)
-            new = cover.any(axis=0) & ~seen[todo]
-            if new.any():
-                cols = np.flatnonzero(new)
-                first[todo[cols]] = v[np.argmax(cover[:, cols], axis=0), cols]
-                seen[todo[cols]] = True
-            li, pj = np.nonzero(cover & (cum <= fuse))
-            vals[cum[li, pj] - 1, todo[pj]] = v[li, pj]
-            count[todo] = np.minimum(cum[-1], fuse)
-            done = (count[todo] >= fuse) | (seen[todo] & ~np.isfinite(first[todo]))
-            todo = todo[~done]
-            start, block = sl.stop, n_lines
-        out = first
+        fuse = self.fuse
+        a = (x[None] - o[:, :1]) * c[:, None] + (y[None] - o[:, 1:]) * s[:, None]
+        r, mm = res[:, None], m[:, None]
+        cover = (a >= -0.5 * r) & (a < (mm - 0.5) * r)
+        v = np.take_along_axis(h, np.clip(np.floor(a / r + 0.5).astype(np.intp), 0, mm - 1), axis=1)
+        cum = np.cumsum(cover, axis=0)          # covering lines so far, newest first
+        count = np.minimum(cum[-1], fuse)       # the lines a point's height is read from
+        out = v[np.argmax(cover, axis=0), np.arange(n_pts)]     # the newest covering line's value
+        vals = np.where(cover & (cum <= fuse), v, np.inf)       # the used values (+inf: none)
         many = (count > 1) & (np.isfinite(vals).sum(axis=0) == count)
         if many.any():
             # each point's median: its `count` values sorted (+inf for the rows not used, last)
@@ -565,7 +552,10 @@ class WalkController:
         self._hm_utime = None
         self._clear_terrain_under_contacts()
         self._prefetch_line = False     # a scan arrived since the planner line was read ahead
-        self._pending_request: MpcRequest | None = None   # built this tick, sent at its end (step)
+        self._pending_request: MpcRequest | None = None   # built in a tick, sent at its end (step)
+        self._pending_hold = False      # ... or at the end of the next tick (a periodic solve: _plan_ahead)
+        self._job = None                # real time: the plan work still to do, one slice per tick (_plan_ahead)
+        self._replan_due = False        # real time: a plan arrived while that work was unfinished
         self.schedule: ContactSchedule | None = None
         self.plan: MpcPlan | None = None
         self._hold_at = (np.zeros(3), np.eye(3))   # (CoM, orientation) held until the first plan (reset)
@@ -666,12 +656,22 @@ class WalkController:
         """Queue actions until the schedule covers the horizon. replan: first drop the queued
         actions that have not started (re-planned from the newest prediction, as the seed
         paper's policy does "every time the MPC produces a new prediction")."""
+        for _ in self._cover_horizon_steps(t, est, op, replan):
+            pass
+
+    def _cover_horizon_steps(self, t: float, est: EstimatorOutput, op, replan: bool = False):
+        """`_cover_horizon` as a generator that yields where the real-time loop may end its tick's
+        share of the work (`_plan_steps`): after the re-targeting, when the queue still covers
+        `SLICE_COVER` s, and after each queued action. The queue read between two yields (by the
+        next tick's contact flags and swings) is consistent: the running action stays in it."""
         sched = self.schedule
         if replan:
             n = sched.drop_after(t)
             if n:
                 del self.actions[-n:]
             self._retarget_right(t, est)
+            if sched.covers(t, SLICE_COVER):
+                yield
         while not sched.covers(t, self.horizon):
             t_a = sched.t_end
             p_c, v_c, yaw = self._plan_state_at(t_a, est)
@@ -692,6 +692,7 @@ class WalkController:
             left_fh, right_fh = self._footholds(action, right, float(yaw), max(t_a, t), est)
             sched.append(action, left_fh, right_fh, t_start=max(t_a, t))
             self.actions.append((max(t_a, t), action))
+            yield
         sched.drop_before(t - 1.0)
 
     def _retarget_right(self, t: float, est: EstimatorOutput) -> None:
@@ -831,8 +832,14 @@ class WalkController:
         return ph
 
     def _solve_mpc(self, t: float, est: EstimatorOutput, op, contact_now: np.ndarray) -> None:
+        for _ in self._solve_mpc_steps(t, est, op, contact_now):
+            pass
+
+    def _solve_mpc_steps(self, t: float, est: EstimatorOutput, op, contact_now: np.ndarray):
+        """`_solve_mpc` as a generator: yields once, after the contact window (`_plan_steps`)."""
         tk = self.mpc.knot_times(t)
         window = self._window_with_measured_stance(self.schedule.window(tk), t, est, contact_now)
+        yield
         state = SrbState(est.p_WCoM, est.R_WB, est.v_WCoM, est.w_B)
         # the reference heading starts at the held heading yaw_des (integrated operator yaw rate),
         # not the measured one: otherwise nothing holds the heading and straight walks curve
@@ -1131,7 +1138,8 @@ class WalkController:
         # stance (`_hold`), which a cold solve of 10-35 ms had stalled
         op = inputs.operator
         self._cover_horizon(inputs.t, est, op)
-        self._pending_request = None
+        self._pending_request, self._pending_hold = None, False
+        self._job, self._replan_due = None, False
         self._solve_mpc(inputs.t, est, op, np.ones(self.wbc.num_contacts, bool))
         self._send_pending_request()
         self.plan = None if self.mpc.asynchronous else self.mpc.poll()
@@ -1202,11 +1210,14 @@ class WalkController:
 
     def step(self, inputs: ControllerInputs) -> JointCommand:
         """One control tick: the joint command from this tick's inputs (`_step`); an MPC request
-        built in it goes to the worker last."""
+        built in it goes to the worker last (a periodic one at the end of the next tick)."""
         try:
             return self._step(inputs)
         finally:
-            self._send_pending_request()
+            if self._pending_hold:
+                self._pending_hold = False
+            else:
+                self._send_pending_request()
 
     def _send_pending_request(self) -> None:
         """Submit the MPC request `_solve_mpc` held back (asynchronous mode), if any."""
@@ -1255,18 +1266,84 @@ class WalkController:
         new = self.mpc.poll()
         if new is not None:
             self.plan = new
-        self._cover_horizon(t, est, op, replan=new is not None and c.replan)
+        # In lockstep the plan work (planner queries, footholds, the MPC solve) comes before the
+        # command, which uses the plan solved in this tick. In real time (the worker solves) it
+        # comes after the command: the command reads the newest plan either way, the work only
+        # changes actions that have not started (and the running action's right foothold before
+        # that foot lifts off, while it stands), and the WBIC then runs on the caches a plain
+        # tick leaves (it took 0.45-0.52 ms after that work against 0.36 ms without).
+        if not self.mpc.asynchronous:
+            self._plan_ahead(t, est, op, contact, new)
+        if self.mpc.error is not None and self.plan is None or (
+                self.mpc.error is not None and self.plan is not None and t - self.plan.t0 > 0.2):
+            self.fault = f"mpc: {self.mpc.error}"
+            return self._damp(inputs)
+        if self.plan is None:
+            if not self.mpc.asynchronous:
+                return self._damp(inputs)
+            cmd = self._hold(inputs, est, contact)
+        else:
+            cmd = self._command(t, est, op, contact, early, late, inputs)
+        if self.mpc.asynchronous:
+            self._plan_ahead(t, est, op, contact, new)
+        return cmd
+
+    def _plan_ahead(self, t: float, est: EstimatorOutput, op, contact: np.ndarray, new) -> None:
+        """The tick's plan work (`_plan_steps`). In lockstep all of it, in this tick. In real time
+        one slice of it per tick, after the command: the re-targeting of the right foot, one
+        planner query with its footholds, the MPC request's contact window, the rest of the
+        request, or the planner line's read-ahead (0.2-0.6 ms each on the 2-core machine). In one
+        tick the re-plan from a new plan and the request took 0.5-0.7 ms each, and made the slowest
+        ticks of the loop (p99 over 2 ms). The request goes out a tick or two later (the plans are
+        read by time; their age when read rose from 18 to 22 ms). A slice runs from the state of
+        the tick its work started in; a new plan that arrives meanwhile is re-planned from when
+        that work is done. A change of the contact state (a touch-down early or late) does the
+        unfinished work and then the re-solve at once."""
+        c = self.config
+        if not self.mpc.asynchronous:
+            for _ in self._plan_steps(t, est, op, contact, new is not None and c.replan, new):
+                pass
+            return
+        self._replan_due = self._replan_due or (new is not None and c.replan)
+        if self._job is not None and self._contact_changed(t, contact):
+            for _ in self._job:       # finish it: the re-solve below needs the queue it builds
+                pass
+            self._job = None
+        urgent = self._job is None and self._contact_changed(t, contact)
+        if self._job is None:
+            self._job = self._plan_steps(t, est, op, contact, self._replan_due, new)
+            self._replan_due = False
+        for _ in self._job:
+            if not urgent:
+                return                # the rest in the next tick
+        self._job = None
+
+    def _contact_changed(self, t: float, contact: np.ndarray) -> bool:
+        """The contact state differs from the last solve's (a re-solve is due at once)."""
+        c = self.config
+        changed = c.mpc_actual_contact and not np.array_equal(contact, self._solve_contact)
+        if c.mpc_early_landing and not changed and not np.array_equal(contact, self._solve_contact):
+            changed = any(self._early_landing(f, t, contact) is not None for f in range(2))
+        return changed
+
+    def _plan_steps(self, t: float, est: EstimatorOutput, op, contact: np.ndarray, replan: bool, new):
+        """Generator of the plan work (`_plan_ahead`), yielding between slices: keep the schedule
+        covered (re-planned from a new plan: `replan`), re-solve the MPC when due or when the
+        contact state changed, else read ahead for the next heavy tick."""
+        c = self.config
+        yield from self._cover_horizon_steps(t, est, op, replan=replan)
         # re-solve at once when the contact state changes (touch-down early or late, a held foot)
-        contact_changed = c.mpc_actual_contact and not np.array_equal(contact, self._solve_contact)
-        if c.mpc_early_landing and not contact_changed and not np.array_equal(contact, self._solve_contact):
-            contact_changed = any(self._early_landing(f, t, contact) is not None for f in range(2))
+        contact_changed = self._contact_changed(t, contact)
         solved = False
         if t >= self._next_solve - 1e-9 or contact_changed:
             if self.mpc.asynchronous:
                 if not self.mpc.busy:
-                    self._solve_mpc(t, est, op, contact)
+                    yield from self._solve_mpc_steps(t, est, op, contact)
                     self._next_solve = t + c.mpc_period
                     solved = True
+                    # a periodic request is sent at the end of the next tick (pickling and sending
+                    # it takes ~0.15 ms); one after a change of contact goes at once
+                    self._pending_hold = not contact_changed
             else:
                 self._solve_mpc(t, est, op, contact)
                 self._next_solve = t + c.mpc_period
@@ -1276,17 +1353,17 @@ class WalkController:
                     self.plan = new
                     if c.replan:      # re-plan the tail from the new prediction (next solve uses it)
                         self._cover_horizon(t, est, op, replan=True)
-        if not solved and new is None:     # a tick without MPC work: read ahead for the heavy ones
+        if not solved and new is None and self._pending_request is None:
+            # a tick without MPC work (nor a request to send): read ahead for the heavy ones
             if self._prefetch_line:
                 self._prefetch_planner_line(t)
             else:
                 self.schedule.prepare()
-        if self.mpc.error is not None and self.plan is None or (
-                self.mpc.error is not None and self.plan is not None and t - self.plan.t0 > 0.2):
-            self.fault = f"mpc: {self.mpc.error}"
-            return self._damp(inputs)
-        if self.plan is None:
-            return self._hold(inputs, est, contact) if self.mpc.asynchronous else self._damp(inputs)
+
+    def _command(self, t: float, est: EstimatorOutput, op, contact: np.ndarray, early, late,
+                 inputs: ControllerInputs) -> JointCommand:
+        """The joint command from the newest plan read at t: swing, hand and body targets, WBIC."""
+        c = self.config
         ps = self.plan.sample(t)
         # --- targets -----------------------------------------------------------------
         f_ref = ps.f_W

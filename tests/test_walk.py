@@ -740,6 +740,102 @@ def test_walk_controller_stands_until_the_first_plan_of_an_asynchronous_mpc_arri
         ctrl.close()
 
 
+class _NextTickMpc(_LateMpc):
+    """An asynchronous MPC whose plan comes in the tick after its request was sent (as the
+    worker's does in real time: it solves in the idle time after the tick); records when each
+    request was sent."""
+
+    def __init__(self, sync):
+        super().__init__(sync)
+        self.sent, self.tick = [], 0
+
+    def submit(self, req):
+        self.sent.append((self.tick, req.t0))
+        self._due = self.tick + 1
+        return super().submit(req)
+
+    def poll(self):
+        self.released = self.busy and self.tick >= self._due
+        return super().poll()
+
+
+def test_real_time_plan_work_is_one_slice_per_tick():
+    """Real time (an asynchronous MPC): the plan work after the command is cut into slices, one
+    per tick (`WalkController._plan_ahead`): no tick does two of a planner query, the MPC
+    request's contact window and a terrain line read ahead (a query may read its own line: it was
+    not read ahead since the last scan), a periodic request is sent
+    at the end of the tick after it was built; the queue always covers the next `SLICE_COVER` s,
+    every request covers the MPC horizon, and Tello walks 3 s on flat ground from it."""
+    from bgloco.daemon import walk as walk_mod
+    robot = _robot("tello")
+    ctrl = WalkController(robot_facts_from_robot(robot), robot, None)
+    emu = Emulator(robot, resolve("flat"), seed=0, take_every=4)
+    inputs = InputsReader(emu).inputs
+    work = []                                     # (tick, what) of the heavy pieces
+    tick = [0]
+
+    def tap(obj, name, what):
+        f = getattr(obj, name)
+
+        def g(*a, **k):
+            work.append((tick[0], what))
+            return f(*a, **k)
+        setattr(obj, name, g)
+
+    tap(ctrl.planner, "plan", "query")
+    tap(ctrl.terrain, "heights_at_xy", "line")
+    tap(ctrl, "_window_with_measured_stance", "window")
+    built, windows = [], []
+    make = walk_mod.MpcRequest
+
+    def request(*a, **k):
+        req = make(*a, **k)
+        built.append(tick[0])
+        windows.append(req.window)
+        return req
+    msg = bglcm.joint_command_t()
+    msg.joint_order_hash = joint_order_hash(robot.joint_names)
+    msg.num_joints = robot.n_joints
+    try:
+        ctrl.mpc = _NextTickMpc(ctrl.mpc)
+        walk_mod.MpcRequest = request
+        op = OperatorRequest(nominal_speed=0.4)
+        ctrl.reset(inputs(op))
+        x0 = float(emu.com()[0][0])
+        for k in range(1, 1501):                  # 3 s
+            tick[0] = ctrl.mpc.tick = k
+            inp = inputs(op)
+            cmd = ctrl.step(inp)
+            assert ctrl.fault is None, (k, ctrl.fault)
+            assert ctrl.schedule.covers(inp.t, walk_mod.SLICE_COVER), k
+            msg.seq, msg.mode = k, int(cmd.mode)
+            msg.q_des, msg.qd_des = cmd.q_des.tolist(), cmd.qd_des.tolist()
+            msg.kp, msg.kd, msg.tau_ff = cmd.kp.tolist(), cmd.kd.tolist(), cmd.tau_ff.tolist()
+            assert emu.apply_command(bglcm.joint_command_t.decode(msg.encode()))
+            emu.advance(4)
+    finally:
+        walk_mod.MpcRequest = make
+        ctrl.close()
+    per_tick = {}
+    for k, what in work:
+        per_tick.setdefault(k, []).append(what)
+    assert len(built) > 60 and sum(w == "query" for _, w in work) > 10
+    for k, whats in per_tick.items():
+        if k == 0:
+            continue                              # reset: all at once (before the first tick)
+        assert not ("query" in whats and "window" in whats), (k, whats)
+        assert not ("line" in whats and "window" in whats), (k, whats)
+        assert whats.count("line") <= 1, (k, whats)
+    # requests: each built over two ticks (the window, then the rest) and, when periodic, sent
+    # at the end of the next one
+    sent = dict(ctrl.mpc.sent)
+    late = [k for k in built if k + 1 in sent]
+    assert len(late) > 0.8 * len(built), (len(late), len(built))
+    assert all(w.covered for w in windows)
+    assert float(emu.com()[0][0]) - x0 > 0.8
+    assert float(emu.com()[0][2]) > 0.4          # standing: no fall
+
+
 def test_carried_box_is_in_the_walk_controllers_model_and_mpc():
     """The operator's carry_kg: half the box at each hand frame of the controller's own model
     (total mass +kg, the CoM moved towards the hands), the MPC's body as heavy; put down, the
