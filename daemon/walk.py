@@ -661,9 +661,10 @@ class WalkController:
 
     def _cover_horizon_steps(self, t: float, est: EstimatorOutput, op, replan: bool = False):
         """`_cover_horizon` as a generator that yields where the real-time loop may end its tick's
-        share of the work (`_plan_steps`): after the re-targeting, when the queue still covers
-        `SLICE_COVER` s, and after each queued action. The queue read between two yields (by the
-        next tick's contact flags and swings) is consistent: the running action stays in it."""
+        share of the work (`_plan_steps`): after the re-targeting and after each planner query,
+        when the queue still covers `SLICE_COVER` s, and after each queued action. The queue read
+        between two yields (by the next tick's contact flags and swings) is consistent: the
+        running action stays in it."""
         sched = self.schedule
         if replan:
             n = sched.drop_after(t)
@@ -689,6 +690,8 @@ class WalkController:
             action = self.planner.plan(obs, line)
             self._queries.append(PlannerQuery(t_a, self.planner.name, getattr(self.planner, "last_observation", None),
                                               action, time.perf_counter() - tic))
+            if sched.covers(t, SLICE_COVER):
+                yield                  # the queue is as it was: the footholds next
             left_fh, right_fh = self._footholds(action, right, float(yaw), max(t_a, t), est)
             sched.append(action, left_fh, right_fh, t_start=max(t_a, t))
             self.actions.append((max(t_a, t), action))
@@ -1291,7 +1294,7 @@ class WalkController:
     def _plan_ahead(self, t: float, est: EstimatorOutput, op, contact: np.ndarray, new) -> None:
         """The tick's plan work (`_plan_steps`). In lockstep all of it, in this tick. In real time
         one slice of it per tick, after the command: the re-targeting of the right foot, one
-        planner query with its footholds, the MPC request's contact window, the rest of the
+        planner query, its footholds, the MPC request's contact window, the rest of the
         request, or the planner line's read-ahead (0.2-0.6 ms each on the 2-core machine). In one
         tick the re-plan from a new plan and the request took 0.5-0.7 ms each, and made the slowest
         ticks of the loop (p99 over 2 ms). The request goes out a tick or two later (the plans are

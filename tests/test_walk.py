@@ -761,8 +761,8 @@ class _NextTickMpc(_LateMpc):
 
 def test_real_time_plan_work_is_one_slice_per_tick():
     """Real time (an asynchronous MPC): the plan work after the command is cut into slices, one
-    per tick (`WalkController._plan_ahead`): no tick does two of a planner query, the MPC
-    request's contact window and a terrain line read ahead (a query may read its own line: it was
+    per tick (`WalkController._plan_ahead`): no tick does two of a planner query, its footholds,
+    the MPC request's contact window and a terrain line read ahead (a query may read its own line: it was
     not read ahead since the last scan), a periodic request is sent
     at the end of the tick after it was built; the queue always covers the next `SLICE_COVER` s,
     every request covers the MPC horizon, and Tello walks 3 s on flat ground from it."""
@@ -783,6 +783,7 @@ def test_real_time_plan_work_is_one_slice_per_tick():
         setattr(obj, name, g)
 
     tap(ctrl.planner, "plan", "query")
+    tap(ctrl, "_footholds", "footholds")
     tap(ctrl.terrain, "heights_at_xy", "line")
     tap(ctrl, "_window_with_measured_stance", "window")
     built, windows = [], []
@@ -824,6 +825,7 @@ def test_real_time_plan_work_is_one_slice_per_tick():
         if k == 0:
             continue                              # reset: all at once (before the first tick)
         assert not ("query" in whats and "window" in whats), (k, whats)
+        assert not ("query" in whats and "footholds" in whats), (k, whats)
         assert not ("line" in whats and "window" in whats), (k, whats)
         assert whats.count("line") <= 1, (k, whats)
     # requests: each built over two ticks (the window, then the rest) and, when periodic, sent
