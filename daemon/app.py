@@ -397,6 +397,10 @@ class Daemon:
         if self._stall_pending:
             self._maybe_stall(utime * 1e-6 if self.lockstep else now - (self._t_loop0 or now))
         cmd = None
+        # a controller with `step_command` and `after_command` (Controller's docstring) has its
+        # tick split around the command's publication
+        ctl = self.controller
+        after = getattr(ctl, "after_command", None) if hasattr(ctl, "step_command") else None
         if faults == Fault.NONE and not self.safety.damp_requested:
             try:
                 inputs = self._inputs()
@@ -408,7 +412,7 @@ class Daemon:
                     self.resumes += 1
                     self.message = f"controller {self.controller.name} resumed after {self._dropout} damped ticks"
                 self._dropout = 0
-                cmd = self.controller.step(inputs)
+                cmd = ctl.step_command(inputs) if after is not None else ctl.step(inputs)
                 why = self.safety.post_check(cmd, getattr(self.controller, "foot_targets", None))
             except Exception as exc:  # a controller bug must end in damping, not a dead daemon
                 why = f"controller {self.controller.name} raised {type(exc).__name__}: {exc}"
@@ -440,6 +444,17 @@ class Daemon:
         self._publish_command(cmd, seq, utime)
         if self._controller_running and cmd is not self.safety.damping:   # after the command: lockstep waits on it
             self.monitor.after_tick(utime * 1e-6 if self.lockstep else now, utime, self.controller)
+            if after is not None:
+                # the controller's work its command does not wait for (the walk controller's plan
+                # work in real time): after the command is out, so not in its latency
+                try:
+                    after()
+                except Exception as exc:  # as after a vetoed command: reset before the next one
+                    why = (f"controller {self.controller.name} raised {type(exc).__name__} after its "
+                           f"command: {exc}")
+                    print(f"bgloco daemon: t = {utime * 1e-6:.3f} s: {why}", file=sys.stderr)
+                    self.message = why
+                    self._controller_running = False
         self.heartbeat.beat()   # READY=1 after the first tick; WATCHDOG=1 only while ticks happen
         if self.loop.last_overran:
             faults |= Fault.OVERRUN

@@ -194,7 +194,10 @@ class Controller(Protocol):
     `mode` is what the daemon reports on BG_STATUS while this controller is in charge.
     Optional: `prepare() -> float`, called once before the loop starts, finishes a start-up that
     must not fall into a tick (the walk controller's MPC worker process) and returns the seconds
-    it waited.
+    it waited. Optional, together: `step_command(inputs) -> JointCommand` and `after_command()`:
+    the loop then calls `step_command` in place of `step`, publishes the command, and calls
+    `after_command` for the tick's work the command does not wait for (the walk controller's
+    planning in real time); not after a vetoed command. `step` must still be both in one.
     """
 
     name: str

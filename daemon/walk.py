@@ -556,6 +556,7 @@ class WalkController:
         self._pending_hold = False      # ... or at the end of the next tick (a periodic solve: _plan_ahead)
         self._job = None                # real time: the plan work still to do, one slice per tick (_plan_ahead)
         self._replan_due = False        # real time: a plan arrived while that work was unfinished
+        self._after = None              # real time: the arguments of this tick's plan work (after_command)
         self.schedule: ContactSchedule | None = None
         self.plan: MpcPlan | None = None
         self._hold_at = (np.zeros(3), np.eye(3))   # (CoM, orientation) held until the first plan (reset)
@@ -1212,10 +1213,27 @@ class WalkController:
         return contact, early, late
 
     def step(self, inputs: ControllerInputs) -> JointCommand:
-        """One control tick: the joint command from this tick's inputs (`_step`); an MPC request
-        built in it goes to the worker last (a periodic one at the end of the next tick)."""
+        """One control tick: `step_command` then `after_command`."""
         try:
-            return self._step(inputs)
+            return self.step_command(inputs)
+        finally:
+            self.after_command()
+
+    def step_command(self, inputs: ControllerInputs) -> JointCommand:
+        """The joint command from this tick's inputs (`_step`). In real time the tick's plan work
+        waits for `after_command`, which the daemon calls once the command is published (the
+        command's latency is then the command's own work)."""
+        self._after = None
+        return self._step(inputs)
+
+    def after_command(self) -> None:
+        """The tick's work that its command does not wait for: in real time the plan work's
+        slice (`_plan_ahead`); then an MPC request built goes to the worker (a periodic one at
+        the end of the next tick). Nothing else in lockstep (the plan work came first there)."""
+        after, self._after = self._after, None
+        try:
+            if after is not None:
+                self._plan_ahead(*after)
         finally:
             if self._pending_hold:
                 self._pending_hold = False
@@ -1271,10 +1289,10 @@ class WalkController:
             self.plan = new
         # In lockstep the plan work (planner queries, footholds, the MPC solve) comes before the
         # command, which uses the plan solved in this tick. In real time (the worker solves) it
-        # comes after the command: the command reads the newest plan either way, the work only
-        # changes actions that have not started (and the running action's right foothold before
-        # that foot lifts off, while it stands), and the WBIC then runs on the caches a plain
-        # tick leaves (it took 0.45-0.52 ms after that work against 0.36 ms without).
+        # comes after the command (`after_command`): the command reads the newest plan either
+        # way, the work only changes actions that have not started (and the running action's
+        # right foothold before that foot lifts off, while it stands), and the WBIC then runs on
+        # the caches a plain tick leaves (it took 0.45-0.52 ms after that work, 0.36 ms without).
         if not self.mpc.asynchronous:
             self._plan_ahead(t, est, op, contact, new)
         if self.mpc.error is not None and self.plan is None or (
@@ -1288,7 +1306,7 @@ class WalkController:
         else:
             cmd = self._command(t, est, op, contact, early, late, inputs)
         if self.mpc.asynchronous:
-            self._plan_ahead(t, est, op, contact, new)
+            self._after = (t, est, op, contact, new)      # after_command
         return cmd
 
     def _plan_ahead(self, t: float, est: EstimatorOutput, op, contact: np.ndarray, new) -> None:

@@ -548,6 +548,69 @@ def test_a_controller_that_raises_or_commands_nonsense_is_vetoed_to_damping():
     assert d.faults & Fault.LIMIT
 
 
+def test_a_split_controller_works_after_its_command_is_published():
+    """A controller with `step_command` and `after_command` (the walk controller in real time):
+    the daemon calls `step_command` (never `step`), publishes the command, then `after_command`;
+    not after a vetoed command; after an `after_command` that raised the controller is reset
+    before its next command (as after a vetoed one)."""
+    clock = FakeClock()
+    lc, robot, d, col = memq_daemon(clock=clock)
+    events = []
+
+    class Split:
+        name = "split"
+        mode = ControllerMode.STAND
+        bad = raise_after = False
+
+        def reset(self, inputs):
+            events.append("reset")
+
+        def step(self, inputs):
+            raise AssertionError("the daemon calls step_command on a split controller")
+
+        def step_command(self, inputs):
+            events.append(("command", len(col.commands)))
+            n = inputs.num_joints
+            q = np.full(n, np.nan) if self.bad else robot.q_nominal.copy()
+            return JointCommand(q_des=q, qd_des=np.zeros(n), kp=np.ones(n), kd=np.ones(n), tau_ff=np.zeros(n))
+
+        def after_command(self):
+            drain(lc)                               # what was published before this call
+            events.append(("after", len(col.commands)))
+            if self.raise_after:
+                raise RuntimeError("planning failed")
+
+    ctl = Split()
+    d.controller = ctl
+
+    def tick():
+        lc.publish(channels.IMU, imu().encode())
+        lc.publish(channels.JOINT_STATE, joint_state(robot, len(col.commands) + 1).encode())
+        drain(lc)
+        clock.advance(0.002)
+        d.tick()
+        drain(lc)
+
+    tick()
+    tick()
+    assert events == ["reset", ("command", 0), ("after", 1), ("command", 1), ("after", 2)]
+    assert [c.mode for c in col.commands] == [bglcm.joint_command_t.MODE_ACTIVE] * 2
+    events.clear()
+    ctl.bad = True                                  # vetoed: no after_command
+    tick()
+    assert events == [("command", 2)] and col.commands[-1].mode == bglcm.joint_command_t.MODE_DAMP
+    events.clear()
+    ctl.bad, ctl.raise_after = False, True
+    tick()                                          # reset, command out, after_command raises
+    assert events == ["reset", ("command", 3), ("after", 4)]
+    assert col.commands[-1].mode == bglcm.joint_command_t.MODE_ACTIVE
+    assert "raised RuntimeError after its command: planning failed" in d.message
+    events.clear()
+    ctl.raise_after = False
+    tick()                                          # the controller is reset before its next command
+    assert events == ["reset", ("command", 4), ("after", 5)]
+
+
 def test_fast_decoder_gives_the_generated_decoders_message_or_defers_to_it():
     """messages.decode's struct decoder of flat types (joint state, IMU, height map, command):
     the message of the generated decoder, field by field and type by type; truncated, padded

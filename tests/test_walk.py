@@ -1006,6 +1006,8 @@ def test_bench_walk_tick_runs_the_mpc_in_its_worker_and_writes_json(tmp_path):
     assert data["ticks_timed"] == res["ticks_timed"] == 750 and data["mpc_worker"] == "process"
     t = data["tick_wall"]
     assert t["n"] == 750 and 0 < t["median_ms"] <= t["p99_ms"] <= t["max_ms"]
+    m = data["command_wall"]          # the command's latency: a part of each tick
+    assert m["n"] == 750 and 0 < m["median_ms"] <= t["median_ms"] and m["max_ms"] <= t["max_ms"]
     assert data["mpc_solves"] > 20 and data["plan_age"]["max_ms"] < 200.0
     assert data["fell"] is None and data["distance_m"] > 0.2
     assert "description" in data["machine"] and data["python_loop_1e7_s"] > 0

@@ -6,10 +6,12 @@ its worker process.
 What the daemon does per tick in real-time mode (`bgloco daemon --mode realtime --controller
 walk`), without LCM: each tick starts on a 2 ms deadline of the monotonic clock (sleep, then a
 short spin), hands the walk controller what the emulated devices delivered (encoders, IMU,
-height map) and times `WalkController.step` (estimator, planner queries, footholds, building the
-MPC request, reading the plan, swing, WBIC) plus the `joint_command_t` encode, with the wall clock
-and the thread's CPU time. The MPC solves in its worker process (`mpc_worker = "process"`, as the
-daemon runs in real time) at the controller's MPC period.
+height map) and times the tick: `WalkController.step_command` (estimator, reading the plan,
+swing, WBIC), the `joint_command_t` encode, then `after_command` (this tick's slice of the plan
+work: planner queries, footholds, building and sending the MPC request), with the wall clock and
+the thread's CPU time; the command latency (up to the encoded command) is reported beside it. The
+MPC solves in its worker process (`mpc_worker = "process"`, as the daemon runs in real time) at
+the controller's MPC period.
 
 The robot's physics (the harness's `Emulator`) runs in a process of its own (`--physics
 process`, the default): it takes each command, advances 2 ms and sends the next inputs back,
@@ -180,6 +182,7 @@ def bench_walk_tick(robot: str = "tello", seconds: float = 10.0, *, speed: float
 
     n = int(round(seconds / PERIOD_S))
     wall = np.zeros(n)
+    cmd_wall = np.zeros(n)
     cpu = np.zeros(n)
     late = np.zeros(n)
     age = np.full(n, np.nan)
@@ -201,11 +204,13 @@ def bench_walk_tick(robot: str = "tello", seconds: float = 10.0, *, speed: float
                 wait_until(t_next, pc)
                 late[k] = pc() - t_next
                 w0, c0 = pc(), tt()
-                cmd = ctrl.step(inp)
+                cmd = ctrl.step_command(inp)
                 msg.seq, msg.mode = k, int(cmd.mode)
                 msg.q_des, msg.qd_des = cmd.q_des.tolist(), cmd.qd_des.tolist()
                 msg.kp, msg.kd, msg.tau_ff = cmd.kp.tolist(), cmd.kd.tolist(), cmd.tau_ff.tolist()
                 data = msg.encode()
+                cmd_wall[k] = pc() - w0
+                ctrl.after_command()      # as the daemon: once the command is out
                 wall[k], cpu[k] = pc() - w0, tt() - c0
                 if ctrl.plan is not None:
                     age[k] = inp.t - ctrl.plan.t0
@@ -224,12 +229,13 @@ def bench_walk_tick(robot: str = "tello", seconds: float = 10.0, *, speed: float
         phys.close()
     w0 = int(round(warmup_s / PERIOD_S))
     wall, cpu, late, age = wall[w0:ticks], cpu[w0:ticks], late[w0:ticks], age[w0:ticks]
+    cmd_wall = cmd_wall[w0:ticks]
     tick = stats_ms(wall)
     figures = {
         "robot": robot, "course": course, "seed": seed, "speed_mps": speed, "seconds": seconds,
         "warmup_s": warmup_s, "mpc_worker": mpc_worker, "physics": physics, "realtime": rt.lines,
         "ticks_timed": int(wall.size),
-        "tick_wall": tick, "tick_cpu": stats_ms(cpu),
+        "tick_wall": tick, "tick_cpu": stats_ms(cpu), "command_wall": stats_ms(cmd_wall),
         "ticks_over_2ms": int(np.sum(wall > 2e-3)),
         "start_lateness": stats_ms(np.maximum(late, 0.0)),
         "mpc_solve_cpu": stats_ms(solve_cpu),
@@ -252,6 +258,9 @@ def _print(r: dict) -> None:
     print(f"  wall  median {w['median_ms']:.3f}  p99 {w['p99_ms']:.3f}  max {w['max_ms']:.3f} ms; "
           f"ticks over 2 ms: {r['ticks_over_2ms']}")
     print(f"  cpu   median {c['median_ms']:.3f}  p99 {c['p99_ms']:.3f}  max {c['max_ms']:.3f} ms")
+    m = r["command_wall"]
+    print(f"  command latency (inputs to encoded command; the plan work follows it) median "
+          f"{m['median_ms']:.3f}  p99 {m['p99_ms']:.3f}  max {m['max_ms']:.3f} ms")
     if r["mpc_solves"]:
         m, a = r["mpc_solve_cpu"], r["plan_age"]
         print(f"  MPC worker: {r['mpc_solves']} solves, CPU median {m['median_ms']:.2f}  p99 {m['p99_ms']:.2f} ms; "
