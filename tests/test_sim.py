@@ -619,3 +619,33 @@ def test_daemon_on_a_port_lcm_cannot_bind_exits_with_the_reason(capsys):
         assert "could not bind its receive socket" in capsys.readouterr().err
     finally:
         blocker.close()
+
+
+def test_sim_says_why_a_walk_without_a_speed_timed_out(monkeypatch, capsys):
+    """`bgloco sim --controller walk` without --speed (nor --operator): the operator asks for
+    nothing and the robot steps in place; a run that times out says so and names the flag. With
+    a speed, or another verdict, no such line."""
+    import argparse
+    from bgloco.tools import sim_cmd
+
+    verdict = {"success": False, "reason": "timeout"}
+
+    def fake_run(cfg, stop=None):
+        return {**verdict, "goal": "cross", "robot": cfg.robot, "course": cfg.course, "seed": cfg.seed,
+                "mode": cfg.mode, "controller": cfg.controller, "distance_m": 0.02, "sim_time_s": 2.0,
+                "wall_time_s": 2.5, "real_time_factor": 0.8, "tick_runtime_p50_s": 1e-3,
+                "tick_runtime_p99_s": 2e-3, "tick_runtime_max_s": 3e-3, "ticks": 1000, "overruns": 0,
+                "missed_deadlines": 0, "rejects": 0, "error": "", "log_check": None, "interrupted": False}
+
+    monkeypatch.setattr(sim_cmd, "run", fake_run)
+    parser = argparse.ArgumentParser()
+    sim_cmd.register(parser.add_subparsers())
+    hint = "no --speed (nor --operator) was given"
+    for argv, want in ((["sim", "--controller", "walk", "--course", "flat"], True),
+                       (["sim", "--controller", "walk", "--course", "flat", "--speed", "0.5"], False),
+                       (["sim", "--controller", "stand"], False)):
+        assert sim_cmd.main(parser.parse_args(argv)) == 0
+        assert (hint in capsys.readouterr().err) == want, argv
+    verdict["reason"] = "torso too low"
+    sim_cmd.main(parser.parse_args(["sim", "--controller", "walk", "--course", "flat"]))
+    assert hint not in capsys.readouterr().err

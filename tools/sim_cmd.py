@@ -822,6 +822,11 @@ def main(args) -> int:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
     print(format_block(summary))
+    if (not summary["success"] and summary.get("reason") == "timeout" and config.controller == "walk"
+            and config.speed is None and not config.operator):
+        print("bgloco sim: no --speed (nor --operator) was given, so the operator asked for 0 m/s and the "
+              "walk controller stepped in place; to cross the course ask for a speed, e.g. --speed 0.5",
+              file=sys.stderr)
     if summary["error"]:
         print(f"bgloco sim: {summary['error']}", file=sys.stderr)
         if summary.get("work_dir"):
@@ -852,7 +857,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--push", action="append", help="forwarded to the harness (repeatable)")
     p.add_argument("--carry-box", dest="carry_box", type=float, metavar="KG",
                    help="forwarded to the harness")
-    p.add_argument("--speed", type=float, help="operator's nominal forward speed from t = 0, m/s")
+    p.add_argument("--speed", type=float, help="operator's nominal forward speed from t = 0, m/s (not given, "
+                   "and no --operator: no request, the walk controller steps in place)")
     p.add_argument("--yaw-rate", dest="yaw_rate", type=float, help="operator's yaw-rate command from t = 0, rad/s")
     p.add_argument("--operator", action="append", metavar="SPEC",
                    help='scripted operator request "t=S,mode=walk,speed=V,yaw_rate=W,carry=0|1" (repeatable)')
