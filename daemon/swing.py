@@ -116,7 +116,17 @@ class SwingTrajectory:
 
 def highest_terrain(p_start_W: np.ndarray, p_target_W: np.ndarray, terrain: Callable[[float, float], float],
                     n_samples: int = 25) -> float:
-    """Highest terrain z on the straight line between two points (world), m; non-finite samples skipped."""
+    """Highest terrain z on the straight line between two points (world), m; non-finite samples
+    skipped. A `terrain` with a `many(xs, ys)` method (the same heights at many points at once: the
+    walk controller's height map) is read in one call (25 reads of the height map one by one took
+    ~0.5 ms in the control tick of a foot's lift-off)."""
+    many = getattr(terrain, "many", None)
+    if many is not None:
+        s = np.linspace(0.0, 1.0, n_samples)[:, None]
+        xy = (1.0 - s) * np.asarray(p_start_W, float)[:2] + s * np.asarray(p_target_W, float)[:2]
+        z = np.asarray(many(xy[:, 0], xy[:, 1]), float)
+        z = z[np.isfinite(z)]
+        return float(z.max()) if z.size else -math.inf
     best = -math.inf
     for s in np.linspace(0.0, 1.0, n_samples):
         x, y = (1.0 - s) * p_start_W[:2] + s * p_target_W[:2]

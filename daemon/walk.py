@@ -428,6 +428,23 @@ class TerrainMemory:
             out[none] = [line.height_at_xy(p, q) for p, q in zip(x[none], y[none])]
         return out
 
+    def line_ready(self, x: float, y: float) -> bool:
+        """`line_for(x, y, ...)` returns without reading the lines (none, the newest scan alone,
+        or the fused line in its cache)."""
+        line = self.newest
+        if line is None:
+            return True
+        n_back = self._n_back(line, x, y)
+        if n_back == 0 and self.fuse == 1:
+            return True
+        return self._line_cache is not None and self._line_cache[0] == (self._version, n_back)
+
+    def _n_back(self, line: HeightMapLine, x: float, y: float) -> int:
+        """Samples the fused line for (x, y) has behind the newest scan `line`'s first (`line_for`)."""
+        res = line.resolution
+        s0 = line.along(x, y) - self.behind
+        return int(math.ceil(-s0 / res)) + 1 if s0 < -0.5 * res and len(self._lines) > 1 else 0
+
     def line_for(self, x: float, y: float, ahead: float) -> HeightMapLine | None:
         """A line covering from `behind` m before (x, y) to the newest scan's end, along the newest
         heading, with the memory's fused heights (`height_at_xy`): the newest scan's samples fused
@@ -441,8 +458,7 @@ class TerrainMemory:
         if line is None:
             return None
         res = line.resolution
-        s0 = line.along(x, y) - self.behind
-        n_back = int(math.ceil(-s0 / res)) + 1 if s0 < -0.5 * res and len(self._lines) > 1 else 0
+        n_back = self._n_back(line, x, y)
         if n_back == 0 and self.fuse == 1:
             return line
         # the answer depends on (x, y) only through n_back: kept until the next scan, so a query
@@ -460,6 +476,22 @@ class TerrainMemory:
         out = HeightMapLine(origin, line.yaw, res, h, line.gap_below)
         self._line_cache = (key, out)
         return out
+
+
+class _OffsetTerrain:
+    """A TerrainMemory's heights plus a z offset: called at one point, or `many` at many (the same
+    values: `TerrainMemory.heights_at_xy`)."""
+
+    __slots__ = ("memory", "off")
+
+    def __init__(self, memory: TerrainMemory, off: float):
+        self.memory, self.off = memory, off
+
+    def __call__(self, x: float, y: float) -> float:
+        return self.memory.height_at_xy(x, y) + self.off
+
+    def many(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        return self.memory.heights_at_xy(x, y) + self.off
 
 
 @dataclass(frozen=True)
@@ -662,8 +694,9 @@ class WalkController:
 
     def _cover_horizon_steps(self, t: float, est: EstimatorOutput, op, replan: bool = False):
         """`_cover_horizon` as a generator that yields where the real-time loop may end its tick's
-        share of the work (`_plan_steps`): after the re-targeting and after each planner query,
-        when the queue still covers `SLICE_COVER` s, and after each queued action. The queue read
+        share of the work (`_plan_steps`): after the re-targeting, after reading the planner's
+        terrain line (when it was not read ahead) and after each planner query, when the queue
+        still covers `SLICE_COVER` s, and after each queued action. The queue read
         between two yields (by the next tick's contact flags and swings) is consistent: the
         running action stays in it."""
         sched = self.schedule
@@ -686,6 +719,9 @@ class WalkController:
             obs = PlannerObs(t=t_a, p_WC=np.asarray(p_c), v_WC=np.asarray(v_c), yaw=float(yaw),
                              stance_left=left, stance_right=right, v_nominal=v_cmd,
                              pitch=pitch, pitch_rate=pitch_rate)
+            if not self.terrain.line_ready(right.p_W[0], right.p_W[1]) and sched.covers(t, SLICE_COVER):
+                self.terrain.line_for(right.p_W[0], right.p_W[1], 1.0)      # not read ahead: read now,
+                yield                                                       # the query next
             line = self.terrain.line_for(right.p_W[0], right.p_W[1], 1.0)
             tic = time.perf_counter()
             action = self.planner.plan(obs, line)
@@ -1098,10 +1134,10 @@ class WalkController:
         return tz
 
     def _swing_terrain(self, est):
-        off = self._z_offset(est)
+        """The terrain under a swing, in the estimate's frame: (x, y) -> z, and `many` (arrays)."""
         if self.terrain.newest is None:
             return None
-        return lambda x, y: self.terrain.height_at_xy(x, y) + off
+        return _OffsetTerrain(self.terrain, self._z_offset(est))
 
     def _z_offset(self, est: EstimatorOutput) -> float:
         """Estimator z minus planned z of the feet standing now (height-map frame -> estimate)."""

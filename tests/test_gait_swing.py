@@ -313,3 +313,28 @@ def test_swing_phases_follow_every_change_of_the_queue():
     assert len(sch.swing_phases(1)) == n and sch.swing_phases(1)[-1].t_liftoff == sch.entries[-1].liftoff_time(1)
     sch.drop_before(sch.entries[0].t_end + 1e-3)
     assert len(sch.swing_phases(0)) == n - 1
+
+
+def test_highest_terrain_reads_a_height_map_at_once_with_the_same_result():
+    """A terrain with `many` (the walk controller's height map plus its z offset) is read in one
+    call: the highest sample is exactly the one the point-by-point reads give (noisy scans with
+    holes, swings over and beside them), and all-unknown ground is -inf either way."""
+    from bgloco.daemon.swing import highest_terrain
+    from bgloco.daemon.walk import TerrainMemory, _OffsetTerrain
+    rng = np.random.default_rng(3)
+    mem = TerrainMemory(2.0, fuse=5)
+    for k in range(40):
+        h = 0.02 * rng.standard_normal(30)
+        h[rng.random(30) < 0.1] = np.nan
+        mem.add(0.025 * k, HeightMapLine(np.array([0.01 * k, 0.0]), 0.02, 0.05, h))
+    terrain = _OffsetTerrain(mem, 0.013)
+    for _ in range(50):
+        p0 = np.array([rng.uniform(-0.2, 1.5), rng.uniform(-0.2, 0.2), 0.0])
+        p1 = p0 + np.array([rng.uniform(0.0, 0.6), rng.uniform(-0.1, 0.1), 0.05])
+        one_by_one = highest_terrain(p0, p1, lambda x, y: terrain(x, y))
+        assert highest_terrain(p0, p1, terrain) == one_by_one
+    nan = TerrainMemory(2.0)
+    nan.add(0.0, HeightMapLine(np.array([0.0, 0.0]), 0.0, 0.05, np.full(10, np.nan)))
+    p0, p1 = np.zeros(3), np.array([0.3, 0.0, 0.0])
+    assert highest_terrain(p0, p1, _OffsetTerrain(nan, 0.0)) == -math.inf
+    assert highest_terrain(p0, p1, lambda x, y: _OffsetTerrain(nan, 0.0)(x, y)) == -math.inf

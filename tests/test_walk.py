@@ -762,8 +762,8 @@ class _NextTickMpc(_LateMpc):
 def test_real_time_plan_work_is_one_slice_per_tick():
     """Real time (an asynchronous MPC): the plan work after the command is cut into slices, one
     per tick (`WalkController._plan_ahead`): no tick does two of a planner query, its footholds,
-    the MPC request's contact window and a terrain line read ahead (a query may read its own line: it was
-    not read ahead since the last scan), a periodic request is sent
+    the MPC request's contact window and a read of the planner's terrain line, a periodic
+    request is sent
     at the end of the tick after it was built; the queue always covers the next `SLICE_COVER` s,
     every request covers the MPC horizon, and Tello walks 3 s on flat ground from it."""
     from bgloco.daemon import walk as walk_mod
@@ -784,7 +784,13 @@ def test_real_time_plan_work_is_one_slice_per_tick():
 
     tap(ctrl.planner, "plan", "query")
     tap(ctrl, "_footholds", "footholds")
-    tap(ctrl.terrain, "heights_at_xy", "line")
+    read = ctrl.terrain.line_for
+
+    def line_for(x, y, ahead):
+        if not ctrl.terrain.line_ready(x, y):
+            work.append((tick[0], "line"))         # the planner's terrain line read (not cached)
+        return read(x, y, ahead)
+    ctrl.terrain.line_for = line_for
     tap(ctrl, "_window_with_measured_stance", "window")
     built, windows = [], []
     make = walk_mod.MpcRequest
@@ -802,10 +808,14 @@ def test_real_time_plan_work_is_one_slice_per_tick():
         walk_mod.MpcRequest = request
         op = OperatorRequest(nominal_speed=0.4)
         ctrl.reset(inputs(op))
+        t_first = ctrl.schedule.entries[0].t_start
         x0 = float(emu.com()[0][0])
+        started = None                           # the first tick after the first action started
         for k in range(1, 1501):                  # 3 s
             tick[0] = ctrl.mpc.tick = k
             inp = inputs(op)
+            if started is None and inp.t > t_first:
+                started = k
             cmd = ctrl.step(inp)
             assert ctrl.fault is None, (k, ctrl.fault)
             assert ctrl.schedule.covers(inp.t, walk_mod.SLICE_COVER), k
@@ -822,11 +832,12 @@ def test_real_time_plan_work_is_one_slice_per_tick():
         per_tick.setdefault(k, []).append(what)
     assert len(built) > 60 and sum(w == "query" for _, w in work) > 10
     for k, whats in per_tick.items():
-        if k == 0:
-            continue                              # reset: all at once (before the first tick)
+        if k < started:
+            continue       # reset, and re-plans before the first action starts: nothing queued is
+                           # running (all dropped), so the queue is rebuilt in one tick
         assert not ("query" in whats and "window" in whats), (k, whats)
         assert not ("query" in whats and "footholds" in whats), (k, whats)
-        assert not ("line" in whats and "window" in whats), (k, whats)
+        assert not ("line" in whats and ("window" in whats or "query" in whats)), (k, whats)
         assert whats.count("line") <= 1, (k, whats)
     # requests: each built over two ticks (the window, then the rest) and, when periodic, sent
     # at the end of the next one
