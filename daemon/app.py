@@ -72,7 +72,7 @@ import numpy as np
 
 from bgloco.messages import bglcm, channels, decode, joint_order_hash
 from bgloco.messages.transport import connect, lcm_url, subscribe
-from bgloco.messages.validate import ValidationError, validate
+from bgloco.messages.validate import ValidationError
 from bgloco.tools.typed_config import to_dict
 
 from . import qp

@@ -180,7 +180,6 @@ class Env2d(gym.Env):
         info["r_vel"] = self.reward_vel(x_n)
         info["r_opt"] = self.reward_opt(sol.cost)
         info["r_gait"] = self.reward_gait(act.gait, self.feet_W[1, 0], new_feet[1, 0])
-        c = self.config
         reward = self.combine(info["r_vel"], info["r_opt"], info["r_gait"])
         # the true state moves on without noise; the feet stand on their new footholds
         self.x = x_n.copy()

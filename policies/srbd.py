@@ -34,7 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from bgloco.daemon.gait import KNOT_DT, NUM_KNOTS
+from bgloco.daemon.gait import KNOT_DT
 
 GRAVITY = 9.81
 """m/s²."""

@@ -147,7 +147,6 @@ def build_scene(robot, course: Course, config: SceneConfig = SceneConfig(), *, c
     def sensor_adr(name):
         return int(model.sensor_adr[model.sensor(name).id])
 
-    n = len(robot.joint_names)
     joint_ids = [model.joint(nm).id for nm in robot.joint_names]
     act_ids = np.array([model.actuator(nm).id for nm in robot.joint_names])
     terrain = np.array([model.geom(g).name.startswith(TERRAIN_PREFIX) for g in range(model.ngeom)])

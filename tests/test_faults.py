@@ -36,10 +36,9 @@ import numpy as np
 import pytest
 
 from bgloco.daemon import app
-from bgloco.daemon.controller import (CommandMode, ControllerMode, JointCommand, ModeRequest,
-                                      RobotFacts, make_controller)
-from bgloco.daemon.safety import (Fault, FootTargets, KinematicBox, SafetyChecker, SafetyConfig,
-                                  damping_command, tilt_from_quat)
+from bgloco.daemon.controller import ControllerMode, JointCommand, RobotFacts, make_controller
+from bgloco.daemon.safety import (Fault, FootTargets, KinematicBox, SafetyConfig, damping_command,
+                                  tilt_from_quat)
 from bgloco.messages import bglcm, channels, joint_order_hash
 
 T = 0.002

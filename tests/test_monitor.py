@@ -19,7 +19,6 @@ from bgloco.daemon.walk import WalkController, walk_config_from_env
 from bgloco.messages import bglcm
 from bgloco.messages import channels as ch
 from bgloco.messages.validate import validate
-from bgloco.sim_harness import judge
 from bgloco.sim_harness.courses import resolve
 from bgloco.sim_harness.emulator import Emulator
 

@@ -81,7 +81,7 @@ def run_walking(name, seconds, *, course="flat", speed=0.5, yaw_rate=0.0, config
             assert emu.apply_command(bglcm.joint_command_t.decode(msg.encode()))
             emu.advance(4)
             # --- evaluation only (ground truth) ---
-            qpos, qvel = emu.data.qpos, emu.data.qvel
+            qpos = emu.data.qpos
             R = pin.Quaternion(qpos[3], qpos[4], qpos[5], qpos[6]).toRotationMatrix()
             yaw = math.atan2(R[1, 0], R[0, 0])
             p_com, v_com = emu.com()
