@@ -7,6 +7,8 @@ controller keeps sampling the newest one it has.
 
 - `SyncMpc`: solves inside `submit` (lockstep: "any MPC solve due at this time happens
   inside this tick, in step with simulated time"; bit-reproducible).
+- `DelayedMpc`: solves inside `submit`, hands the plan out two polls later, as the worker does
+  (lockstep runs of the real-time controller's code path).
 - `ProcessMpc`: one worker process (`python -m bgloco.daemon.mpc_worker`: a fresh
   interpreter, no fork of the daemon's threads or LCM sockets) owning its own `ConvexMpc`;
   requests and plans travel over a socket pair (multiprocessing Connection: pickled frozen
@@ -132,6 +134,50 @@ class SyncMpc:
 
     def close(self) -> None:
         pass
+
+
+class DelayedMpc(SyncMpc):
+    """Solves inside `submit` as SyncMpc does, and hands the plan out as the real-time worker
+    does: asynchronous (one request in flight; `busy` until its plan is taken), at the
+    `release`-th `poll` after the request. The walk controller polls once per tick, so 2 is the
+    tick after next, where a request sent at the end of a tick and solved in the worker's ~2 ms
+    arrives. In lockstep this runs the real-time controller's code path (the plan work after
+    the command, in slices; periodic requests sent a tick late; the stance held until the first
+    plan) in step with simulated time, bit-reproducible (`mpc_worker = "delayed"`). Not for real
+    time: the solve runs inside the tick that submits."""
+
+    asynchronous = True
+
+    def __init__(self, model: MpcModel, release: int = 2):
+        if release < 1:
+            raise ValueError(f"DelayedMpc: release = {release}: the plan comes at poll 1 or later")
+        super().__init__(model)
+        self.release = int(release)
+        self._held: MpcPlan | None = None
+        self._polls = 0
+
+    def reset(self) -> None:
+        super().reset()
+        self.busy, self._held = False, None
+
+    def submit(self, req: MpcRequest) -> bool:
+        if self.busy:
+            return False
+        super().submit(req)
+        self._held, self._plan = self._plan, None
+        self.busy, self._polls = True, 0
+        return True
+
+    def poll(self) -> MpcPlan | None:
+        """The plan of the request in flight at its `release`-th poll, else None."""
+        if not self.busy:
+            return None
+        self._polls += 1
+        if self._polls < self.release:
+            return None
+        self.busy = False
+        plan, self._held = self._held, None
+        return plan
 
 
 def _worker_main(conn, model: MpcModel) -> None:

@@ -77,7 +77,7 @@ from .footholds import FootholdParams, HeightMapLine, place_foot
 from .gait import GAIT_DURATION, GAITS, KNOT_DT, BgAction
 from .monitor import PlannerQuery
 from .mpc import GRAVITY, MpcPlan, MpcSettings, SrbState, rotz, yaw_of
-from .mpc_worker import MpcModel, MpcRequest, ProcessMpc, ReferenceSpec, SyncMpc
+from .mpc_worker import DelayedMpc, MpcModel, MpcRequest, ProcessMpc, ReferenceSpec, SyncMpc
 from .planner import PLANNERS, PlannerObs, ScriptedPlannerConfig
 from .schedule import ContactSchedule, ContactWindow, FootGeometry, Foothold
 from .swing import SwingTrajectory, plan_swing
@@ -134,7 +134,8 @@ class WalkConfig:
     """Walking controller settings (typed; robot facts come from the robot config)."""
 
     planner: str = "scripted"        # high-level planner (planner.PLANNERS): --planner
-    mpc_worker: str = "sync"         # "sync": solve in the tick (lockstep); "process": worker (real time)
+    mpc_worker: str = "sync"         # "sync": solve in the tick (lockstep); "process": worker (real time);
+                                     # "delayed": lockstep, the plan handed out as the worker's (DelayedMpc)
     mpc_period: float = 0.03         # MPC re-solve period, s (20-50 ms)
     start_delay: float = 0.3         # double support before the first action, s
     com_height: float = 0.0          # CoM height above the soles, m (0: the robot's nominal)
@@ -524,8 +525,8 @@ class WalkController:
         self.config = c = config if config is not None else walk_config_from_env(robot_model.dir)
         if c.planner not in WALK_PLANNERS:
             raise ValueError(f"walk: unknown planner {c.planner!r}; known: {list(WALK_PLANNERS)}")
-        if c.mpc_worker not in ("sync", "process"):
-            raise ValueError(f"walk: mpc_worker must be 'sync' or 'process', got {c.mpc_worker!r}")
+        if c.mpc_worker not in ("sync", "process", "delayed"):
+            raise ValueError(f"walk: mpc_worker must be 'sync', 'process' or 'delayed', got {c.mpc_worker!r}")
         if c.flight_ground_ballistic not in ("off", "down", "not_up", "all"):
             raise ValueError(f"walk: flight_ground_ballistic must be 'off', 'down', 'not_up' or 'all', "
                              f"got {c.flight_ground_ballistic!r}")
@@ -577,7 +578,7 @@ class WalkController:
         self._q_pin_nominal = q_nom
         hand_bodies = {int(model.frames[f].parentJoint) for f in self.wbc.hand_frame_ids}
         self._hand_inertias = {j: model.inertias[j].copy() for j in hand_bodies}
-        self.mpc = ProcessMpc(mpc_model) if c.mpc_worker == "process" else SyncMpc(mpc_model)
+        self.mpc = {"process": ProcessMpc, "delayed": DelayedMpc, "sync": SyncMpc}[c.mpc_worker](mpc_model)
         self.horizon = c.mpc.horizon
         self.terrain = TerrainMemory(c.terrain_memory_s, fuse=c.terrain_fuse)
         self._com_hist: deque[tuple[float, float, float]] = deque(maxlen=200)

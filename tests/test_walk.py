@@ -666,6 +666,51 @@ def test_process_worker_says_ready_and_a_reset_never_waits_for_the_answer_in_fli
         proc.close()
 
 
+def test_delayed_mpc_hands_its_plan_out_as_the_worker_does():
+    """`DelayedMpc` (lockstep runs of the real-time code path): asynchronous, one request in
+    flight (a second is refused while busy), the plan (the synchronous solver's, bit for bit) at
+    the `release`-th poll and not before, a reset drops the one in flight; a walk controller
+    with `mpc_worker = "delayed"` uses it and walks 2 s of flat ground from it."""
+    from bgloco.daemon.mpc import MpcSettings, SrbState, make_reference
+    from bgloco.daemon.mpc_worker import DelayedMpc, MpcModel, MpcRequest, SyncMpc
+    from bgloco.daemon.schedule import ContactSchedule
+    srbd = _robot("tello").srbd
+    model = MpcModel(float(srbd.mass), tuple(np.asarray(srbd.I_C_B).ravel()), 0.6, 0.0, 300.0, MpcSettings())
+    delayed, sync = DelayedMpc(model), SyncMpc(model)
+    sch = ContactSchedule(Foothold([0, 0.126, 0], 0.0), Foothold([0, -0.126, 0], 0.0), 0.1)
+    state = SrbState([0.0, 0.0, 0.6], np.eye(3), [0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
+
+    def request(t0):
+        tk = sync.knot_times(t0)
+        win = sch.window(tk)
+        return MpcRequest(t0, state, win, make_reference(tk, state, win.v_des, 0.0, 0.6, win.support_z))
+
+    assert delayed.asynchronous and not delayed.busy and delayed.poll() is None
+    assert delayed.submit(request(0.02)) and delayed.busy
+    assert not delayed.submit(request(0.04))          # one in flight
+    assert delayed.poll() is None and delayed.busy    # poll 1 of 2
+    plan = delayed.poll()
+    sync.submit(request(0.02))
+    want = sync.poll()
+    assert plan is not None and plan.t0 == 0.02 and not delayed.busy
+    np.testing.assert_array_equal(plan.f_W, want.f_W)
+    assert delayed.poll() is None
+    assert delayed.submit(request(0.06))
+    delayed.reset()                                    # dropped
+    assert not delayed.busy and delayed.poll() is None and delayed.poll() is None
+    with pytest.raises(ValueError, match="release = 0"):
+        DelayedMpc(model, release=0)
+    from bgloco.daemon.walk import walk_config_from_env
+    robot = _robot("tello")
+    cfg = replace(walk_config_from_env(robot.dir), mpc_worker="delayed")
+    ctrl = WalkController(robot_facts_from_robot(robot), robot, cfg)
+    assert type(ctrl.mpc) is DelayedMpc and ctrl.mpc.asynchronous
+    ctrl.close()
+    log = run_walking("tello", 2.0, speed=0.3, config=cfg)
+    assert not _failed(log), log["verdict"]
+    assert log["x"][-1] - log["x"][0] > 0.2
+
+
 class _LateMpc:
     """An asynchronous MPC (as the worker process is) whose answers come only when released."""
 
