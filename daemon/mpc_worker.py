@@ -142,9 +142,9 @@ class DelayedMpc(SyncMpc):
     `release`-th `poll` after the request. The walk controller polls once per tick, so 2 is the
     tick after next, where a request sent at the end of a tick and solved in the worker's ~2 ms
     arrives. In lockstep this runs the real-time controller's code path (the plan work after
-    the command, in slices; periodic requests sent a tick late; the stance held until the first
-    plan) in step with simulated time, bit-reproducible (`mpc_worker = "delayed"`). Not for real
-    time: the solve runs inside the tick that submits."""
+    the command, in slices; the stance held until the first plan) in step with simulated time,
+    bit-reproducible (`mpc_worker = "delayed"`). Not for real time: the solve runs inside the
+    tick that submits."""
 
     asynchronous = True
 

@@ -585,8 +585,7 @@ class WalkController:
         self._hm_utime = None
         self._clear_terrain_under_contacts()
         self._prefetch_line = False     # a scan arrived since the planner line was read ahead
-        self._pending_request: MpcRequest | None = None   # built in a tick, sent at its end (step)
-        self._pending_hold = False      # ... or at the end of the next tick (a periodic solve: _plan_ahead)
+        self._pending_request: MpcRequest | None = None   # built in a tick, sent at its end (after_command)
         self._job = None                # real time: the plan work still to do, one slice per tick (_plan_ahead)
         self._replan_due = False        # real time: a plan arrived while that work was unfinished
         self._after = None              # real time: the arguments of this tick's plan work (after_command)
@@ -876,11 +875,22 @@ class WalkController:
         for _ in self._solve_mpc_steps(t, est, op, contact_now):
             pass
 
-    def _solve_mpc_steps(self, t: float, est: EstimatorOutput, op, contact_now: np.ndarray):
-        """`_solve_mpc` as a generator: yields once, after the contact window (`_plan_steps`)."""
-        tk = self.mpc.knot_times(t)
+    def _solve_mpc_steps(self, t: float, est: EstimatorOutput, op, contact_now: np.ndarray,
+                         ahead: float = 0.0):
+        """`_solve_mpc` as a generator: yields once, after the contact window (`_plan_steps`).
+        ahead > 0 (real time): the window is for the next tick, `ahead` s later, and the request
+        goes from that tick's estimate, so its plan is not a tick older for being built over two
+        (an estimate at another time than that: the window again, from it)."""
+        t_w = t + ahead
+        tk = self.mpc.knot_times(t_w)
         window = self._window_with_measured_stance(self.schedule.window(tk), t, est, contact_now)
         yield
+        if ahead > 0.0:
+            est = self.last_estimate
+            if abs(est.t - t_w) > 1e-6:
+                tk = self.mpc.knot_times(est.t)
+                window = self._window_with_measured_stance(self.schedule.window(tk), est.t, est, contact_now)
+            t = est.t
         state = SrbState(est.p_WCoM, est.R_WB, est.v_WCoM, est.w_B)
         # the reference heading starts at the held heading yaw_des (integrated operator yaw rate),
         # not the measured one: otherwise nothing holds the heading and straight walks curve
@@ -1179,7 +1189,7 @@ class WalkController:
         # stance (`_hold`), which a cold solve of 10-35 ms had stalled
         op = inputs.operator
         self._cover_horizon(inputs.t, est, op)
-        self._pending_request, self._pending_hold = None, False
+        self._pending_request = None
         self._job, self._replan_due = None, False
         self._solve_mpc(inputs.t, est, op, np.ones(self.wbc.num_contacts, bool))
         self._send_pending_request()
@@ -1265,17 +1275,14 @@ class WalkController:
 
     def after_command(self) -> None:
         """The tick's work that its command does not wait for: in real time the plan work's
-        slice (`_plan_ahead`); then an MPC request built goes to the worker (a periodic one at
-        the end of the next tick). Nothing else in lockstep (the plan work came first there)."""
+        slice (`_plan_ahead`); then an MPC request built goes to the worker. Nothing else in
+        lockstep (the plan work came first there)."""
         after, self._after = self._after, None
         try:
             if after is not None:
                 self._plan_ahead(*after)
         finally:
-            if self._pending_hold:
-                self._pending_hold = False
-            else:
-                self._send_pending_request()
+            self._send_pending_request()
 
     def _send_pending_request(self) -> None:
         """Submit the MPC request `_solve_mpc` held back (asynchronous mode), if any."""
@@ -1352,8 +1359,11 @@ class WalkController:
         planner query, its footholds, the MPC request's contact window, the rest of the
         request, or the planner line's read-ahead (0.2-0.6 ms each on the 2-core machine). In one
         tick the re-plan from a new plan and the request took 0.5-0.7 ms each, and made the slowest
-        ticks of the loop (p99 over 2 ms). The request goes out a tick or two later (the plans are
-        read by time; their age when read rose from 18 to 22 ms). A slice runs from the state of
+        ticks of the loop (p99 over 2 ms). A periodic request's window is made for the next tick
+        and the rest from that tick's estimate, and it goes out at that tick's end: its plan is no
+        older when first read than one built in a single tick (`_solve_mpc_steps`: 18 ms median
+        age when read; sent a tick late from the first tick's estimate, 22 ms). A slice runs from
+        the state of
         the tick its work started in; a new plan that arrives meanwhile is re-planned from when
         that work is done. A change of the contact state (a touch-down early or late) does the
         unfinished work and then the re-solve at once."""
@@ -1396,12 +1406,11 @@ class WalkController:
         if t >= self._next_solve - 1e-9 or contact_changed:
             if self.mpc.asynchronous:
                 if not self.mpc.busy:
-                    yield from self._solve_mpc_steps(t, est, op, contact)
+                    # urgent (a change of contact): all at once, from this tick's estimate
+                    ahead = 0.0 if contact_changed else c.wbic.dt
+                    yield from self._solve_mpc_steps(t, est, op, contact, ahead)
                     self._next_solve = t + c.mpc_period
                     solved = True
-                    # a periodic request is sent at the end of the next tick (pickling and sending
-                    # it takes ~0.15 ms); one after a change of contact goes at once
-                    self._pending_hold = not contact_changed
             else:
                 self._solve_mpc(t, est, op, contact)
                 self._next_solve = t + c.mpc_period

@@ -807,9 +807,9 @@ class _NextTickMpc(_LateMpc):
 def test_real_time_plan_work_is_one_slice_per_tick():
     """Real time (an asynchronous MPC): the plan work after the command is cut into slices, one
     per tick (`WalkController._plan_ahead`): no tick does two of a planner query, its footholds,
-    the MPC request's contact window and a read of the planner's terrain line, a periodic
-    request is sent
-    at the end of the tick after it was built; the queue always covers the next `SLICE_COVER` s,
+    the MPC request's contact window and a read of the planner's terrain line; each request
+    goes from the estimate of the tick that finishes it and is sent at that tick's end (its plan
+    no older for the slices); the queue always covers the next `SLICE_COVER` s,
     every request covers the MPC horizon, and Tello walks 3 s on flat ground from it."""
     from bgloco.daemon import walk as walk_mod
     robot = _robot("tello")
@@ -840,9 +840,12 @@ def test_real_time_plan_work_is_one_slice_per_tick():
     built, windows = [], []
     make = walk_mod.MpcRequest
 
+    t0s, times = [], {}
+
     def request(*a, **k):
         req = make(*a, **k)
         built.append(tick[0])
+        t0s.append(req.t0)
         windows.append(req.window)
         return req
     msg = bglcm.joint_command_t()
@@ -859,6 +862,7 @@ def test_real_time_plan_work_is_one_slice_per_tick():
         for k in range(1, 1501):                  # 3 s
             tick[0] = ctrl.mpc.tick = k
             inp = inputs(op)
+            times[k] = inp.t
             if started is None and inp.t > t_first:
                 started = k
             cmd = ctrl.step(inp)
@@ -887,8 +891,8 @@ def test_real_time_plan_work_is_one_slice_per_tick():
     # requests: each built over two ticks (the window, then the rest) and, when periodic, sent
     # at the end of the next one
     sent = dict(ctrl.mpc.sent)
-    late = [k for k in built if k + 1 in sent]
-    assert len(late) > 0.8 * len(built), (len(late), len(built))
+    fresh = [k for k, t0 in zip(built, t0s) if sent.get(k) == t0 == times.get(k)]
+    assert len(fresh) >= len(built) - 1, (len(fresh), len(built))      # all but the reset's
     assert all(w.covered for w in windows)
     assert float(emu.com()[0][0]) - x0 > 0.8
     assert float(emu.com()[0][2]) > 0.4          # standing: no fall
