@@ -904,7 +904,7 @@ class WalkController:
                             *self._landing_limits(tk), q_f=self._flight_force_weight(tk), v_z=v_z)
         req = MpcRequest(t, state, window, ref, mass_properties=self._mass_props)
         if self.mpc.asynchronous:
-            # sent at the end of the tick (`step`): the worker's solve then runs beside the idle
+            # sent at the end of the tick (`after_command`): the worker's solve then runs beside the idle
             # time before the next tick, not beside this tick's WBIC (which it slowed by a third on
             # this 2-core machine); the plan arrives a fraction of a tick later
             self._pending_request = req
