@@ -124,6 +124,8 @@ _FLIGHT_GAITS = frozenset(g for g, seq in GAITS.items() if seq.has_flight())
 G_W = np.array([0.0, 0.0, -GRAVITY])
 LEVEL_STEP = 0.02
 """m: a height change larger than this between two footholds (or support levels) is a step up or down."""
+MPC_SOLVERS = {"sync": SyncMpc, "process": ProcessMpc, "delayed": DelayedMpc}
+"""WalkConfig.mpc_worker: the MPC solver each name builds (mpc_worker.py)."""
 SLICE_COVER = 0.02
 """s: the real-time loop ends its share of a re-plan between dropping the queued actions and
 queueing new ones only while the running action lasts this long (`_cover_horizon_steps`)."""
@@ -525,8 +527,9 @@ class WalkController:
         self.config = c = config if config is not None else walk_config_from_env(robot_model.dir)
         if c.planner not in WALK_PLANNERS:
             raise ValueError(f"walk: unknown planner {c.planner!r}; known: {list(WALK_PLANNERS)}")
-        if c.mpc_worker not in ("sync", "process", "delayed"):
-            raise ValueError(f"walk: mpc_worker must be 'sync', 'process' or 'delayed', got {c.mpc_worker!r}")
+        if c.mpc_worker not in MPC_SOLVERS:
+            raise ValueError(f"walk: mpc_worker = {c.mpc_worker!r} ($BGLOCO_WALK_MPC or the walk config): "
+                             f"must be one of {sorted(MPC_SOLVERS)}")
         if c.flight_ground_ballistic not in ("off", "down", "not_up", "all"):
             raise ValueError(f"walk: flight_ground_ballistic must be 'off', 'down', 'not_up' or 'all', "
                              f"got {c.flight_ground_ballistic!r}")
@@ -578,7 +581,7 @@ class WalkController:
         self._q_pin_nominal = q_nom
         hand_bodies = {int(model.frames[f].parentJoint) for f in self.wbc.hand_frame_ids}
         self._hand_inertias = {j: model.inertias[j].copy() for j in hand_bodies}
-        self.mpc = {"process": ProcessMpc, "delayed": DelayedMpc, "sync": SyncMpc}[c.mpc_worker](mpc_model)
+        self.mpc = MPC_SOLVERS[c.mpc_worker](mpc_model)
         self.horizon = c.mpc.horizon
         self.terrain = TerrainMemory(c.terrain_memory_s, fuse=c.terrain_fuse)
         self._com_hist: deque[tuple[float, float, float]] = deque(maxlen=200)
@@ -1363,9 +1366,8 @@ class WalkController:
         and the rest from that tick's estimate, and it goes out at that tick's end: its plan is no
         older when first read than one built in a single tick (`_solve_mpc_steps`: 18 ms median
         age when read; sent a tick late from the first tick's estimate, 22 ms). A slice runs from
-        the state of
-        the tick its work started in; a new plan that arrives meanwhile is re-planned from when
-        that work is done. A change of the contact state (a touch-down early or late) does the
+        the state of the tick its work started in; a new plan that arrives meanwhile is re-planned
+        from when that work is done. A change of the contact state (a touch-down early or late) does the
         unfinished work and then the re-solve at once."""
         c = self.config
         if not self.mpc.asynchronous:
@@ -1373,11 +1375,11 @@ class WalkController:
                 pass
             return
         self._replan_due = self._replan_due or (new is not None and c.replan)
-        if self._job is not None and self._contact_changed(t, contact):
+        urgent = self._contact_changed(t, contact)
+        if urgent and self._job is not None:
             for _ in self._job:       # finish it: the re-solve below needs the queue it builds
                 pass
             self._job = None
-        urgent = self._job is None and self._contact_changed(t, contact)
         if self._job is None:
             self._job = self._plan_steps(t, est, op, contact, self._replan_due, new)
             self._replan_due = False

@@ -583,10 +583,8 @@ def test_mpc_worker_freezes_its_start_up_heap_before_its_loop():
     import threading
     from multiprocessing import Pipe
 
-    from bgloco.daemon.mpc import MpcSettings
-    from bgloco.daemon.mpc_worker import MpcModel, _worker_main
-    srbd = _robot("tello").srbd
-    model = MpcModel(float(srbd.mass), tuple(np.asarray(srbd.I_C_B).ravel()), 0.6, 0.0, 300.0, MpcSettings())
+    from bgloco.daemon.mpc_worker import _worker_main
+    model = _tello_mpc_model()
     gc.unfreeze()
     assert gc.get_freeze_count() == 0
     ours, theirs = Pipe()
@@ -602,17 +600,41 @@ def test_mpc_worker_freezes_its_start_up_heap_before_its_loop():
         gc.unfreeze()
 
 
+def _tello_mpc_model():
+    """The MPC model of Tello's single rigid body, as the walk controller builds it (tests of the solvers)."""
+    from bgloco.daemon.mpc import MpcSettings
+    from bgloco.daemon.mpc_worker import MpcModel
+    srbd = _robot("tello").srbd
+    return MpcModel(float(srbd.mass), tuple(np.asarray(srbd.I_C_B).ravel()), 0.6, 0.0, 300.0, MpcSettings())
+
+
+def _standing_request(solver):
+    """request(t0): an MPC request for Tello standing still on its two start footholds, the window
+    on `solver`'s knots from t0."""
+    from bgloco.daemon.mpc import SrbState, make_reference
+    from bgloco.daemon.mpc_worker import MpcRequest
+    from bgloco.daemon.schedule import ContactSchedule
+    sch = ContactSchedule(Foothold([0, 0.126, 0], 0.0), Foothold([0, -0.126, 0], 0.0), 0.1)
+    state = SrbState([0.0, 0.0, 0.6], np.eye(3), [0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
+
+    def request(t0):
+        tk = solver.knot_times(t0)
+        win = sch.window(tk)
+        return MpcRequest(t0, state, win, make_reference(tk, state, win.v_des, 0.0, 0.6, win.support_z))
+    return request
+
+
 def test_process_worker_gives_the_same_plan_as_the_tick():
     """The worker process solves the same request to the same plan as the synchronous solver, to
     the solver's accuracy: not bitwise, since two solves of one request in ONE process differ too
     on some machines (AMD EPYC: 10 against 13 proxsuite iterations, forces 1.4e-3 N and CoM
     2e-7 m apart; the cause, likely a memory-layout-dependent path in the linear algebra, is not
     pinned down). A worker with another model or request is off by newtons and centimetres."""
-    from bgloco.daemon.mpc import MpcSettings, SrbState, make_reference
-    from bgloco.daemon.mpc_worker import MpcModel, MpcRequest, ProcessMpc, SyncMpc
+    from bgloco.daemon.mpc import SrbState, make_reference
+    from bgloco.daemon.mpc_worker import MpcRequest, ProcessMpc, SyncMpc
     from bgloco.daemon.schedule import ContactSchedule
     srbd = _robot("tello").srbd
-    model = MpcModel(float(srbd.mass), tuple(np.asarray(srbd.I_C_B).ravel()), 0.6, 0.0, 300.0, MpcSettings())
+    model = _tello_mpc_model()
     sync, proc = SyncMpc(model), ProcessMpc(model)
     try:
         sch = ContactSchedule(Foothold([0, 0.126, 0], 0.0), Foothold([0, -0.126, 0], 0.0), 0.1)
@@ -639,21 +661,10 @@ def test_process_worker_says_ready_and_a_reset_never_waits_for_the_answer_in_fli
     """The worker's start-up can be waited for before a loop (`wait_ready`); a reset with a request
     in flight returns at once, and the answer to that request is dropped on arrival: the next
     plan is the one asked for after the reset."""
-    from bgloco.daemon.mpc import MpcSettings, SrbState, make_reference
-    from bgloco.daemon.mpc_worker import MpcModel, MpcRequest, ProcessMpc
-    from bgloco.daemon.schedule import ContactSchedule
-    srbd = _robot("tello").srbd
-    model = MpcModel(float(srbd.mass), tuple(np.asarray(srbd.I_C_B).ravel()), 0.6, 0.0, 300.0, MpcSettings())
-    proc = ProcessMpc(model)
+    from bgloco.daemon.mpc_worker import ProcessMpc
+    proc = ProcessMpc(_tello_mpc_model())
     try:
-        sch = ContactSchedule(Foothold([0, 0.126, 0], 0.0), Foothold([0, -0.126, 0], 0.0), 0.1)
-        state = SrbState([0.0, 0.0, 0.6], np.eye(3), [0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
-
-        def request(t0):
-            tk = proc.knot_times(t0)
-            win = sch.window(tk)
-            return MpcRequest(t0, state, win, make_reference(tk, state, win.v_des, 0.0, 0.6, win.support_z))
-
+        request = _standing_request(proc)
         assert proc.wait_ready(30.0)
         assert proc.submit(request(0.02))
         proc.reset()                                    # the answer to t0 = 0.02 is still coming
@@ -671,20 +682,10 @@ def test_delayed_mpc_hands_its_plan_out_as_the_worker_does():
     flight (a second is refused while busy), the plan (the synchronous solver's, bit for bit) at
     the `release`-th poll and not before, a reset drops the one in flight; a walk controller
     with `mpc_worker = "delayed"` uses it and walks 2 s of flat ground from it."""
-    from bgloco.daemon.mpc import MpcSettings, SrbState, make_reference
-    from bgloco.daemon.mpc_worker import DelayedMpc, MpcModel, MpcRequest, SyncMpc
-    from bgloco.daemon.schedule import ContactSchedule
-    srbd = _robot("tello").srbd
-    model = MpcModel(float(srbd.mass), tuple(np.asarray(srbd.I_C_B).ravel()), 0.6, 0.0, 300.0, MpcSettings())
+    from bgloco.daemon.mpc_worker import DelayedMpc, SyncMpc
+    model = _tello_mpc_model()
     delayed, sync = DelayedMpc(model), SyncMpc(model)
-    sch = ContactSchedule(Foothold([0, 0.126, 0], 0.0), Foothold([0, -0.126, 0], 0.0), 0.1)
-    state = SrbState([0.0, 0.0, 0.6], np.eye(3), [0.0, 0.0, 0.0], [0.0, 0.0, 0.0])
-
-    def request(t0):
-        tk = sync.knot_times(t0)
-        win = sch.window(tk)
-        return MpcRequest(t0, state, win, make_reference(tk, state, win.v_des, 0.0, 0.6, win.support_z))
-
+    request = _standing_request(sync)
     assert delayed.asynchronous and not delayed.busy and delayed.poll() is None
     assert delayed.submit(request(0.02)) and delayed.busy
     assert not delayed.submit(request(0.04))          # one in flight
