@@ -52,6 +52,9 @@ class HeightMapLine:
     resolution: spacing of the samples along the line, m.
     heights: (M,) terrain height, world z, m; NaN marks no ground.
     gap_below: heights below this (or NaN) are a gap (pit), m.
+    edges: ((b, x_along), ...): where a gap's edge between samples b - 1 and b lies, placed
+        finer than the samples (`TerrainMemory.line_for`, from the scans' own sample positions);
+        `bgloco.daemon.planner.patches` cuts there instead of at (b - 1/2) res. Empty: none known.
 
     Sample i covers x_along in [(i - 1/2) res, (i + 1/2) res): heights are read
     nearest-sample (the terrain is made of flat patches with sharp edges;
@@ -63,6 +66,7 @@ class HeightMapLine:
     resolution: float
     heights: np.ndarray
     gap_below: float = -0.3
+    edges: tuple = ()
 
     def __post_init__(self):
         o = np.asarray(self.origin_W, dtype=float).ravel()[:2].copy()

@@ -165,6 +165,11 @@ class ScriptedPlannerConfig:
     jump_up_clearance: float = 0.0  # before a jump up: the approach steps end this much further before the
                                  # edge (the bent knee leans the shank out over the toe: it hit the
                                  # platform's face), m
+    leap_takeoff_margin: float | None = None  # before a leap: free ground kept ahead of the right toe at
+                                 # the take-off spot (None: edge_margin), m
+    leap_run_up: float = 0.0     # before a leap: the last step to the take-off spot this long, and the steps
+                                 # before it evenly spaced (0: off; a nominal step then could leave a last
+                                 # step of 10-15 cm, run at `leap_approach_speed`: the CoM far ahead), m
     approach_speed_min: float = 0.2  # before a leap / jump: lowest v_des of the shortened steps, m/s
     lookahead: float = 1.0       # gaps / platform edges this far ahead of the stance foot matter, m
 
@@ -200,7 +205,8 @@ def patches(line: HeightMapLine, z_ref: float, flat_tol: float, gap_depth: float
             merge_tol: float = 0.0) -> list[Patch]:
     """Cut the line into flat patches (along-line coordinates; sample i covers
     [(i - 1/2) res, (i + 1/2) res)). The first patch extends to -inf, the last to +inf
-    (the end samples hold). Gap: NaN or below z_ref - gap_depth.
+    (the end samples hold). Gap: NaN or below z_ref - gap_depth. A cut between samples b - 1 and
+    b lies at (b - 1/2) res, or where `line.edges` places it (a gap's edge read finer).
 
     merge_tol > 0: neighbouring solid patches whose (median) heights differ by at most
     merge_tol are joined again. Height noise (std s) cuts flat ground where two neighbouring
@@ -231,10 +237,11 @@ def patches(line: HeightMapLine, z_ref: float, flat_tol: float, gap_depth: float
             else:
                 segs.append((start, i, z))
             start = i
+    cut = dict(line.edges)                        # refined gap edges: sample index -> x along
     out: list[Patch] = []
     for a, b, z in segs:
-        x0 = -math.inf if a == 0 else (a - 0.5) * res
-        x1 = math.inf if b == h.size else (b - 0.5) * res
+        x0 = -math.inf if a == 0 else cut.get(a, (a - 0.5) * res)
+        x1 = math.inf if b == h.size else cut.get(b, (b - 0.5) * res)
         out.append(Patch(x0, x1, z, is_gap(z)))
     # A one-sample patch between two solid ones, its height strictly between theirs, is a height
     # step's edge (the cell saw part of each level, or the fused median mixed them), not a tread:
@@ -460,9 +467,20 @@ class ScriptedPlanner:
                 # approach: walking steps stay on the stance patch (the nearest-fit rule already
                 # keeps them out of a gap; a platform edge needs the clamp), as short as needed
                 stance = obstacle[1]
-                edge = stance.x1 - self.toe - c.edge_margin
+                margin = c.edge_margin
+                if obstacle[0] == Gait.LEAP and c.leap_takeoff_margin is not None:
+                    margin = c.leap_takeoff_margin
+                edge = stance.x1 - self.toe - margin
                 if obstacle[0] == Gait.JUMP and obstacle[2].z > stance.z:
                     edge -= c.jump_up_clearance
+                if obstacle[0] == Gait.LEAP and c.leap_run_up > 0.0 and edge > c.max_step:
+                    # the run-up: the steps before the last one split what lies before it evenly
+                    rest = edge - c.leap_run_up
+                    x = rest / max(1, math.ceil(rest / c.max_step - 1e-9))
+                    if x > 0.0 and self._fits(ps, x):
+                        x_r = x
+                        x_l = min(x_l, x_r)
+                        self.last_reason = "approach"
                 if obstacle[0] == Gait.LEAP and edge <= c.max_step and x_r >= edge - c.leap_approach_window:
                     # the last step before a leap ends at the edge (take off from there)
                     x_r = edge

@@ -225,6 +225,9 @@ class WalkConfig:
     terrain_z_flat: float = 0.01     # ... used only where the three agree within this (m; not at an edge)
     terrain_fuse: int = 10           # a terrain height is the median over this many scans (TerrainMemory;
                                      # 1: the newest scan's sample, as before)
+    terrain_edge_drop: float = 0.0   # a gap's edge (no ground, or this much lower) read finer than the height
+                                     # map's samples, from the scans' own sample positions (TerrainMemory;
+                                     # the scripted planner's take-off spot before a gap; 0: off), m
     yaw_des_window: float = 0.3      # held heading kept within this of the measured one, rad
     foot_yaw_lead: float = 0.0      # feet turned ahead by this x yaw rate x time to touch-down
     lateral_at_liftoff: bool = True  # lateral rule from the predicted state at the foot's lift-off (else touch-down)
@@ -308,6 +311,11 @@ def _median(vals: list[float]) -> float:
     return float(v[n // 2]) if n % 2 else float((v[n // 2 - 1] + v[n // 2]) / 2)
 
 
+EDGE_SCANS = 20
+"""Scans (newest) whose samples place a gap's edge (TerrainMemory._gap_edges): 0.5 s at 40 Hz, over
+which the estimate, in whose frame each scan is anchored, moves by millimetres."""
+
+
 class TerrainMemory:
     """Recent height-map lines (anchored in the estimator's frame); a query reads the lines that
     cover the point, else the nearest end of the newest line.
@@ -319,12 +327,13 @@ class TerrainMemory:
     touch-down while its foot stood on the ground); near an edge it is the side most scans saw.
     Where one of those lines reads no ground (NaN), the newest line's sample is returned as read."""
 
-    def __init__(self, keep_s: float, behind: float = 0.5, fuse: int = 1):
+    def __init__(self, keep_s: float, behind: float = 0.5, fuse: int = 1, edge_drop: float = 0.0):
         if fuse < 1:
             raise ValueError(f"TerrainMemory: fuse = {fuse}: need >= 1 line per query")
         self.keep_s = keep_s
         self.behind = behind
         self.fuse = fuse
+        self.edge_drop = edge_drop      # > 0: gap edges of fused lines read finer (`_gap_edges`), m
         # (t, line, the line's (ox, oy, cos, sin, res, size, heights) as Python floats: height_at_xy)
         self._lines: deque[tuple[float, HeightMapLine, tuple]] = deque()
         # the lines as rows of arrays for heights_at_xy, oldest first in rows [lo, hi): a new
@@ -431,6 +440,74 @@ class TerrainMemory:
             out[none] = [line.height_at_xy(p, q) for p, q in zip(x[none], y[none])]
         return out
 
+    def _gap_edges(self, origin: np.ndarray, c: float, s: float, res: float, h: np.ndarray):
+        """(heights, ((b, x_along), ...)): where each gap edge of the fused line (heights `h`
+        from `origin` along (c, s), spacing `res`) lies between its samples b - 1 and b, read from
+        the scans' own samples (HeightMapLine.edges). A gap edge: one side reads no ground, or
+        lies at least `edge_drop` below the other.
+
+        Why: a line's samples place an edge only to within its spacing (5 cm: the planner's
+        take-off spot before a gap moved by up to 2.5 cm with the grid, and the leap's outcome
+        with it). The scanner moves with the robot, so each scan samples the ground at other
+        points. The `EDGE_SCANS` newest scans' samples between the two are each given the side
+        whose height they are nearer (no ground counts as lowest), and the edge is the cut between
+        two of them with the fewest on the wrong side, in the middle between its neighbours (the
+        cell boundary when no scan sampled in between). Consistent readings put it between the
+        last near-side and the first far-side sample; scans anchored a few mm apart (the
+        estimate, in whose frame each is anchored, moves) may disagree there. A fused sample
+        within about a scan step of the edge is the median of both sides' readings, a level
+        between the two: it is given the side the edge puts it on (returned heights: a copy where
+        one changed), so the edge is one cut."""
+        nan = ~np.isfinite(h)
+        low = -1.0e3                                   # no ground: lower than any level
+        f = np.where(nan, low, h)
+        step_at = (nan[1:] != nan[:-1]) | (np.abs(np.diff(f)) >= self.edge_drop)
+        cand = set((np.flatnonzero(step_at) + 1).tolist())
+        if not cand:
+            return h, ()
+        o, cc, ss, rr, mm, hh = (a_[:EDGE_SCANS] for a_ in self._arrays())    # the newest scans
+        along0 = (o[:, 0] - origin[0]) * c + (o[:, 1] - origin[1]) * s
+        stp = rr * (cc * c + ss * s)
+        k = np.arange(hh.shape[1])
+        a = along0[:, None] + stp[:, None] * k[None, :]
+        valid = k[None, :] < mm[:, None]
+
+        def bound(i0: int, i1: int) -> float:
+            """The edge between fused samples i0 (near side) and i1 (far side), along the line."""
+            sa, sb = i0 * res, i1 * res
+            inside = valid & (a > sa) & (a < sb)
+            pos = a[inside]
+            v = hh[inside]
+            v = np.where(np.isfinite(v), v, low)
+            near = np.abs(v - f[i0]) < np.abs(v - f[i1])
+            order = np.argsort(pos, kind="stable")
+            x = np.concatenate(([sa], pos[order], [sb]))          # the two fused samples at the ends
+            nr = np.concatenate(([True], near[order], [False]))
+            # the cut between x[j] and x[j + 1]: far-side samples up to j, near-side ones after it
+            wrong = np.cumsum(~nr)[:-1] + nr[::-1].cumsum()[::-1][1:]
+            best = np.flatnonzero(wrong == wrong.min())
+            j = best[len(best) // 2]
+            return 0.5 * (x[j] + x[j + 1])
+
+        out, heights, done = [], h, set()
+        for b in sorted(cand):
+            if b in done:
+                continue
+            if b + 1 in cand and min(f[b - 1], f[b + 1]) < f[b] < max(f[b - 1], f[b + 1]):
+                done.add(b + 1)                        # sample b is mixed: one edge, b - 1 to b + 1
+                e = bound(b - 1, b + 1)
+                if heights is h:
+                    heights = h.copy()
+                if e <= b * res:                       # sample b lies beyond the edge
+                    heights[b] = h[b + 1]
+                    out.append((b, e))
+                else:
+                    heights[b] = h[b - 1]
+                    out.append((b + 1, e))
+            else:
+                out.append((b, bound(b - 1, b)))
+        return heights, tuple(out)
+
     def line_ready(self, x: float, y: float) -> bool:
         """`line_for(x, y, ...)` returns without reading the lines (none, the newest scan alone,
         or the fused line in its cache)."""
@@ -476,7 +553,11 @@ class TerrainMemory:
         h[:n_back] = np.where(np.isfinite(h[:n_back]), h[:n_back], line.heights[0])
         h.setflags(write=False)
         origin = line.origin_W - n_back * res * np.array([c, s])
-        out = HeightMapLine(origin, line.yaw, res, h, line.gap_below)
+        edges = ()
+        if self.edge_drop > 0.0:
+            h, edges = self._gap_edges(origin, c, s, res, h)
+            h.setflags(write=False)
+        out = HeightMapLine(origin, line.yaw, res, h, line.gap_below, edges)
         self._line_cache = (key, out)
         return out
 
@@ -583,7 +664,7 @@ class WalkController:
         self._hand_inertias = {j: model.inertias[j].copy() for j in hand_bodies}
         self.mpc = MPC_SOLVERS[c.mpc_worker](mpc_model)
         self.horizon = c.mpc.horizon
-        self.terrain = TerrainMemory(c.terrain_memory_s, fuse=c.terrain_fuse)
+        self.terrain = TerrainMemory(c.terrain_memory_s, fuse=c.terrain_fuse, edge_drop=c.terrain_edge_drop)
         self._com_hist: deque[tuple[float, float, float]] = deque(maxlen=200)
         self._hm_utime = None
         self._clear_terrain_under_contacts()

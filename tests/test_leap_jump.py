@@ -78,6 +78,46 @@ def test_far_gap_is_approached_with_a_step_to_its_edge():
     assert a.step_x_right == pytest.approx(x_gap - TOE - pl.config.edge_margin, abs=RES)
 
 
+def test_leap_run_up_ends_with_a_step_of_its_length_at_the_take_off_spot():
+    """`leap_run_up`: before a leap out of reach, the right foot's steps split the way to the
+    take-off spot so that the last one has that length (steps before it even, none over
+    max_step); with `leap_takeoff_margin` the spot keeps that much ground ahead of the toe, not
+    edge_margin. Planned from each new stance, the run-up lands on the spot, and a leap follows
+    there. Without them (the defaults) a nominal step could leave a last step of a few cm."""
+    from bgloco.daemon.planner import ScriptedPlannerConfig
+    x_gap = 0.98                                         # within the lookahead, 0.905 m to the spot
+    spot = x_gap - TOE                                   # leap_takeoff_margin 0: the toe at the edge
+    cfg = ScriptedPlannerConfig(leap_run_up=0.42, leap_takeoff_margin=0.0)
+    pl = ScriptedPlanner(TOE, HEEL, cfg)
+    heights = _terrain([(x_gap, -1.0), (x_gap + 0.3, 0.0)], n=300)
+    at, steps = 0.0, []
+    for _ in range(4):                                   # re-planned from each new right stance
+        line = HeightMapLine(np.array([-0.5 - at, 0.0]), 0.0, RES, heights, gap_below=-0.25)
+        a = pl.plan(_obs(), line)
+        if a.gait == Gait.LEAP:
+            break
+        assert a.gait == Gait.WALK and a.step_x_right <= cfg.max_step + 1e-9, (a, pl.last_reason)
+        assert a.step_x_left <= a.step_x_right
+        steps.append(a.step_x_right)
+        at += a.step_x_right
+    else:
+        pytest.fail(f"no leap after the run-up {steps}")
+    assert at == pytest.approx(spot, abs=RES), steps      # (the line's 1 cm samples place the edge)
+    assert steps[-1] == pytest.approx(0.42, abs=RES) and len(steps) == 3, steps
+    assert steps[0] == pytest.approx(steps[1], abs=RES), steps
+    base = ScriptedPlanner(TOE, HEEL)                    # defaults: the spot edge_margin before the edge
+    at, steps = 0.0, []
+    for _ in range(4):
+        line = HeightMapLine(np.array([-0.5 - at, 0.0]), 0.0, RES, heights, gap_below=-0.25)
+        a = base.plan(_obs(), line)
+        if a.gait == Gait.LEAP:
+            break
+        steps.append(a.step_x_right)
+        at += a.step_x_right
+    assert at == pytest.approx(x_gap - TOE - base.config.edge_margin, abs=RES), steps
+    assert min(steps) < 0.2, f"the default run-up has no short last step here: vacuous {steps}"
+
+
 def test_leap_gather_brings_the_left_foot_up_to_the_take_off_spot():
     """`leap_gather`: on the take-off step (the right foot to the gap's edge) the left foot lands at
     most that far behind it: at the leap the trailing leg then starts less stretched (Tello's hip
@@ -157,12 +197,37 @@ def _run(course, seconds, robot="tello"):
     return log
 
 
+def _eval_gap(robot, n, tmp_path):
+    """`bgloco eval --robot R --course gap_0.3 --courses n --seed 0` (daemon and harness over LCM,
+    lockstep, scripted planner): its result, and the gaits of each crossing's BG_POLICY actions."""
+    import io
+
+    from bgloco.tools import eval_cmd
+    from bgloco.tools.log_tools import read_log
+
+    r = eval_cmd.evaluate(robot, n, 0, course="gap_0.3", jobs=2, json_out=str(tmp_path / "e.json"),
+                          log_dir=str(tmp_path / "logs"), out=io.StringIO())
+    print(f"{robot} gap_0.3, device seeds 0-{n - 1}:", [(row["seed"], row["success"], row["reason"]) for row in r["runs"]])
+    gaits = {}
+    for row in r["runs"]:
+        if row["success"]:
+            log = next((tmp_path / "logs").glob(f"*seed{row['seed']}.lcmlog"))
+            gaits[row["seed"]] = {int(m.gait) for _, m in read_log(str(log)).decoded("BG_POLICY")}
+    return r, gaits
+
+
 @pytest.mark.slow
-def test_tello_leaps_the_gap_scripted():
-    """Scripted planner, lockstep in-process: Tello crosses gap_0.3 (judge: CoM past the end, no
-    fall, no foot in the gap)."""
-    v = _run("gap_0.3", 30.0)["verdict"]
-    assert v is not None and v.status == judge_mod.SUCCESS, v
+def test_tello_leaps_the_gap_in_most_device_seeds(tmp_path):
+    """The product path (`bgloco eval --robot tello --course gap_0.3 --courses 8 --seed 0`): Tello
+    crosses gap_0.3 in at least 5 of device seeds 0-7, each crossing with a leap
+    (robots/tello/walk.toml: the gap's edges read finer than the height map's samples, the take-off
+    with the toe at the edge after a run-up of even steps and a 0.42 m last one). Whether one run
+    crosses depends on its device seed (sensor noise), so one run is no measure: seeds 0-47 cross 36
+    of 48 (session 29; 19 of 48 before the run-up), seeds 0-7 7 of 8. About 2 minutes on two cores."""
+    r, gaits = _eval_gap("tello", 8, tmp_path)
+    assert r["successes"] >= 5, r["runs"]
+    for seed, g in gaits.items():
+        assert int(Gait.LEAP) in g, (seed, g)
 
 
 @pytest.mark.slow
@@ -191,20 +256,10 @@ def test_mit_humanoid_leaps_the_gap_in_most_device_seeds(tmp_path):
     leap settings). Whether one run crosses depends on its device seed (sensor noise) as for Tello, so
     one in-process run is no measure: seeds 0-7 cross 5 of 8 and seeds 8-23 14 of 16 (session 25);
     in-process seed 0 falls at 1.95 m. About 2 minutes on two cores."""
-    import io
-
-    from bgloco.tools import eval_cmd
-    from bgloco.tools.log_tools import read_log
-
-    r = eval_cmd.evaluate("mit_humanoid", 8, 0, course="gap_0.3", jobs=2, json_out=str(tmp_path / "e.json"),
-                          log_dir=str(tmp_path / "logs"), out=io.StringIO())
-    print("mit_humanoid gap_0.3, device seeds 0-7:", [(row["seed"], row["success"], row["reason"]) for row in r["runs"]])
+    r, gaits = _eval_gap("mit_humanoid", 8, tmp_path)
     assert r["successes"] >= 4, r["runs"]
-    for row in r["runs"]:
-        if row["success"]:
-            log = next((tmp_path / "logs").glob(f"*seed{row['seed']}.lcmlog"))
-            gaits = {int(m.gait) for _, m in read_log(str(log)).decoded("BG_POLICY")}
-            assert int(Gait.LEAP) in gaits, (row["seed"], gaits)
+    for seed, g in gaits.items():
+        assert int(Gait.LEAP) in g, (seed, g)
 
 
 def _walk_leap_walk(cfg):

@@ -341,6 +341,23 @@ def test_patches_merge_noise_cuts_of_flat_ground():
     assert [p.gap for p in patches(_line(gap), 0.0, 0.02, 0.25, merge_tol=0.02)] == [False, True, False]
 
 
+def test_patches_cut_a_gap_where_the_line_places_its_edges():
+    """HeightMapLine.edges (a gap's edges read finer than the samples, TerrainMemory): patches cut
+    there, not at the samples' cell boundary (b - 1/2) res; the other cuts and the heights are the
+    line's; a line without edges keeps the cell boundaries."""
+    h = np.zeros(30)
+    h[10:16] = -1.0
+    h[22:] = 0.1                                      # a 10 cm step up: no gap edge given for it
+    grid = patches(_line(h), 0.0, 0.02, 0.25)
+    assert [grid[1].x0, grid[1].x1, grid[2].x0, grid[2].x1] == pytest.approx([0.475, 0.775, 0.775, 1.075])
+    fine = HeightMapLine(np.array([0.0, 0.0]), 0.0, 0.05, h, gap_below=-0.25, edges=((10, 0.4893), (16, 0.7612)))
+    ps = patches(fine, 0.0, 0.02, 0.25)
+    assert [p.gap for p in ps] == [p.gap for p in grid] == [False, True, False, False]
+    assert [p.z for p in ps] == [p.z for p in grid]
+    assert (ps[0].x1, ps[1].x0, ps[1].x1, ps[2].x0) == (0.4893, 0.4893, 0.7612, 0.7612)
+    assert ps[2].x1 == grid[2].x1 == pytest.approx(1.075)
+
+
 def test_patches_split_an_edge_sample_between_its_two_levels():
     """A height-map sample straddling a stair edge reads a height between the two treads (the cell saw
     part of each, or the fused median mixed them): it is no 5 cm tread of its own. The edge goes
@@ -1151,3 +1168,44 @@ def test_swing_xy_end_down_applies_to_steps_down_only(dz, moves_early):
         assert abs(x_at - 0.3) < 1e-6, x_at
     else:
         assert x_at < 0.29, x_at
+
+
+def test_terrain_memory_reads_a_gaps_edges_finer_than_its_samples():
+    """`edge_drop` > 0: the fused line carries where each gap edge lies between its samples
+    (HeightMapLine.edges), read from the stored scans' own sample positions. Scans of a gap
+    [1.503, 1.817) (5 cm samples, 5 mm noise, the robot moving 0.5 m/s at 40 Hz: each scan samples
+    other points) place both edges within 1 cm, where the samples' cell boundaries are up to
+    2.5 cm off; the scripted planner's patches cut there; off (0), the line has no edges; a
+    flat line has none either."""
+    from bgloco.daemon.planner import patches
+    rng = np.random.default_rng(11)
+    x_near, x_far = 1.503, 1.817
+    for drop in (0.2, 0.0):
+        mem = TerrainMemory(2.0, fuse=10, edge_drop=drop)
+        errs_fine, errs_grid = [], []
+        for k in range(60):
+            ox = 0.3 + 0.0125 * k
+            xs = ox + 0.05 * np.arange(40)
+            h = np.where((xs >= x_near) & (xs < x_far), -1.0, 0.0) + 0.005 * rng.standard_normal(40)
+            mem.add(0.025 * k, HeightMapLine(np.array([ox, 0.0]), 0.0, 0.05, h))
+            if k < 20:
+                continue
+            line = mem.line_for(ox + 0.2, 0.0, 1.0)
+            ps = patches(line, 0.0, 0.02, 0.25)
+            gap = next(p for p in ps if p.gap)
+            x0 = line.origin_W[0] + gap.x0
+            x1 = line.origin_W[0] + gap.x1
+            if drop == 0.0:
+                assert line.edges == ()
+                errs_grid += [abs(x0 - x_near), abs(x1 - x_far)]
+                continue
+            assert [b for b, _ in line.edges] == sorted(b for b, _ in line.edges) and len(line.edges) == 2
+            errs_fine += [abs(x0 - x_near), abs(x1 - x_far)]
+        if drop > 0.0:
+            assert max(errs_fine) < 0.01, max(errs_fine)
+        else:
+            assert max(errs_grid) > 0.015, "the grid alone is already fine: vacuous"
+    flat = TerrainMemory(2.0, fuse=10, edge_drop=0.2)
+    for k in range(20):
+        flat.add(0.025 * k, HeightMapLine(np.array([0.0125 * k, 0.0]), 0.0, 0.05, 0.005 * rng.standard_normal(40)))
+    assert flat.line_for(0.2, 0.0, 1.0).edges == ()
