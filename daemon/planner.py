@@ -181,6 +181,12 @@ class ScriptedPlannerConfig:
             if not math.isfinite(v) or (v < 0.0 if low is None else v <= low):
                 rule = ">= 0" if low is None else "> 0"
                 raise ValueError(f"scripted planner: {name} = {v!r} must be {rule} (leave it out for the default)")
+        if not (math.isfinite(self.leap_run_up) and 0.0 <= self.leap_run_up <= self.max_step):
+            raise ValueError(f"scripted planner: leap_run_up = {self.leap_run_up!r} must be 0 (off) or a step "
+                             f"length up to max_step ({self.max_step} m)")
+        if self.leap_takeoff_margin is not None and not math.isfinite(self.leap_takeoff_margin):
+            raise ValueError(f"scripted planner: leap_takeoff_margin = {self.leap_takeoff_margin!r} must be a "
+                             "finite margin in m (leave it out for edge_margin)")
 
 
 @dataclass(frozen=True)

@@ -330,6 +330,9 @@ class TerrainMemory:
     def __init__(self, keep_s: float, behind: float = 0.5, fuse: int = 1, edge_drop: float = 0.0):
         if fuse < 1:
             raise ValueError(f"TerrainMemory: fuse = {fuse}: need >= 1 line per query")
+        if not edge_drop >= 0.0:
+            raise ValueError(f"TerrainMemory: edge_drop = {edge_drop!r} (terrain_edge_drop): a height drop "
+                             "in m, >= 0 (0: gap edges at the samples' cell boundaries)")
         self.keep_s = keep_s
         self.behind = behind
         self.fuse = fuse
@@ -515,7 +518,7 @@ class TerrainMemory:
         if line is None:
             return True
         n_back = self._n_back(line, x, y)
-        if n_back == 0 and self.fuse == 1:
+        if n_back == 0 and self.fuse == 1 and self.edge_drop == 0.0:
             return True
         return self._line_cache is not None and self._line_cache[0] == (self._version, n_back)
 
@@ -539,7 +542,7 @@ class TerrainMemory:
             return None
         res = line.resolution
         n_back = self._n_back(line, x, y)
-        if n_back == 0 and self.fuse == 1:
+        if n_back == 0 and self.fuse == 1 and self.edge_drop == 0.0:
             return line
         # the answer depends on (x, y) only through n_back: kept until the next scan, so a query
         # made when a scan arrives (WalkController._update_heightmap) serves the planner's

@@ -116,6 +116,9 @@ def test_leap_run_up_ends_with_a_step_of_its_length_at_the_take_off_spot():
         at += a.step_x_right
     assert at == pytest.approx(x_gap - TOE - base.config.edge_margin, abs=RES), steps
     assert min(steps) < 0.2, f"the default run-up has no short last step here: vacuous {steps}"
+    for bad in (dict(leap_run_up=-0.1), dict(leap_run_up=0.6), dict(leap_takeoff_margin=float("nan"))):
+        with pytest.raises(ValueError, match=next(iter(bad))):
+            ScriptedPlannerConfig(**bad)
 
 
 def test_leap_gather_brings_the_left_foot_up_to_the_take_off_spot():

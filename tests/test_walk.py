@@ -1209,3 +1209,12 @@ def test_terrain_memory_reads_a_gaps_edges_finer_than_its_samples():
     for k in range(20):
         flat.add(0.025 * k, HeightMapLine(np.array([0.0125 * k, 0.0]), 0.0, 0.05, 0.005 * rng.standard_normal(40)))
     assert flat.line_for(0.2, 0.0, 1.0).edges == ()
+    one = TerrainMemory(2.0, fuse=1, edge_drop=0.2)        # the newest scan alone: edges read too
+    for k in range(20):
+        ox = 1.0 + 0.0125 * k
+        xs = ox + 0.05 * np.arange(30)
+        one.add(0.025 * k, HeightMapLine(np.array([ox, 0.0]), 0.0, 0.05, np.where(xs >= x_near, -1.0, 0.0)))
+    line = one.line_for(1.3, 0.0, 1.0)
+    assert len(line.edges) == 1 and abs(line.origin_W[0] + line.edges[0][1] - x_near) < 0.01, line.edges
+    with pytest.raises(ValueError, match="edge_drop = -0.1"):
+        TerrainMemory(2.0, edge_drop=-0.1)
