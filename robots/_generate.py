@@ -177,6 +177,20 @@ def ccap(a, b, r, cls="collision", name=None):
     d = dict(cls=cls, type="capsule", fromto=(*a, *b), size=(r,))
     if name: d["name"] = name
     return d
+def csph(pos, r, cls="collision", name=None):
+    d = dict(cls=cls, type="sphere", pos=pos, size=(r,))
+    if name: d["name"] = name
+    return d
+def line_foot(heel, toe, z, r, side="left"):
+    """Collision geoms of a line foot: a sphere at each end (they touch the floor exactly at the toe and
+    heel sites, z - r), and a thinner capsule between them, r / 2 above that line, for an edge under the
+    arch. Why not one capsule: MuJoCo's capsule-box collision gives only one contact, the shallower
+    end's, once the capsule's axis is inside the box (a heel more than r into a terrain box); the deeper
+    end then falls through the floor (a Tello heel landing at 3 m/s sank 6 cm). Sphere-box contacts
+    hold at any depth, and the terrain is boxes."""
+    return [csph((heel, 0, z), r, cls="foot", name=f"{side}_heel_collision"),
+            csph((toe, 0, z), r, cls="foot", name=f"{side}_toe_collision"),
+            ccap((heel + 2 * r, 0, z), (toe - 2 * r, 0, z), 0.5 * r, cls="foot", name=f"{side}_foot_collision")]
 def vbox(pos, half, rgba=GREY):
     return dict(cls="visual", type="box", pos=pos, size=half, rgba=rgba)
 def cbox(pos, half, cls="collision", name=None):
@@ -235,7 +249,7 @@ def tello():
               J("left_ankle_pitch", (0, 1, 0), -1.2, 1.2, 2 * I_r, 48, 30, 120, 2.0, True, True, True, True),
               geoms=[vcap((0, 0, 0), (0, 0, -0.025), 0.018, DARK),
                      vbox((0.025, 0, -0.031), (0.075, 0.02, 0.008), ORANGE),
-                     ccap((-0.05, 0, -0.029), (0.10, 0, -0.029), 0.012, cls="foot", name="left_foot_collision")],
+                     *line_foot(-0.05, 0.10, -0.029, 0.012)],
               sites=[("left_toe", (0.10, 0, -0.041)), ("left_heel", (-0.05, 0, -0.041))])
     leg = chain(hy, hr, th, sh, ft)
     # MIT arm: torque 34 (shoulders) / 55 (elbow), speed 48 / 30, reflected inertia 0.012 / 0.030
@@ -276,7 +290,7 @@ def mit():
     ft = Link("left_foot", (0, 0, -0.2785), 0.280, (0.02, 0, -0.028), box_I(0.280, 0.16, 0.05, 0.03),
               J("left_ankle_pitch", (0, 1, 0), -1.5, 1.5, 0.048, 68, 24, 160, 4.0, est_arm=True),
               geoms=[vcap((0, 0, 0), (0, 0, -0.02), 0.02, DARK), vbox((0.02, 0, -0.03), (0.08, 0.025, 0.01), ORANGE),
-                     ccap((-0.06, 0, -0.0285), (0.10, 0, -0.0285), 0.013, cls="foot", name="left_foot_collision")],
+                     *line_foot(-0.06, 0.10, -0.0285, 0.013)],
               sites=[("left_toe", (0.10, 0, -0.0415)), ("left_heel", (-0.06, 0, -0.0415))])
     leg = chain(hy, hr, th, sh, ft)
     arm = mit_arm(1, (0, 0.16, 0.304), [R] * 4, (34, 34, 34, 55), (48, 48, 48, 30), (0.012, 0.012, 0.012, 0.030),

@@ -167,6 +167,27 @@ def test_scene_terrain_has_real_holes_and_sensors(tello):
 
 
 @pytest.mark.parametrize("name", ["tello", "mit_humanoid", "digit"])
+@pytest.mark.parametrize("depth", [0.002, 0.02, 0.04])
+def test_a_foot_deep_in_a_terrain_box_keeps_its_toe_and_heel_contacts(name, depth):
+    """The terrain is boxes. A hard landing can put a sole several centimetres into one; the foot must
+    still be held at its toe and its heel (MuJoCo's capsule-box collision gave only the shallower end
+    once a capsule's axis was inside the box, and the deeper end fell through the floor)."""
+    r = robots.load(name)
+    s = build_scene(r, C.resolve("flat"))
+    m, d = s.model, mujoco.MjData(s.model)
+    d.qpos[:] = s.qpos_start
+    d.qpos[2] -= depth
+    mujoco.mj_forward(m, d)
+    for side in (1, 2):
+        xs = [c.pos[0] for c in d.contact[:d.ncon]
+              if s.foot_geom[c.geom1] == side or s.foot_geom[c.geom2] == side]
+        toe, heel = (d.site_xpos[s.foot_sites[2 * (side - 1) + k]][0] for k in (0, 1))
+        assert xs, (name, side, depth, "no contact")
+        assert max(xs) == pytest.approx(toe, abs=0.015) and min(xs) == pytest.approx(heel, abs=0.015), \
+            (name, side, depth, toe, heel, xs)
+
+
+@pytest.mark.parametrize("name", ["tello", "mit_humanoid", "digit"])
 def test_every_robot_builds_and_steps(name):
     r = robots.load(name)
     e = Emulator(r, C.resolve("platform_0.15"), seed=0, take_every=4)

@@ -298,20 +298,37 @@ def test_standing_keyframe(robot):
     assert com[2] == pytest.approx(cfg.com_height_nominal, abs=1e-5)
     assert d.qpos[2] == pytest.approx(cfg.base_height_nominal, abs=1e-5)
     assert robot.srbd.com_height == pytest.approx(cfg.com_height_nominal, abs=1e-5)
-    # the foot collision geoms reach exactly down to the sole: no geom of the robot below z = 0
-    # (more than a contact tolerance), and every geom but the feet' clear of the floor
+    # the foot collision geoms reach down to the sole and no further: no geom of the robot below z = 0
+    # (more than a contact tolerance); each foot touches the floor at its toe and its heel (a line
+    # foot's end spheres, a box foot's sole); every geom but the feet' clear of the floor
     floor = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "floor")
     foot_bodies = {m.site_bodyid[robot.mj_site_id[s]] for s in
                    (cfg.feet.left.toe, cfg.feet.right.toe)}
     fromto = np.zeros(6)
+    touching = {b: [] for b in foot_bodies}
     for g in range(m.ngeom):
         if g == floor or m.geom_contype[g] == 0:
             continue
         dist = mujoco.mj_geomDistance(m, d, g, floor, 0.5, fromto)
         if m.geom_bodyid[g] in foot_bodies:
-            assert abs(dist) < 2e-3, (m.geom(g).name, dist)
+            assert dist > -2e-3, (m.geom(g).name, dist)
+            if dist < 2e-3:
+                touching[m.geom_bodyid[g]].append(g)
         else:
             assert dist > 0.02, (m.body(m.geom_bodyid[g]).name, dist)
+    # 1 mm into the floor, the feet's contacts reach from heel to toe along each foot (x: the feet
+    # point along x in the keyframe)
+    d.qpos[2] -= 1e-3
+    mujoco.mj_forward(m, d)
+    for foot in (cfg.feet.left, cfg.feet.right):
+        body = m.site_bodyid[robot.mj_site_id[foot.toe]]
+        assert touching[body], (foot.toe, "no collision geom of the foot at the sole")
+        xs = [c.pos[0] for c in d.contact[:d.ncon] if c.geom1 in touching[body] or c.geom2 in touching[body]]
+        toe_x, heel_x = (d.site_xpos[robot.mj_site_id[s]][0] for s in (foot.toe, foot.heel))
+        assert xs and max(xs) == pytest.approx(toe_x, abs=0.01) and min(xs) == pytest.approx(heel_x, abs=0.01), \
+            (foot.toe, toe_x, heel_x, xs)
+    d.qpos[2] += 1e-3
+    mujoco.mj_forward(m, d)
     # the keyframe's joint angles are the config's nominal pose
     np.testing.assert_allclose(d.qpos[robot.mj_qpos_idx], robot.q_nominal, atol=1e-9)
 

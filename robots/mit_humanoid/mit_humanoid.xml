@@ -65,7 +65,9 @@
                 <inertial pos="0.02 0 -0.028" mass="0.28" diaginertia="0.000079333 0.000618333 0.000655667"/>
                 <geom class="visual" type="capsule" fromto="0 0 0 0 0 -0.02" size="0.02" rgba="0.25 0.27 0.3 1"/>
                 <geom class="visual" type="box" pos="0.02 0 -0.03" size="0.08 0.025 0.01" rgba="0.95 0.55 0.15 1"/>
-                <geom name="left_foot_collision" class="foot" type="capsule" fromto="-0.06 0 -0.0285 0.1 0 -0.0285" size="0.013"/>
+                <geom name="left_heel_collision" class="foot" type="sphere" pos="-0.06 0 -0.0285" size="0.013"/>
+                <geom name="left_toe_collision" class="foot" type="sphere" pos="0.1 0 -0.0285" size="0.013"/>
+                <geom name="left_foot_collision" class="foot" type="capsule" fromto="-0.034 0 -0.0285 0.074 0 -0.0285" size="0.0065"/>
                 <site name="left_toe" pos="0.1 0 -0.0415"/>
                 <site name="left_heel" pos="-0.06 0 -0.0415"/>
               </body>
@@ -99,7 +101,9 @@
                 <inertial pos="0.02 0 -0.028" mass="0.28" diaginertia="0.000079333 0.000618333 0.000655667"/>
                 <geom class="visual" type="capsule" fromto="0 0 0 0 0 -0.02" size="0.02" rgba="0.25 0.27 0.3 1"/>
                 <geom class="visual" type="box" pos="0.02 0 -0.03" size="0.08 0.025 0.01" rgba="0.95 0.55 0.15 1"/>
-                <geom name="right_foot_collision" class="foot" type="capsule" fromto="-0.06 0 -0.0285 0.1 0 -0.0285" size="0.013"/>
+                <geom name="right_heel_collision" class="foot" type="sphere" pos="-0.06 0 -0.0285" size="0.013"/>
+                <geom name="right_toe_collision" class="foot" type="sphere" pos="0.1 0 -0.0285" size="0.013"/>
+                <geom name="right_foot_collision" class="foot" type="capsule" fromto="-0.034 0 -0.0285 0.074 0 -0.0285" size="0.0065"/>
                 <site name="right_toe" pos="0.1 0 -0.0415"/>
                 <site name="right_heel" pos="-0.06 0 -0.0415"/>
               </body>

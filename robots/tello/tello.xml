@@ -66,7 +66,9 @@
                 <inertial pos="0.025 0 -0.028" mass="0.1" diaginertia="0.000016667 0.000190833 0.000200833"/>
                 <geom class="visual" type="capsule" fromto="0 0 0 0 0 -0.025" size="0.018" rgba="0.25 0.27 0.3 1"/>
                 <geom class="visual" type="box" pos="0.025 0 -0.031" size="0.075 0.02 0.008" rgba="0.95 0.55 0.15 1"/>
-                <geom name="left_foot_collision" class="foot" type="capsule" fromto="-0.05 0 -0.029 0.1 0 -0.029" size="0.012"/>
+                <geom name="left_heel_collision" class="foot" type="sphere" pos="-0.05 0 -0.029" size="0.012"/>
+                <geom name="left_toe_collision" class="foot" type="sphere" pos="0.1 0 -0.029" size="0.012"/>
+                <geom name="left_foot_collision" class="foot" type="capsule" fromto="-0.026 0 -0.029 0.076 0 -0.029" size="0.006"/>
                 <site name="left_toe" pos="0.1 0 -0.041"/>
                 <site name="left_heel" pos="-0.05 0 -0.041"/>
               </body>
@@ -100,7 +102,9 @@
                 <inertial pos="0.025 0 -0.028" mass="0.1" diaginertia="0.000016667 0.000190833 0.000200833"/>
                 <geom class="visual" type="capsule" fromto="0 0 0 0 0 -0.025" size="0.018" rgba="0.25 0.27 0.3 1"/>
                 <geom class="visual" type="box" pos="0.025 0 -0.031" size="0.075 0.02 0.008" rgba="0.95 0.55 0.15 1"/>
-                <geom name="right_foot_collision" class="foot" type="capsule" fromto="-0.05 0 -0.029 0.1 0 -0.029" size="0.012"/>
+                <geom name="right_heel_collision" class="foot" type="sphere" pos="-0.05 0 -0.029" size="0.012"/>
+                <geom name="right_toe_collision" class="foot" type="sphere" pos="0.1 0 -0.029" size="0.012"/>
+                <geom name="right_foot_collision" class="foot" type="capsule" fromto="-0.026 0 -0.029 0.076 0 -0.029" size="0.006"/>
                 <site name="right_toe" pos="0.1 0 -0.041"/>
                 <site name="right_heel" pos="-0.05 0 -0.041"/>
               </body>
