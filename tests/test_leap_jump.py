@@ -200,17 +200,17 @@ def _run(course, seconds, robot="tello"):
     return log
 
 
-def _eval_gap(robot, n, tmp_path):
-    """`bgloco eval --robot R --course gap_0.3 --courses n --seed 0` (daemon and harness over LCM,
+def _eval_course(robot, n, tmp_path, course="gap_0.3"):
+    """`bgloco eval --robot R --course C --courses n --seed 0` (daemon and harness over LCM,
     lockstep, scripted planner): its result, and the gaits of each crossing's BG_POLICY actions."""
     import io
 
     from bgloco.tools import eval_cmd
     from bgloco.tools.log_tools import read_log
 
-    r = eval_cmd.evaluate(robot, n, 0, course="gap_0.3", jobs=2, json_out=str(tmp_path / "e.json"),
+    r = eval_cmd.evaluate(robot, n, 0, course=course, jobs=2, json_out=str(tmp_path / "e.json"),
                           log_dir=str(tmp_path / "logs"), out=io.StringIO())
-    print(f"{robot} gap_0.3, device seeds 0-{n - 1}:", [(row["seed"], row["success"], row["reason"]) for row in r["runs"]])
+    print(f"{robot} {course}, device seeds 0-{n - 1}:", [(row["seed"], row["success"], row["reason"]) for row in r["runs"]])
     gaits = {}
     for row in r["runs"]:
         if row["success"]:
@@ -225,19 +225,27 @@ def test_tello_leaps_the_gap_in_most_device_seeds(tmp_path):
     crosses gap_0.3 in at least 5 of device seeds 0-7, each crossing with a leap
     (robots/tello/walk.toml: the gap's edges read finer than the height map's samples, the take-off
     with the toe at the edge after a run-up of even steps and a 0.42 m last one). Whether one run
-    crosses depends on its device seed (sensor noise), so one run is no measure: seeds 0-47 cross 36
-    of 48 (session 29; 19 of 48 before the run-up), seeds 0-7 7 of 8. About 2 minutes on two cores."""
-    r, gaits = _eval_gap("tello", 8, tmp_path)
+    crosses depends on its device seed (sensor noise), so one run is no measure: seeds 0-47 cross 42
+    of 48 (session 30; 36 in session 29, 19 before the run-up), seeds 0-7 8 of 8. About 2 minutes on two cores."""
+    r, gaits = _eval_course("tello", 8, tmp_path)
     assert r["successes"] >= 5, r["runs"]
     for seed, g in gaits.items():
         assert int(Gait.LEAP) in g, (seed, g)
 
 
 @pytest.mark.slow
-def test_tello_jumps_onto_and_off_the_platform_scripted():
-    """Scripted planner, lockstep in-process: Tello crosses platform_0.15 (judge's success)."""
-    v = _run("platform_0.15", 30.0)["verdict"]
-    assert v is not None and v.status == judge_mod.SUCCESS, v
+def test_tello_jumps_onto_and_off_the_platform_in_device_seeds(tmp_path):
+    """The product path (`bgloco eval --robot tello --course platform_0.15 --courses 8 --seed 0`):
+    Tello crosses platform_0.15 in at least 3 of device seeds 0-7, each crossing past both of its
+    edges and with jumps. A third of the seeds cross: seeds 0-47 20 of 48, held-out seeds 1000-1031
+    7 of 32 (session 30: line feet as spheres, the estimator's height-map rows, the walk 7 mm lower;
+    0 of 16 before); seeds 0-7 cross 4 of 8. About 2 minutes on two cores."""
+    r, gaits = _eval_course("tello", 8, tmp_path, course="platform_0.15")
+    assert r["successes"] >= 3, r["runs"]
+    for row in r["runs"]:
+        if row["success"]:
+            assert row["obstacles"] == ["platform_up", "platform_down"] and all(row["obstacles_passed"]), row
+            assert int(Gait.JUMP) in gaits[row["seed"]], (row["seed"], gaits[row["seed"]])
 
 
 @pytest.mark.slow
@@ -259,7 +267,7 @@ def test_mit_humanoid_leaps_the_gap_in_most_device_seeds(tmp_path):
     leap settings). Whether one run crosses depends on its device seed (sensor noise) as for Tello, so
     one in-process run is no measure: seeds 0-7 cross 5 of 8 and seeds 8-23 14 of 16 (session 25);
     in-process seed 0 falls at 1.95 m. About 2 minutes on two cores."""
-    r, gaits = _eval_gap("mit_humanoid", 8, tmp_path)
+    r, gaits = _eval_course("mit_humanoid", 8, tmp_path)
     assert r["successes"] >= 4, r["runs"]
     for seed, g in gaits.items():
         assert int(Gait.LEAP) in g, (seed, g)
