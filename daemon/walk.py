@@ -337,6 +337,7 @@ class TerrainMemory:
         self.behind = behind
         self.fuse = fuse
         self.edge_drop = edge_drop      # > 0: gap edges of fused lines read finer (`_gap_edges`), m
+        self._newest_as_is = fuse == 1 and edge_drop == 0.0   # a line_for of the newest scan's span: that scan
         # (t, line, the line's (ox, oy, cos, sin, res, size, heights) as Python floats: height_at_xy)
         self._lines: deque[tuple[float, HeightMapLine, tuple]] = deque()
         # the lines as rows of arrays for heights_at_xy, oldest first in rows [lo, hi): a new
@@ -518,7 +519,7 @@ class TerrainMemory:
         if line is None:
             return True
         n_back = self._n_back(line, x, y)
-        if n_back == 0 and self.fuse == 1 and self.edge_drop == 0.0:
+        if n_back == 0 and self._newest_as_is:
             return True
         return self._line_cache is not None and self._line_cache[0] == (self._version, n_back)
 
@@ -542,7 +543,7 @@ class TerrainMemory:
             return None
         res = line.resolution
         n_back = self._n_back(line, x, y)
-        if n_back == 0 and self.fuse == 1 and self.edge_drop == 0.0:
+        if n_back == 0 and self._newest_as_is:
             return line
         # the answer depends on (x, y) only through n_back: kept until the next scan, so a query
         # made when a scan arrives (WalkController._update_heightmap) serves the planner's

@@ -181,16 +181,16 @@ def csph(pos, r, cls="collision", name=None):
     d = dict(cls=cls, type="sphere", pos=pos, size=(r,))
     if name: d["name"] = name
     return d
-def line_foot(heel, toe, z, r, side="left"):
+def line_foot(heel, toe, z, r):
     """Collision geoms of a line foot: a sphere at each end (they touch the floor exactly at the toe and
     heel sites, z - r), and a thinner capsule between them, r / 2 above that line, for an edge under the
     arch. Why not one capsule: MuJoCo's capsule-box collision gives only one contact, the shallower
     end's, once the capsule's axis is inside the box (a heel more than r into a terrain box); the deeper
     end then falls through the floor (a Tello heel landing at 3 m/s sank 6 cm). Sphere-box contacts
-    hold at any depth, and the terrain is boxes."""
-    return [csph((heel, 0, z), r, cls="foot", name=f"{side}_heel_collision"),
-            csph((toe, 0, z), r, cls="foot", name=f"{side}_toe_collision"),
-            ccap((heel + 2 * r, 0, z), (toe - 2 * r, 0, z), 0.5 * r, cls="foot", name=f"{side}_foot_collision")]
+    hold at any depth, and the terrain is boxes. Left-side names; mirror_link renames the right's."""
+    return [csph((heel, 0, z), r, cls="foot", name="left_heel_collision"),
+            csph((toe, 0, z), r, cls="foot", name="left_toe_collision"),
+            ccap((heel + 2 * r, 0, z), (toe - 2 * r, 0, z), 0.5 * r, cls="foot", name="left_foot_collision")]
 def vbox(pos, half, rgba=GREY):
     return dict(cls="visual", type="box", pos=pos, size=half, rgba=rgba)
 def cbox(pos, half, cls="collision", name=None):

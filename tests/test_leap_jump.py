@@ -90,30 +90,27 @@ def test_leap_run_up_ends_with_a_step_of_its_length_at_the_take_off_spot():
     cfg = ScriptedPlannerConfig(leap_run_up=0.42, leap_takeoff_margin=0.0)
     pl = ScriptedPlanner(TOE, HEEL, cfg)
     heights = _terrain([(x_gap, -1.0), (x_gap + 0.3, 0.0)], n=300)
-    at, steps = 0.0, []
-    for _ in range(4):                                   # re-planned from each new right stance
-        line = HeightMapLine(np.array([-0.5 - at, 0.0]), 0.0, RES, heights, gap_below=-0.25)
-        a = pl.plan(_obs(), line)
-        if a.gait == Gait.LEAP:
-            break
-        assert a.gait == Gait.WALK and a.step_x_right <= cfg.max_step + 1e-9, (a, pl.last_reason)
-        assert a.step_x_left <= a.step_x_right
-        steps.append(a.step_x_right)
-        at += a.step_x_right
-    else:
+
+    def run_up(planner):
+        """The right foot's steps until the planner leaps, re-planned from each new right stance."""
+        at, steps = 0.0, []
+        for _ in range(4):
+            line = HeightMapLine(np.array([-0.5 - at, 0.0]), 0.0, RES, heights, gap_below=-0.25)
+            a = planner.plan(_obs(), line)
+            if a.gait == Gait.LEAP:
+                return at, steps
+            assert a.gait == Gait.WALK and a.step_x_right <= planner.config.max_step + 1e-9, (a, planner.last_reason)
+            assert a.step_x_left <= a.step_x_right
+            steps.append(a.step_x_right)
+            at += a.step_x_right
         pytest.fail(f"no leap after the run-up {steps}")
+
+    at, steps = run_up(pl)
     assert at == pytest.approx(spot, abs=RES), steps      # (the line's 1 cm samples place the edge)
     assert steps[-1] == pytest.approx(0.42, abs=RES) and len(steps) == 3, steps
     assert steps[0] == pytest.approx(steps[1], abs=RES), steps
     base = ScriptedPlanner(TOE, HEEL)                    # defaults: the spot edge_margin before the edge
-    at, steps = 0.0, []
-    for _ in range(4):
-        line = HeightMapLine(np.array([-0.5 - at, 0.0]), 0.0, RES, heights, gap_below=-0.25)
-        a = base.plan(_obs(), line)
-        if a.gait == Gait.LEAP:
-            break
-        steps.append(a.step_x_right)
-        at += a.step_x_right
+    at, steps = run_up(base)
     assert at == pytest.approx(x_gap - TOE - base.config.edge_margin, abs=RES), steps
     assert min(steps) < 0.2, f"the default run-up has no short last step here: vacuous {steps}"
     for bad in (dict(leap_run_up=-0.1), dict(leap_run_up=0.6), dict(leap_takeoff_margin=float("nan"))):

@@ -299,8 +299,8 @@ def test_standing_keyframe(robot):
     assert d.qpos[2] == pytest.approx(cfg.base_height_nominal, abs=1e-5)
     assert robot.srbd.com_height == pytest.approx(cfg.com_height_nominal, abs=1e-5)
     # the foot collision geoms reach down to the sole and no further: no geom of the robot below z = 0
-    # (more than a contact tolerance); each foot touches the floor at its toe and its heel (a line
-    # foot's end spheres, a box foot's sole); every geom but the feet' clear of the floor
+    # (more than a contact tolerance); each foot has a geom at the sole (a line foot's end spheres,
+    # a box foot's sole); every geom but the feet' clear of the floor
     floor = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, "floor")
     foot_bodies = {m.site_bodyid[robot.mj_site_id[s]] for s in
                    (cfg.feet.left.toe, cfg.feet.right.toe)}
@@ -316,19 +316,9 @@ def test_standing_keyframe(robot):
                 touching[m.geom_bodyid[g]].append(g)
         else:
             assert dist > 0.02, (m.body(m.geom_bodyid[g]).name, dist)
-    # 1 mm into the floor, the feet's contacts reach from heel to toe along each foot (x: the feet
-    # point along x in the keyframe)
-    d.qpos[2] -= 1e-3
-    mujoco.mj_forward(m, d)
     for foot in (cfg.feet.left, cfg.feet.right):
-        body = m.site_bodyid[robot.mj_site_id[foot.toe]]
-        assert touching[body], (foot.toe, "no collision geom of the foot at the sole")
-        xs = [c.pos[0] for c in d.contact[:d.ncon] if c.geom1 in touching[body] or c.geom2 in touching[body]]
-        toe_x, heel_x = (d.site_xpos[robot.mj_site_id[s]][0] for s in (foot.toe, foot.heel))
-        assert xs and max(xs) == pytest.approx(toe_x, abs=0.01) and min(xs) == pytest.approx(heel_x, abs=0.01), \
-            (foot.toe, toe_x, heel_x, xs)
-    d.qpos[2] += 1e-3
-    mujoco.mj_forward(m, d)
+        assert touching[m.site_bodyid[robot.mj_site_id[foot.toe]]], (foot.toe, "no collision geom of the foot at the sole")
+    # (that the contacts reach from heel to toe: tests/test_harness.py, a foot in a terrain box)
     # the keyframe's joint angles are the config's nominal pose
     np.testing.assert_allclose(d.qpos[robot.mj_qpos_idx], robot.q_nominal, atol=1e-9)
 
