@@ -50,9 +50,10 @@ platforms, by simple rules on the height map.
 5. Leap (`_choose_gait`): the patch after the stance patch is a gap that no walking step
    crosses (the shortest stride over it, from the last fit before it to the first fit after
    it, exceeds `max_step`). The left foot lands beyond the gap at x_L = far edge + heel +
-   `edge_margin` + `leap_extra`; the leap is taken once x_L is within `leap_reach` of the
-   stance foot (else the walk rules above step on, and a step into the gap is moved back to
-   the edge; the right step that ends within `leap_approach_window` of the edge is moved to
+   `edge_margin` + `leap_extra` (with `leap_span_min` > 0 the far edge is read at least that
+   far past the near one: a narrower gap is leapt like one that wide); the leap is taken once
+   x_L is within `leap_reach` of the stance foot (else the walk rules above step on, and a
+   step into the gap is moved back to the edge; the right step that ends within `leap_approach_window` of the edge is moved to
    the edge, the take-off spot, and with `leap_gather` > 0 the left foot of that step lands at
    most `leap_gather` behind it: the trailing leg then starts the leap less stretched). The
    right foot lands `leap_right_ahead` further at 0.6 s; v_des carries the CoM to
@@ -170,6 +171,9 @@ class ScriptedPlannerConfig:
     leap_run_up: float = 0.0     # before a leap: the last step to the take-off spot this long, and the steps
                                  # before it evenly spaced (0: off; a nominal step then could leave a last
                                  # step of 10-15 cm, run at `leap_approach_speed`: the CoM far ahead), m
+    leap_span_min: float = 0.0   # leap: the left foot lands as if the gap were at least this wide (its far
+                                 # edge read this far past the near edge at the least), so a narrow gap gets
+                                 # the leap that a gap this wide gets (0: off), m
     approach_speed_min: float = 0.2  # before a leap / jump: lowest v_des of the shortened steps, m/s
     lookahead: float = 1.0       # gaps / platform edges this far ahead of the stance foot matter, m
 
@@ -184,6 +188,9 @@ class ScriptedPlannerConfig:
         if not (math.isfinite(self.leap_run_up) and 0.0 <= self.leap_run_up <= self.max_step):
             raise ValueError(f"scripted planner: leap_run_up = {self.leap_run_up!r} must be 0 (off) or a step "
                              f"length up to max_step ({self.max_step} m)")
+        if not (math.isfinite(self.leap_span_min) and 0.0 <= self.leap_span_min <= self.leap_reach):
+            raise ValueError(f"scripted planner: leap_span_min = {self.leap_span_min!r} must be 0 (off) or a gap "
+                             f"width up to leap_reach ({self.leap_reach} m)")
         if self.leap_takeoff_margin is not None and not math.isfinite(self.leap_takeoff_margin):
             raise ValueError(f"scripted planner: leap_takeoff_margin = {self.leap_takeoff_margin!r} must be a "
                              "finite margin in m (leave it out for edge_margin)")
@@ -328,9 +335,14 @@ class ScriptedPlanner:
         obstacle = self._obstacle(ps)
         if obstacle is None:
             return None
-        gait, _, land = obstacle
+        gait, stance, land = obstacle
         if gait == Gait.LEAP:
             x_l = land.x0 + self.heel + c.edge_margin + c.leap_extra
+            if c.leap_span_min > 0.0:
+                # a narrow gap gets the leap of a gap leap_span_min wide (its far edge read there)
+                x_span = stance.x1 + c.leap_span_min + self.heel + c.edge_margin + c.leap_extra
+                if x_span > x_l and self._fits(ps, x_span):
+                    x_l = x_span
             if x_l > c.leap_reach or not self._fits(ps, x_l):
                 return None
             x_r = x_l + c.leap_right_ahead

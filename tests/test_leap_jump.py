@@ -65,6 +65,31 @@ def test_leap_over_a_wide_gap_lands_beyond_it_with_margin():
     assert a.v_des > 0.5
 
 
+@pytest.mark.parametrize("w", [0.26, 0.28, 0.3, 0.33])
+def test_leap_span_min_gives_a_narrow_gap_the_leap_of_a_wider_one(w):
+    """With `leap_span_min` = 0.3 the left foot lands where it would beyond a 0.3 m gap for any
+    narrower gap (same near edge), and beyond the far edge as before for a wider one; off (0), the
+    landing follows the far edge. (Each of these gaps is too wide for a walking stride.)"""
+    x_gap, span = 0.11, 0.3
+    line = _line(_terrain([(x_gap, -1.0), (x_gap + w, 0.0)]))
+    base = ScriptedPlanner(TOE, HEEL).config
+    off = ScriptedPlanner(TOE, HEEL).plan(_obs(), line)
+    pl = ScriptedPlanner(TOE, HEEL, dc_replace(base, leap_span_min=span))
+    on = pl.plan(_obs(), line)
+    assert off.gait == on.gait == Gait.LEAP, pl.last_reason
+    c = pl.config
+    beyond = lambda far: far + HEEL + c.edge_margin + c.leap_extra  # noqa: E731
+    # the line's 1 cm samples put an edge within one sample of its nominal x
+    assert off.step_x_left == pytest.approx(beyond(x_gap + w), abs=RES)
+    assert on.step_x_left == pytest.approx(beyond(x_gap + max(w, span)), abs=RES)
+    assert on.step_x_right == pytest.approx(on.step_x_left + c.leap_right_ahead)
+    if w < span:
+        assert on.v_des > off.v_des          # the longer leap carries the CoM further
+    for bad in (-0.1, float("nan"), c.leap_reach + 0.1):
+        with pytest.raises(ValueError, match="leap_span_min"):
+            dc_replace(c, leap_span_min=bad)
+
+
 def test_far_gap_is_approached_with_a_step_to_its_edge():
     """The gap is out of leap reach: walk, the right foot ends at the edge (toe margin kept) and
     no foot is placed in the gap."""
