@@ -69,6 +69,15 @@ class HeightMapConfig:
     offset: float = 0.0  # m ahead of the CoM's ground projection of the first sample
     noise: float = 0.005  # m, white-noise std of each height
     quantum: float = 0.0  # m, height quantum (0: none)
+    # frame the scans are placed in: "world" (the course's frame: perfect localisation) or
+    # "odometry" (the frame of the robot's own estimate, as a mapping node on the robot places its
+    # scans with the state estimate: what the sensor sees relative to the body is true, where the
+    # robot thinks it is is the estimator's; `Emulator.note_estimate` feeds the estimate)
+    frame: str = "world"
+
+    def __post_init__(self):
+        if self.frame not in ("world", "odometry"):
+            raise ValueError(f"devices.heightmap.frame = {self.frame!r}: choose 'world' or 'odometry'")
 
 
 @dataclass(frozen=True)

@@ -42,6 +42,8 @@ step (0.5 ms) old, which is part of the IMU's latency.
 
 from __future__ import annotations
 
+import math
+from collections import deque
 from dataclasses import dataclass
 
 import mujoco
@@ -152,6 +154,11 @@ class Emulator:
         self.encoders = dev.JointEncoders(dc.encoders, self.n, r_enc)
         self.imu = dev.Imu(dc.imu, r_imu)
         self.scanner = dev.HeightScanner(dc.heightmap, r_hm)
+        # odometry-frame perception: true (t, CoM, yaw) at the device samples of the last 0.5 s, and
+        # the newest estimate against the truth at its time (None: none yet, scans in the world frame)
+        self._odometry = dc.heightmap.frame == "odometry"
+        self._truth_at: deque = deque(maxlen=max(16, int(round(0.5 / self.dt))))
+        self._odom: tuple | None = None
         for c in self.clocks.values():
             c.reset()
         m, d = self.model, self.data
@@ -359,12 +366,43 @@ class Emulator:
         c = ck["imu"]
         if c.due(k) and c.needed(k, te):
             c.push(k, self.imu.measure(t, *self._imu_views))  # (views: measure computes new arrays from them)
+        if self._odometry:
+            s = self.scene
+            self._truth_at.append((t, self.data.sensordata[s.com_adr:s.com_adr + 3].copy(), self.torso_yaw()))
         c = ck["heightmap"]
         if c.due(k) and c.needed(k, te):
             d, s = self.data, self.scene
-            c.push(k, self.scanner.measure(
+            scan = self.scanner.measure(
                 t, self.course, d.sensordata[s.com_adr:s.com_adr + 3], self.torso_yaw(),
-                float(d.qpos[self._free_qadr + 2])))
+                float(d.qpos[self._free_qadr + 2]))
+            c.push(k, scan if self._odom is None else self._in_odometry_frame(scan))
+
+    def note_estimate(self, t: float, p_W_com, yaw: float) -> bool:
+        """The robot's own estimate at time t (s): CoM position (3,), m, and heading, rad, in its
+        odometry frame. With `devices.heightmap.frame = "odometry"` later scans are placed in that
+        frame: the rigid motion (about z) that takes the true CoM and heading at t onto the
+        estimated ones carries each scan's line and heights. True when it was taken (odometry
+        frame on and a true state recorded within 20 ms of t)."""
+        if not self._odometry or not self._truth_at:
+            return False
+        best = None
+        for rec in reversed(self._truth_at):           # newest first: t is recent
+            if best is not None and abs(rec[0] - t) > abs(best[0] - t):
+                break
+            best = rec
+        if abs(best[0] - t) > 0.02:
+            return False
+        self._odom = (best[1], best[2], np.array(p_W_com, dtype=float).reshape(3), float(yaw))
+        return True
+
+    def _in_odometry_frame(self, scan: dev.HeightMapSample) -> dev.HeightMapSample:
+        c_t, yaw_t, c_e, yaw_e = self._odom
+        dyaw = yaw_e - yaw_t
+        cz, sz = math.cos(dyaw), math.sin(dyaw)
+        dx, dy = scan.origin[0] - c_t[0], scan.origin[1] - c_t[1]
+        dz = c_e[2] - c_t[2]
+        origin = np.array([c_e[0] + cz * dx - sz * dy, c_e[1] + sz * dx + cz * dy, scan.origin[2] + dz])
+        return dev.HeightMapSample(scan.t, origin, scan.yaw + dyaw, scan.resolution, scan.heights + dz)
 
     def take(self) -> Deliveries:
         """The newest delivered sample of each device (each None if nothing new since last take)."""

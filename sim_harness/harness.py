@@ -41,6 +41,7 @@ the daemon is lost; the summary is written in every case.
 from __future__ import annotations
 
 import json
+import math
 import os
 import select
 import signal
@@ -291,6 +292,10 @@ class Harness:
         self._bridge_state_utime = -1  # ... and its utime
         if self._can_lockstep:
             self._subs.append(messages.subscribe(self.lc, channels.JOINT_STATE, self._on_bridge_state))
+        if config.devices.heightmap.frame == "odometry":
+            # the emulated perception places its scans with the daemon's own estimate
+            self._subs.append(messages.subscribe(self.lc, channels.ESTIMATE, self._on_estimate))
+        self.estimates_heard = 0
         self.truth_every = _truth_every(config)
         self._enc = Encoders()  # byte-exact fast encoders of the outgoing messages
         self._commands = CommandCache()  # decode + validate, cached for a repeated command
@@ -339,6 +344,20 @@ class Harness:
             self._pending_cmd = (cmd, key)
         elif self.can_bus is None and self.emu.apply_command(cmd, key) and self.physics_started is None:
             self._physics_start()
+
+    def _on_estimate(self, channel, data):
+        """BG_ESTIMATE: the odometry frame of the height-map scans (devices.heightmap.frame)."""
+        try:
+            msg = messages.decode(bglcm.estimate_t, data)
+        except messages.ValidationError as exc:
+            self.messages_rejected += 1
+            _log(f"rejected {channel}: {exc}")
+            return
+        us = int(msg.utime) if self.config.mode == "lockstep" else int(msg.utime) - self._utime0
+        w, x, y, z = msg.quat_WB
+        yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+        if self.emu.note_estimate(us * 1e-6, msg.p_WCoM, yaw):
+            self.estimates_heard += 1
 
     def _on_bridge_state(self, channel, data):
         """Via CAN, lockstep: the bridge's joint state for cycle n says every frame of cycle n was answered."""

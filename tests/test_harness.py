@@ -226,6 +226,41 @@ def test_emulator_height_map_matches_known_geometry(tello):
                 assert np.isclose(hm.heights, h, atol=5 * noise).any()
 
 
+def test_odometry_frame_scans_are_placed_with_the_estimate(tello):
+    """devices.heightmap.frame = "odometry": after `note_estimate` (an estimate 10 cm ahead, 5 cm
+    left, 2 cm high and turned 0.1 rad from the truth at its time), each scan is the world-frame
+    scan carried by that rigid motion: its first sample 10/5 cm off and turned about the CoM, its
+    heading +0.1 rad, its heights +2 cm. In the world frame, or before any estimate, the scan is
+    the course's as it is."""
+    course = C.resolve("gap_0.3")
+    dc = dev.DevicesConfig(heightmap=dev.HeightMapConfig(noise=0.0, latency=0.0))
+    odo = dataclasses.replace(dc, heightmap=dataclasses.replace(dc.heightmap, frame="odometry"))
+    world = Emulator(tello, course, seed=1, devices_config=dc, scene_config=SceneConfig(start_x=1.0))
+    e = Emulator(tello, course, seed=1, devices_config=odo, scene_config=SceneConfig(start_x=1.0))
+    ref = world.take().heightmap
+    first = e.take().heightmap                    # no estimate yet: the world frame
+    np.testing.assert_array_equal(first.origin, ref.origin)
+    np.testing.assert_array_equal(first.heights, ref.heights)
+    assert not world.note_estimate(0.0, np.zeros(3), 0.0)      # world frame: estimates are ignored
+    com, yaw = e.com()[0], e.torso_yaw()
+    off, dyaw = np.array([0.10, 0.05, 0.02]), 0.1
+    assert e.note_estimate(e.t, com + off, yaw + dyaw)
+    assert not e.note_estimate(e.t + 1.0, com, yaw)            # no truth recorded then: not taken
+    for emu in (world, e):
+        emu.advance(int(round(0.1 / emu.dt)))
+    ref, hm = world.take().heightmap, e.take().heightmap
+    c_now = world.com()[0]
+    np.testing.assert_allclose(e.com()[0], c_now)               # the same physics, the same robot
+    r = ref.origin[:2] - com[:2]            # the scan's first sample from the CoM of the estimate's time
+    rot = np.array([[np.cos(dyaw), -np.sin(dyaw)], [np.sin(dyaw), np.cos(dyaw)]])
+    np.testing.assert_allclose(hm.origin[:2], com[:2] + off[:2] + rot @ r, atol=1e-12)
+    assert hm.origin[2] == pytest.approx(ref.origin[2] + off[2])
+    assert hm.yaw == pytest.approx(ref.yaw + dyaw)
+    np.testing.assert_allclose(hm.heights, ref.heights + off[2], atol=1e-12)
+    with pytest.raises(ValueError, match="frame"):
+        dev.HeightMapConfig(frame="map")
+
+
 def test_firmware_law_and_torque_clamp(tello):
     e = Emulator(tello, C.resolve("flat"), seed=0)
     n = e.n
@@ -395,6 +430,31 @@ def _by_seq(recorded):
         seq = types[ch].decode(data).seq
         assert out[ch].setdefault(seq, data) == data
     return out
+
+
+def test_harness_places_scans_with_the_estimate_it_hears():
+    """--perception-frame odometry: the harness decodes BG_ESTIMATE (its time base, the quaternion's
+    heading) into the emulator's odometry frame; the world frame does not subscribe to it."""
+    cfg = harness.HarnessConfig(robot="tello", course="gap_0.3", seed=1, lcm_url="memq://")
+    odo = dataclasses.replace(cfg, devices=dataclasses.replace(
+        cfg.devices, heightmap=dataclasses.replace(cfg.devices.heightmap, frame="odometry", noise=0.0)))
+    h = harness.Harness(odo)
+    com, yaw = h.emu.com()[0], h.emu.torso_yaw()
+    msg = bglcm.estimate_t()
+    msg.utime = h.emu.utime()
+    msg.p_WCoM = (com + np.array([0.07, 0.0, 0.0])).tolist()
+    half = 0.5 * (yaw + 0.2)
+    msg.quat_WB = [float(np.cos(half)), 0.0, 0.0, float(np.sin(half))]
+    h.lc.publish(channels.ESTIMATE, msg.encode())
+    h.lc.handle_timeout(100)
+    assert h.estimates_heard == 1
+    c_t, yaw_t, c_e, yaw_e = h.emu._odom
+    np.testing.assert_allclose(c_e - c_t, [0.07, 0.0, 0.0], atol=1e-12)
+    assert yaw_e - yaw_t == pytest.approx(0.2, abs=1e-9)
+    w = harness.Harness(cfg)
+    w.lc.publish(channels.ESTIMATE, msg.encode())
+    w.lc.handle_timeout(50)
+    assert w.estimates_heard == 0 and w.emu._odom is None
 
 
 def test_lockstep_runs_are_byte_identical_for_a_seed(tmp_path):

@@ -71,6 +71,9 @@ def run_walking(name, seconds, *, course="flat", speed=0.5, yaw_rate=0.0, config
         for k in range(n):
             op = operator_at(k * 0.002) if operator_at else op0
             cmd = ctrl.step(inputs(op))
+            est = ctrl.last_estimate
+            if k % 5 == 0 and est is not None:   # BG_ESTIMATE's 100 Hz: the odometry frame's scans
+                emu.note_estimate(est.t, est.p_WCoM, math.atan2(est.R_WB[1, 0], est.R_WB[0, 0]))
             why = safety.post_check(cmd, getattr(ctrl, "foot_targets", None))
             if why:
                 log["vetoes"].append((k * 0.002, why))

@@ -32,6 +32,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shlex
 import sys
 import threading
 import time
@@ -62,7 +63,8 @@ def _x_end(summary: dict) -> float | None:
 def evaluate(robot: str = "tello", n_courses: int = 30, seed: int = 2024, planner: str = "scripted",
              speed: float = 0.5, carry_box_kg: float | None = None, min_speed: float = 0.2,
              slack: float = 10.0, json_out: str | None = None, log_dir: str | None = None,
-             out=None, jobs: int = 1, plot_dir: str | None = None, course: str = "random") -> dict:
+             out=None, jobs: int = 1, plot_dir: str | None = None, course: str = "random",
+             harness_args: tuple[str, ...] = ()) -> dict:
     """Run the courses (`jobs` at a time); returns (and writes) the figures. `course`: "random"
     (run i: the validation course of seed `seed` + i) or one course for every run (run i: device
     seed `seed` + i). Progress goes to `out` (None: sys.stderr as it is at the call, not at
@@ -108,7 +110,8 @@ def evaluate(robot: str = "tello", n_courses: int = 30, seed: int = 2024, planne
         log = os.path.join(logs_in, f"{robot}_{tag}seed{s}.lcmlog") if logs_in else ""
         cfg = sim_cmd.SimConfig(robot=robot, course=course, seed=s, mode="lockstep",
                                 duration_s=duration, controller="walk", planner=planner, speed=speed,
-                                carry_box_kg=carry_box_kg, goal="cross", log=log, progress=False)
+                                carry_box_kg=carry_box_kg, goal="cross", log=log, progress=False,
+                                harness_args=tuple(harness_args))
         run_error = False
         try:
             r = sim_cmd.run(cfg)
@@ -156,6 +159,7 @@ def evaluate(robot: str = "tello", n_courses: int = 30, seed: int = 2024, planne
     result = {
         "benchmark": "eval_courses", "robot": robot, "planner": planner, "course": course,
         "courses": n_courses, "seed": seed, "speed": speed, "carry_box_kg": carry_box_kg, "jobs": jobs,
+        "harness_args": list(harness_args),
         "successes": n_ok,
         "success_rate": n_ok / n_courses,
         # Wilson 95 % interval of the rate: with 16 runs near 50 % it spans about 50 points
@@ -264,6 +268,8 @@ def register(sub) -> None:
     p.add_argument("--log-dir", help="write one log per course here")
     p.add_argument("--jobs", type=int, default=1, help="courses run at a time (default 1)")
     p.add_argument("--plot-dir", help="figures of each failed course here (from its log)")
+    p.add_argument("--harness-args", dest="harness_args", metavar="ARGS",
+                   help='further arguments of every run\'s harness, one string (e.g. "--perception-frame world")')
     p.add_argument("--json", dest="json_out", metavar="OUT", help="write the figures here")
     p.set_defaults(func=_main)
 
@@ -274,7 +280,8 @@ def _main(args) -> int:
             os.makedirs(args.log_dir, exist_ok=True)
         result = evaluate(args.robot, args.courses, args.seed, args.planner, args.speed, args.carry_box,
                           args.min_speed, args.slack, args.json_out, args.log_dir, jobs=args.jobs,
-                          plot_dir=args.plot_dir, course=args.course)
+                          plot_dir=args.plot_dir, course=args.course,
+                          harness_args=tuple(shlex.split(args.harness_args or "")))
     except ValueError as exc:
         print(f"bgloco eval: {exc}", file=sys.stderr)
         return 2

@@ -101,6 +101,9 @@ def config_from_args(args):
                                   ("motors", args.motor_map)) if v is not None}
     if can_over:
         over["can"] = dataclasses.replace(base.can, **can_over)
+    if args.perception_frame is not None:
+        hm = dataclasses.replace(base.devices.heightmap, frame=args.perception_frame)
+        over["devices"] = dataclasses.replace(base.devices, heightmap=hm)
     return dataclasses.replace(base, **over)
 
 
@@ -154,6 +157,10 @@ def register(subparsers) -> None:
                    help="record an offscreen video (EGL) of the run: .gif, or .mp4 when ffmpeg is on PATH")
     p.add_argument("--lcm-url", dest="lcm_url", default=None, help="LCM URL (default $LCM_DEFAULT_URL or the bgloco default)")
     p.add_argument("--config", default=None, help="HarnessConfig TOML/JSON file (flags override it)")
+    p.add_argument("--perception-frame", dest="perception_frame", choices=("world", "odometry"), default=None,
+                   help="frame of the emulated height-map scans: world (the course's: perfect localisation) or "
+                        "odometry (placed with the daemon's BG_ESTIMATE, as a mapping node on the robot does; "
+                        "default: the config's devices.heightmap.frame)")
     p.add_argument("--via-can", dest="via_can", action="store_true",
                    help="drive the joints with emulated MIT-mode CAN motors commanded by `bgloco can-bridge "
                         "--interface udp_multicast --enable` (same --udp-group/--udp-port); the bridge publishes "
