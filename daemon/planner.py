@@ -53,9 +53,10 @@ platforms, by simple rules on the height map.
    `edge_margin` + `leap_extra` (with `leap_span_min` > 0 the far edge is read at least that
    far past the near one: a narrower gap is leapt like one that wide); the leap is taken once
    x_L is within `leap_reach` of the stance foot (else the walk rules above step on, and a
-   step into the gap is moved back to the edge; the right step that ends within `leap_approach_window` of the edge is moved to
-   the edge, the take-off spot, and with `leap_gather` > 0 the left foot of that step lands at
-   most `leap_gather` behind it: the trailing leg then starts the leap less stretched). The
+   step into the gap is moved back to the edge; the right step that ends within
+   `leap_approach_window` of the edge is moved to the edge, the take-off spot, and with
+   `leap_gather` > 0 the left foot of that step lands at most `leap_gather` behind it: the
+   trailing leg then starts the leap less stretched). The
    right foot lands `leap_right_ahead` further at 0.6 s; v_des carries the CoM to
    `leap_land_behind` before x_L at the left touch-down (0.4 s): v = (x_L - behind - x_c)
    / `leap_time_over`, capped by `leap_speed_max` (the rate limit then brings the speed back

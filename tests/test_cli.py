@@ -158,3 +158,19 @@ def test_bench_mpc_times_the_kinematic_box_against_the_plain_mpc_in_one_process(
     assert "machine" in d
     assert cli.main(["bench", "mpc", "--solves", "20", "--kin-x-half", "0"]) == 2
     assert "--kin-x-half" in capsys.readouterr().err
+
+
+def test_eval_refuses_harness_args_the_harness_would_refuse(tmp_path):
+    """`bgloco eval --harness-args` is parsed as `bgloco harness` parses it before any run: a bad
+    value names the flag and its choices, exit 2, and no JSON is written."""
+    out = tmp_path / "e.json"
+    for bad, words in (("--perception-frame map", ("--perception-frame", "'world'")),
+                       ("--bogus 1", ("--bogus",))):
+        r = subprocess.run([sys.executable, "-m", "bgloco.tools.cli", "eval", "--courses", "1",
+                            "--harness-args", bad, "--json", str(out)],
+                           capture_output=True, text=True, timeout=120)
+        assert r.returncode == 2, r.stderr
+        assert all(w in r.stderr for w in words), r.stderr
+        assert not out.exists()
+    from bgloco.tools.eval_cmd import _check_harness_args
+    _check_harness_args(("--perception-frame", "odometry"))       # a good one passes

@@ -60,6 +60,26 @@ def _x_end(summary: dict) -> float | None:
     return float(x) if x is not None else None
 
 
+def _check_harness_args(args: tuple[str, ...]) -> None:
+    """Parse `args` as `bgloco harness` would (ValueError naming the flag when it would not)."""
+    if not args:
+        return
+    import contextlib
+    import io
+
+    from bgloco.tools import harness_cmd
+
+    parser = argparse.ArgumentParser(prog="bgloco", add_help=False)
+    harness_cmd.register(parser.add_subparsers())
+    err = io.StringIO()
+    try:
+        with contextlib.redirect_stderr(err):
+            parser.parse_args(["harness", *args])
+    except SystemExit:
+        why = (err.getvalue().strip().splitlines() or ["not valid"])[-1]
+        raise ValueError(f"--harness-args {shlex.join(args)!r}: {why} (see `bgloco harness --help`)") from None
+
+
 def evaluate(robot: str = "tello", n_courses: int = 30, seed: int = 2024, planner: str = "scripted",
              speed: float = 0.5, carry_box_kg: float | None = None, min_speed: float = 0.2,
              slack: float = 10.0, json_out: str | None = None, log_dir: str | None = None,
@@ -87,6 +107,7 @@ def evaluate(robot: str = "tello", n_courses: int = 30, seed: int = 2024, planne
         raise ValueError(f"--speed {speed} / --min-speed {min_speed}: must be > 0 m/s")
     if jobs < 1:
         raise ValueError(f"--jobs {jobs}: must be >= 1")
+    _check_harness_args(tuple(harness_args))      # a bad flag fails here, not in every run
     fixed = None                                   # the one course of every run (None: random)
     if course != "random":
         try:
