@@ -56,6 +56,11 @@ from bgloco.sim_harness.judge import Judge, JudgeConfig
 from bgloco.sim_harness.scene import SceneConfig, build_scene
 
 
+def yaw_of_quat(w: float, x: float, y: float, z: float) -> float:
+    """Heading about world +z, rad, of the unit quaternion (w, x, y, z)."""
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
 @dataclass(frozen=True)
 class Deliveries:
     """The newest sample of each device delivered since the last `take` (None: nothing new)."""
@@ -412,8 +417,7 @@ class Emulator:
 
     def torso_yaw(self) -> float:
         """Torso heading about world +z, rad (from the true orientation)."""
-        w, x, y, z = self.data.qpos[self._free_qadr + 3:self._free_qadr + 7]
-        return float(np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
+        return yaw_of_quat(*self.data.qpos[self._free_qadr + 3:self._free_qadr + 7])
 
     # ------------------------------------------------------------------ truth
 
@@ -450,4 +454,4 @@ class InputsReader:
                                 imu_gyro=imu.gyro, imu_accel=imu.accel, heightmap=self.hm, operator=operator)
 
 
-__all__ = ["Emulator", "Deliveries", "InputsReader"]
+__all__ = ["Emulator", "Deliveries", "InputsReader", "yaw_of_quat"]

@@ -41,7 +41,6 @@ the daemon is lost; the summary is written in every case.
 from __future__ import annotations
 
 import json
-import math
 import os
 import select
 import signal
@@ -61,7 +60,7 @@ from bgloco.sim_harness import courses as courses_mod
 from bgloco.sim_harness.can_motors import CanMotorsConfig
 from bgloco.sim_harness.courses import Course, CourseGenConfig
 from bgloco.sim_harness.devices import DevicesConfig
-from bgloco.sim_harness.emulator import Emulator
+from bgloco.sim_harness.emulator import Emulator, yaw_of_quat
 from bgloco.sim_harness.judge import FAILURE, RUNNING, SUCCESS, JudgeConfig
 from bgloco.sim_harness.scene import SceneConfig
 from bgloco.sim_harness.video import VideoConfig, check_video_path
@@ -345,27 +344,28 @@ class Harness:
         elif self.can_bus is None and self.emu.apply_command(cmd, key) and self.physics_started is None:
             self._physics_start()
 
-    def _on_estimate(self, channel, data):
-        """BG_ESTIMATE: the odometry frame of the height-map scans (devices.heightmap.frame)."""
+    def _decode_or_reject(self, lcm_type, channel, data):
+        """The decoded message, or None (counted in messages_rejected and logged) when it is invalid."""
         try:
-            msg = messages.decode(bglcm.estimate_t, data)
+            return messages.decode(lcm_type, data)
         except messages.ValidationError as exc:
             self.messages_rejected += 1
             _log(f"rejected {channel}: {exc}")
+            return None
+
+    def _on_estimate(self, channel, data):
+        """BG_ESTIMATE: the odometry frame of the height-map scans (devices.heightmap.frame)."""
+        msg = self._decode_or_reject(bglcm.estimate_t, channel, data)
+        if msg is None:
             return
         us = int(msg.utime) if self.config.mode == "lockstep" else int(msg.utime) - self._utime0
-        w, x, y, z = msg.quat_WB
-        yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
-        if self.emu.note_estimate(us * 1e-6, msg.p_WCoM, yaw):
+        if self.emu.note_estimate(us * 1e-6, msg.p_WCoM, yaw_of_quat(*msg.quat_WB)):
             self.estimates_heard += 1
 
     def _on_bridge_state(self, channel, data):
         """Via CAN, lockstep: the bridge's joint state for cycle n says every frame of cycle n was answered."""
-        try:
-            msg = messages.decode(bglcm.joint_state_t, data)
-        except messages.ValidationError as exc:
-            self.messages_rejected += 1
-            _log(f"rejected {channel}: {exc}")
+        msg = self._decode_or_reject(bglcm.joint_state_t, channel, data)
+        if msg is None:
             return
         if int(msg.seq) > self._bridge_state_seq:
             self._bridge_state_seq, self._bridge_state_utime = int(msg.seq), int(msg.utime)

@@ -19,6 +19,7 @@ from bgloco.daemon.controller import (CONTROLLERS, CommandMode, Controller, Oper
                                       controller_factory, robot_facts_from_robot)
 from bgloco.daemon.footholds import HeightMapLine
 from bgloco.daemon.gait import BgAction, Gait
+from bgloco.daemon.mpc import yaw_of
 from bgloco.daemon.planner import PlannerObs, ScriptedPlanner, patches
 from bgloco.daemon.safety import SafetyChecker
 from bgloco.daemon.schedule import Foothold
@@ -73,7 +74,7 @@ def run_walking(name, seconds, *, course="flat", speed=0.5, yaw_rate=0.0, config
             cmd = ctrl.step(inputs(op))
             est = ctrl.last_estimate
             if k % 5 == 0 and est is not None:   # BG_ESTIMATE's 100 Hz: the odometry frame's scans
-                emu.note_estimate(est.t, est.p_WCoM, math.atan2(est.R_WB[1, 0], est.R_WB[0, 0]))
+                emu.note_estimate(est.t, est.p_WCoM, yaw_of(est.R_WB))
             why = safety.post_check(cmd, getattr(ctrl, "foot_targets", None))
             if why:
                 log["vetoes"].append((k * 0.002, why))
