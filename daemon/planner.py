@@ -62,6 +62,12 @@ platforms, by simple rules on the height map.
    / `leap_time_over`, capped by `leap_speed_max` (the rate limit then brings the speed back
    down over the next actions); the shortened approach step before it runs at
    `leap_approach_speed` (the kinematic reach needs the CoM well ahead at take-off).
+   With `leap_run_up` > 0 the right foot's steps to the take-off spot split the way evenly
+   before a last step of that length, and with `leap_run_up_com` those split steps run at
+   least at v = (x_R - leap_run_up_com - x_c) / 0.6 s: a CoM that the nominal speed would leave
+   further behind the new right foot is brought up to that offset, so the take-off starts from
+   about the state a run-up from a standstill gives (after a step up, one 0.40 m split step at
+   0.5 m/s left the CoM 0.17 m behind the take-off spot's foot).
 6. Jump (`_choose_gait`): the patch after the stance patch is solid, long (not a tread) and
    higher or lower by at least `jump_height_min` (a platform edge): both feet land together on
    the new level at x = edge + heel + `edge_margin` + `jump_extra`, once that is within
@@ -175,6 +181,8 @@ class ScriptedPlannerConfig:
     leap_span_min: float = 0.0   # leap: the left foot lands as if the gap were at least this wide (its far
                                  # edge read this far past the near edge at the least), so a narrow gap gets
                                  # the leap that a gap this wide gets (0: off), m
+    leap_run_up_com: float | None = None  # the run-up's split steps: v_des at least brings the predicted CoM
+                                 # to this far behind the right foot by the action's end (None: off), m
     approach_speed_min: float = 0.2  # before a leap / jump: lowest v_des of the shortened steps, m/s
     lookahead: float = 1.0       # gaps / platform edges this far ahead of the stance foot matter, m
 
@@ -192,6 +200,9 @@ class ScriptedPlannerConfig:
         if not (math.isfinite(self.leap_span_min) and 0.0 <= self.leap_span_min <= self.leap_reach):
             raise ValueError(f"scripted planner: leap_span_min = {self.leap_span_min!r} must be 0 (off) or a gap "
                              f"width up to leap_reach ({self.leap_reach} m)")
+        if self.leap_run_up_com is not None and not math.isfinite(self.leap_run_up_com):
+            raise ValueError(f"scripted planner: leap_run_up_com = {self.leap_run_up_com!r} must be a finite "
+                             "distance in m (leave it out for off)")
         if self.leap_takeoff_margin is not None and not math.isfinite(self.leap_takeoff_margin):
             raise ValueError(f"scripted planner: leap_takeoff_margin = {self.leap_takeoff_margin!r} must be a "
                              "finite margin in m (leave it out for edge_margin)")
@@ -490,6 +501,7 @@ class ScriptedPlanner:
                 if obstacle[0] == Gait.LEAP and c.leap_takeoff_margin is not None:
                     margin = c.leap_takeoff_margin
                 edge = stance.x1 - self.toe - margin
+                run_up = False
                 if obstacle[0] == Gait.JUMP and obstacle[2].z > stance.z:
                     edge -= c.jump_up_clearance
                 if obstacle[0] == Gait.LEAP and c.leap_run_up > 0.0 and edge > c.max_step:
@@ -500,6 +512,7 @@ class ScriptedPlanner:
                         x_r = x
                         x_l = min(x_l, x_r)
                         self.last_reason = "approach"
+                        run_up = True
                 if obstacle[0] == Gait.LEAP and edge <= c.max_step and x_r >= edge - c.leap_approach_window:
                     # the last step before a leap ends at the edge (take off from there)
                     x_r = edge
@@ -520,6 +533,8 @@ class ScriptedPlanner:
                     v = max(v, c.leap_approach_speed)    # a leap needs speed: run up
                 elif self.last_reason in ("approach", "moved"):
                     v = min(v, max(x_r / GAIT_DURATION, c.approach_speed_min))
+                    if run_up and self.last_reason == "approach" and c.leap_run_up_com is not None:
+                        v = min(max(v, (x_r - c.leap_run_up_com - x_c) / GAIT_DURATION), c.leap_speed_max)
         return BgAction(v_des=v, step_x_left=float(x_l), step_x_right=float(x_r), gait=Gait.WALK)
 
 

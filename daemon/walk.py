@@ -74,7 +74,7 @@ import pinocchio as pin
 from .controller import (CommandMode, ControllerInputs, ControllerMode, JointCommand, RobotFacts)
 from .estimator import EstimatorConfig, EstimatorHealth, EstimatorOutput, StateEstimator
 from .footholds import FootholdParams, HeightMapLine, place_foot
-from .gait import GAIT_DURATION, GAITS, KNOT_DT, BgAction
+from .gait import GAIT_DURATION, GAITS, KNOT_DT, BgAction, Gait
 from .monitor import PlannerQuery
 from .mpc import GRAVITY, MpcPlan, MpcSettings, SrbState, rotz, yaw_of
 from .mpc_worker import DelayedMpc, MpcModel, MpcRequest, ProcessMpc, ReferenceSpec, SyncMpc
@@ -185,6 +185,9 @@ class WalkConfig:
                                      # not on a stretched one whose joint stop takes the impact, m
     landing_flat: bool = False       # ... and levels its sole (WbicTargets.swing_flat): toe and heel land
                                      # together (a heel strike rolled the foot while taken as standing)
+    mpc_landing_lead: float = 0.0    # the MPC's window has the foot whose touch-down ends a leap's flight
+                                     # down on its new foothold this long before the planned touch-down:
+                                     # a shorter planned flight (0: off), s
     mpc_early_landing: bool = False  # a foot that touches down early at the end of a flight phase (see
                                      # early_td_flight) is in contact in the MPC's window from then on
                                      # (not at the planned touch-down: the body fell unsupported till then),
@@ -624,6 +627,10 @@ class WalkController:
         if not 0.0 < c.swing_xy_end_flight <= 1.0:
             raise ValueError(f"walk: swing_xy_end_flight must be in (0, 1] (fraction of the landing swing), "
                              f"got {c.swing_xy_end_flight!r}")
+        flight = min(KNOT_DT * int((~g.contact.any(axis=1)).sum()) for g in GAITS.values() if g.has_flight())
+        if not (math.isfinite(c.mpc_landing_lead) and 0.0 <= c.mpc_landing_lead < flight - 1e-9):
+            raise ValueError(f"walk: mpc_landing_lead = {c.mpc_landing_lead!r} must be 0 (off) or a time shorter "
+                             f"than a flight phase ({flight:g} s), s")
         if c.planner == "bg_policy":
             self.config = c = policy_walk_config(c, robot_model.config.policy)
         self.robot = robot
@@ -903,6 +910,23 @@ class WalkController:
             p[same, i, :] = est.p_W_contacts[i]
             if self.config.mpc_actual_contact:
                 p[0, i, :] = est.p_W_contacts[i]
+        lead = self.config.mpc_landing_lead
+        led = None                       # knots the landing lead puts down
+        if lead > 0.0 and self._has_flight():
+            tm = 0.5 * (np.asarray(window.t_knots)[:-1] + np.asarray(window.t_knots)[1:])
+            for e, g in self._flight_actions():
+                if e.action.gait != Gait.LEAP:
+                    continue                      # a jump's landing keeps its planned time
+                for f in range(2):
+                    t_td = e.t_start + g.touchdown_knot[f] * KNOT_DT
+                    if self.schedule.contact_at(t_td - 0.5 * KNOT_DT).any():
+                        continue                  # this touch-down does not end a flight
+                    i = slice(2 * f, 2 * f + 2)
+                    sel = (tm >= t_td - lead) & (tm < t_td) & ~contact[:, 2 * f]
+                    if sel.any():
+                        contact[sel, i] = True
+                        p[sel, i, :] = self.schedule.contact_points_W(t_td + 0.5 * KNOT_DT)[i] + [0.0, 0.0, zoff]
+                        led = sel if led is None else led | sel
         if self.config.mpc_early_landing:
             tm = 0.5 * (np.asarray(window.t_knots)[:-1] + np.asarray(window.t_knots)[1:])
             for f in range(2):
@@ -917,6 +941,13 @@ class WalkController:
         p.setflags(write=False)
         contact.setflags(write=False)
         z = np.asarray(window.support_z) + zoff
+        if led is not None:
+            # those knots' support height: their contact points' (not the flight's interpolation)
+            z = z.copy()
+            for k in np.flatnonzero(led).tolist():
+                z[k] = float(p[k, contact[k], 2].mean())
+            if led[-1]:
+                z[-1] = z[len(led) - 1]
         z.setflags(write=False)
         return replace(window, p_W=p, support_z=z, contact=contact)
 

@@ -143,6 +143,35 @@ def test_leap_run_up_ends_with_a_step_of_its_length_at_the_take_off_spot():
             ScriptedPlannerConfig(**bad)
 
 
+def test_leap_run_up_com_speeds_a_run_up_step_whose_com_would_lag():
+    """`leap_run_up_com`: a split run-up step (leap_run_up) gets the v_des that brings the predicted
+    CoM to that far behind its right foot by the action's end, when the nominal speed would leave it
+    further behind (capped at leap_speed_max); the footholds, and a CoM already close enough, are
+    unchanged; off (None) by default."""
+    from bgloco.daemon.gait import GAIT_DURATION
+    from bgloco.daemon.planner import ScriptedPlannerConfig
+    x_gap = 0.98                                         # within the lookahead: a run-up of 3 steps
+    line = _line(_terrain([(x_gap, -1.0), (x_gap + 0.3, 0.0)], n=300))
+    base = ScriptedPlannerConfig(leap_run_up=0.42, leap_takeoff_margin=0.0)
+    off = ScriptedPlanner(TOE, HEEL, base)
+    on = ScriptedPlanner(TOE, HEEL, dc_replace(base, leap_run_up_com=0.06))
+    for x_c, speeds_up in ((-0.15, True), (0.10, False)):
+        obs = _obs(x_c=x_c, vx=0.5, v=0.5)
+        a0, a1 = off.plan(obs, line), on.plan(obs, line)
+        assert off.last_reason == on.last_reason == "approach", (a0, a1)
+        assert (a1.step_x_left, a1.step_x_right, a1.gait) == (a0.step_x_left, a0.step_x_right, Gait.WALK)
+        want = (a1.step_x_right - 0.06 - x_c) / GAIT_DURATION
+        if speeds_up:
+            assert want > a0.v_des and a1.v_des == pytest.approx(want, rel=1e-12), (a0, a1)
+        else:
+            assert want < a0.v_des and a1.v_des == a0.v_des, (a0, a1)
+    fast = ScriptedPlanner(TOE, HEEL, dc_replace(base, leap_run_up_com=-0.5))
+    assert fast.plan(_obs(x_c=-0.15, vx=0.5), line).v_des == pytest.approx(base.leap_speed_max)
+    assert ScriptedPlannerConfig().leap_run_up_com is None
+    with pytest.raises(ValueError, match="leap_run_up_com"):
+        ScriptedPlannerConfig(leap_run_up_com=float("nan"))
+
+
 def test_leap_gather_brings_the_left_foot_up_to_the_take_off_spot():
     """`leap_gather`: on the take-off step (the right foot to the gap's edge) the left foot lands at
     most that far behind it: at the leap the trailing leg then starts less stretched (Tello's hip
@@ -326,6 +355,60 @@ def test_flight_drop_lowers_the_height_reference_only_around_flight_actions():
         assert not ctrl._flight_drop(tk).any()
     finally:
         ctrl.close()
+
+
+def test_mpc_landing_lead_puts_a_flight_landing_foot_down_early_in_the_mpc_window():
+    """`mpc_landing_lead`: in the MPC's window the foot that ends a leap's flight (the left foot,
+    planned down at 1.0 s) stands on its new foothold from that long before its planned
+    touch-down, with that foothold's height as the knot's support height; so the ballistic arc
+    over the flight is that much shorter. No other knot changes, a jump's landing keeps its time,
+    and off (0, the default) the window is the schedule's."""
+    from types import SimpleNamespace
+    cfg = dc_replace(WalkConfig(), mpc_actual_contact=False, mpc_early_landing=False, mpc_estimator_z=False)
+    ctrl = _walk_leap_walk(cfg)
+    try:
+        t = 0.55
+        tk = np.round(np.arange(0.55, 1.56, 0.05), 12)
+        est = SimpleNamespace(p_W_contacts=ctrl.schedule.contact_points_W(t))
+        now = ctrl.schedule.contact_at(t)
+        plain = ctrl._window_with_measured_stance(ctrl.schedule.window(tk), t, est, now)
+        ctrl.config = dc_replace(cfg, mpc_landing_lead=0.1)
+        led = ctrl._window_with_measured_stance(ctrl.schedule.window(tk), t, est, now)
+        tm = 0.5 * (tk[:-1] + tk[1:])
+        moved = (tm > 0.9) & (tm < 1.0)                    # the last 0.1 s of the flight (0.8-1.0 s)
+        assert moved.sum() == 2
+        assert not plain.contact[moved].any()
+        np.testing.assert_array_equal(led.contact[moved], [[True, True, False, False]] * 2)
+        np.testing.assert_array_equal(led.contact[~moved], plain.contact[~moved])
+        np.testing.assert_array_equal(led.p_W[~moved], plain.p_W[~moved])
+        landed = plain.p_W[np.flatnonzero(tm > 1.0)[0], :2]          # the left foot's new foothold
+        for k in np.flatnonzero(moved):
+            np.testing.assert_allclose(led.p_W[k, :2], landed)
+            assert led.support_z[k] == pytest.approx(landed[:, 2].mean())
+        flight = lambda w: int((~np.asarray(w.contact).any(axis=1)).sum())   # noqa: E731
+        assert flight(plain) == 4 and flight(led) == 2
+        ground = np.zeros(len(tk))
+        _, vz_plain = type(ctrl)._ballistic_flight_ref(tk, plain, ground)
+        _, vz_led = type(ctrl)._ballistic_flight_ref(tk, led, ground)
+        assert vz_plain.max() == pytest.approx(0.5 * 9.81 * 0.2) and vz_led.max() == pytest.approx(0.5 * 9.81 * 0.1)
+        # a jump's landing (both feet, 1.0 s) keeps its planned time
+        from bgloco.daemon.schedule import ContactSchedule
+        sch = ContactSchedule(Foothold([0, 0.1, 0], 0.0), Foothold([0, -0.1, 0], 0.0), 0.0)
+        sch.append(BgAction(0.5, 0.2, 0.3, Gait.WALK), Foothold([0.2, 0.1, 0], 0.0), Foothold([0.3, -0.1, 0], 0.0))
+        sch.append(BgAction(0.5, 0.6, 0.6, Gait.JUMP), Foothold([0.9, 0.1, 0], 0.0), Foothold([0.9, -0.1, 0], 0.0))
+        ctrl.schedule = sch
+        est = SimpleNamespace(p_W_contacts=sch.contact_points_W(t))
+        jump = ctrl._window_with_measured_stance(sch.window(tk), t, est, sch.contact_at(t))
+        ctrl.config = cfg
+        jump_off = ctrl._window_with_measured_stance(sch.window(tk), t, est, sch.contact_at(t))
+        assert flight(jump_off) == 4
+        np.testing.assert_array_equal(jump.contact, jump_off.contact)
+        np.testing.assert_array_equal(jump.p_W, jump_off.p_W)
+    finally:
+        ctrl.close()
+    for bad in (-0.05, 0.2, float("nan")):
+        with pytest.raises(ValueError, match="mpc_landing_lead"):
+            _walk_leap_walk(dc_replace(cfg, mpc_landing_lead=bad))
 
 
 def test_landing_limits_bound_the_mpc_only_around_a_flight_landing():
