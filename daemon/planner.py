@@ -49,7 +49,8 @@ platforms, by simple rules on the height map.
 
 5. Leap (`_choose_gait`): the patch after the stance patch is a gap that no walking step
    crosses (the shortest stride over it, from the last fit before it to the first fit after
-   it, exceeds `max_step`). The left foot lands beyond the gap at x_L = far edge + heel +
+   it, exceeds `max_step`, or `leap_stride_max` where that is set: a narrower gap is then leapt
+   too). The left foot lands beyond the gap at x_L = far edge + heel +
    `edge_margin` + `leap_extra` (with `leap_span_min` > 0 the far edge is read at least that
    far past the near one: a narrower gap is leapt like one that wide); the leap is taken once
    x_L is within `leap_reach` of the stance foot (else the walk rules above step on, and a
@@ -181,6 +182,8 @@ class ScriptedPlannerConfig:
     leap_span_min: float = 0.0   # leap: the left foot lands as if the gap were at least this wide (its far
                                  # edge read this far past the near edge at the least), so a narrow gap gets
                                  # the leap that a gap this wide gets (0: off), m
+    leap_stride_max: float | None = None  # a gap whose shortest walking stride over it is longer than this is
+                                 # leapt (None: max_step, the gaps no walking step crosses), m
     leap_run_up_com: float | None = None  # the run-up's split steps: v_des at least brings the predicted CoM
                                  # to this far behind the right foot by the action's end (None: off), m
     approach_speed_min: float = 0.2  # before a leap / jump: lowest v_des of the shortened steps, m/s
@@ -200,6 +203,9 @@ class ScriptedPlannerConfig:
         if not (math.isfinite(self.leap_span_min) and 0.0 <= self.leap_span_min <= self.leap_reach):
             raise ValueError(f"scripted planner: leap_span_min = {self.leap_span_min!r} must be 0 (off) or a gap "
                              f"width up to leap_reach ({self.leap_reach} m)")
+        if self.leap_stride_max is not None and not (math.isfinite(self.leap_stride_max) and self.leap_stride_max > 0):
+            raise ValueError(f"scripted planner: leap_stride_max = {self.leap_stride_max!r} must be a stride > 0 in m "
+                             "(leave it out for max_step)")
         if self.leap_run_up_com is not None and not math.isfinite(self.leap_run_up_com):
             raise ValueError(f"scripted planner: leap_run_up_com = {self.leap_run_up_com!r} must be a finite "
                              "distance in m (leave it out for off)")
@@ -331,7 +337,7 @@ class ScriptedPlanner:
                 return None
             # shortest walking stride over the gap: last fit before it -> first fit after it
             stride = (far.x0 + self.heel + c.edge_margin) - (nxt.x0 - self.toe - c.edge_margin)
-            return (Gait.LEAP, stance, far) if stride > c.max_step else None
+            return (Gait.LEAP, stance, far) if stride > (c.leap_stride_max or c.max_step) else None
         long = not (nxt.length < c.tread_max and math.isfinite(nxt.x1))
         if long and abs(nxt.z - stance.z) >= c.jump_height_min:
             return Gait.JUMP, stance, nxt

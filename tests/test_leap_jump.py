@@ -192,11 +192,22 @@ def test_leap_gather_brings_the_left_foot_up_to_the_take_off_spot():
 
 
 def test_narrow_gap_is_stepped_over():
-    """A gap a walking stride crosses is not leapt."""
+    """A gap a walking stride crosses is not leapt (by default); with `leap_stride_max` one whose
+    shortest stride over it is longer than that is, and one whose stride is shorter still is not."""
+    from bgloco.daemon.planner import ScriptedPlannerConfig
     pl = ScriptedPlanner(TOE, HEEL)
     line = _line(_terrain([(0.15, -1.0), (0.22, 0.0)]))
     a = pl.plan(_obs(), line)
     assert a.gait == Gait.WALK
+    stride = 0.07 + TOE + HEEL + 2 * pl.config.edge_margin        # this gap's shortest stride over it
+    assert stride < pl.config.max_step
+    short = ScriptedPlanner(TOE, HEEL, ScriptedPlannerConfig(leap_stride_max=stride - 0.02))
+    assert short.plan(_obs(), line).gait == Gait.LEAP, short.last_reason
+    long = ScriptedPlanner(TOE, HEEL, ScriptedPlannerConfig(leap_stride_max=stride + 0.02))
+    assert long.plan(_obs(), line).gait == Gait.WALK
+    for bad in (0.0, float("inf")):
+        with pytest.raises(ValueError, match="leap_stride_max"):
+            ScriptedPlannerConfig(leap_stride_max=bad)
 
 
 @pytest.mark.parametrize("dz", [0.15, -0.15])
@@ -276,8 +287,9 @@ def test_tello_leaps_the_gap_in_most_device_seeds(tmp_path):
     crosses gap_0.3 in at least 5 of device seeds 0-7, each crossing with a leap
     (robots/tello/walk.toml: the gap's edges read finer than the height map's samples, the take-off
     with the toe at the edge after a run-up of even steps and a 0.42 m last one). Whether one run
-    crosses depends on its device seed (sensor noise), so one run is no measure: seeds 0-47 cross 42
-    of 48 (session 30; 36 in session 29, 19 before the run-up), seeds 0-7 8 of 8. About 2 minutes on two cores."""
+    crosses depends on its device seed (sensor noise), so one run is no measure: seeds 0-47 cross 47
+    of 48 (session 32, the landing planned early; 42 in session 30, 36 in session 29, 19 before the
+    run-up), seeds 0-7 8 of 8. About 2 minutes on two cores."""
     r, gaits = _eval_course("tello", 8, tmp_path)
     assert r["successes"] >= 5, r["runs"]
     for seed, g in gaits.items():
