@@ -627,10 +627,10 @@ class WalkController:
         if not 0.0 < c.swing_xy_end_flight <= 1.0:
             raise ValueError(f"walk: swing_xy_end_flight must be in (0, 1] (fraction of the landing swing), "
                              f"got {c.swing_xy_end_flight!r}")
-        flight = min(KNOT_DT * int((~g.contact.any(axis=1)).sum()) for g in GAITS.values() if g.has_flight())
+        flight = KNOT_DT * int((~GAITS[Gait.LEAP].contact.any(axis=1)).sum())
         if not (math.isfinite(c.mpc_landing_lead) and 0.0 <= c.mpc_landing_lead < flight - 1e-9):
             raise ValueError(f"walk: mpc_landing_lead = {c.mpc_landing_lead!r} must be 0 (off) or a time shorter "
-                             f"than a flight phase ({flight:g} s), s")
+                             f"than the leap's flight ({flight:g} s), s")
         if c.planner == "bg_policy":
             self.config = c = policy_walk_config(c, robot_model.config.policy)
         self.robot = robot
@@ -892,6 +892,11 @@ class WalkController:
         `mpc_actual_contact` the first knot's contact flags (and points of the feet down) are
         this tick's (an early touch-down carries load at once, a late foot none, a held foot
         its share).
+
+        With `mpc_landing_lead` the foot that ends a leap's flight is down on its new foothold
+        from that long before its planned touch-down (a shorter planned flight; the first knot
+        too, while the foot may still be in the air: its planned force then reaches the WBIC's
+        CoM task, not a contact).
 
         With `mpc_estimator_z` the other (planned, height-map frame) points and the support
         height are shifted by the estimate's z offset `_zoff` (as the swing targets are), so that
