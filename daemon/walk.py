@@ -915,17 +915,17 @@ class WalkController:
             p[same, i, :] = est.p_W_contacts[i]
             if self.config.mpc_actual_contact:
                 p[0, i, :] = est.p_W_contacts[i]
+        tm = 0.5 * (np.asarray(window.t_knots)[:-1] + np.asarray(window.t_knots)[1:])
         lead = self.config.mpc_landing_lead
         led = None                       # knots the landing lead puts down
         if lead > 0.0 and self._has_flight():
-            tm = 0.5 * (np.asarray(window.t_knots)[:-1] + np.asarray(window.t_knots)[1:])
             for e, g in self._flight_actions():
                 if e.action.gait != Gait.LEAP:
                     continue                      # a jump's landing keeps its planned time
                 for f in range(2):
                     t_td = e.t_start + g.touchdown_knot[f] * KNOT_DT
-                    if self.schedule.contact_at(t_td - 0.5 * KNOT_DT).any():
-                        continue                  # this touch-down does not end a flight
+                    if not self._lands_from_flight(t_td):
+                        continue
                     i = slice(2 * f, 2 * f + 2)
                     sel = (tm >= t_td - lead) & (tm < t_td) & ~contact[:, 2 * f]
                     if sel.any():
@@ -933,7 +933,6 @@ class WalkController:
                         p[sel, i, :] = self.schedule.contact_points_W(t_td + 0.5 * KNOT_DT)[i] + [0.0, 0.0, zoff]
                         led = sel if led is None else led | sel
         if self.config.mpc_early_landing:
-            tm = 0.5 * (np.asarray(window.t_knots)[:-1] + np.asarray(window.t_knots)[1:])
             for f in range(2):
                 ph = self._early_landing(f, t, contact_now)
                 if ph is not None:
@@ -959,7 +958,11 @@ class WalkController:
     def _ends_flight(self, phase) -> bool:
         """Whether the swing `phase` lands at the end of a flight phase (no contact just before
         its touch-down: the landing of a leap or jump)."""
-        return not self.schedule.contact_at(phase.t_touchdown - 0.5 * KNOT_DT).any()
+        return self._lands_from_flight(phase.t_touchdown)
+
+    def _lands_from_flight(self, t_touchdown: float) -> bool:
+        """Whether a touch-down at t_touchdown ends a flight phase (no contact just before it)."""
+        return not self.schedule.contact_at(t_touchdown - 0.5 * KNOT_DT).any()
 
     def _flight_actions(self):
         """(entry, GaitSequence) of each queued action with a flight phase (leap, jump)."""
