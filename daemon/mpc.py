@@ -31,7 +31,11 @@ map is linearised about a nominal trajectory (x̄_k, f̄_k):
     as dx_0 = x_0 ⊖ x̄_0, so a push does not make the nominal diverge;
   - cold start: the reference trajectory with static-equilibrium forces, then
     `cold_start_passes - 1` re-linearisations about the rollout of the last
-    solution (sequential convex programming; converges in 2-3 passes).
+    solution (sequential convex programming; converges in 2-3 passes);
+  - with `warm_lin_err_max` > 0, a warm-started solve whose linear prediction
+    left the rollout by more than that is solved again from cold, and the plan
+    with the smaller error is kept: a measured state far off the previous plan
+    (an estimate's velocity jump) leaves the shifted plan a poor nominal.
 Errors live on the manifold: R = R̄ Exp(xi). With the defect
 d_k = F(x̄_k, f̄_k) ⊖ x̄_{k+1}: dx_{k+1} = A_k dx_k + B_k (f_k - f̄_k) + d_k, and
 the condensed prediction dX = s + S (F - F̄) leaves only forces as decision
@@ -701,6 +705,12 @@ class MpcSettings:
                                     # <= 56 inner in all (bench mpc, all gaits: the same forces either way)
     eps_abs: float = 1e-6           # proxsuite absolute tolerance (forces in units of m g)
     cold_start_passes: int = 3      # linearise-solve passes without a previous plan
+    warm_lin_err_max: float = 0.0   # a warm-started solve whose linearisation error (m / ~rad) is above
+                                    # this is solved again as a cold start, and the plan with the smaller
+                                    # error kept (0: off). A state far from the previous plan's prediction
+                                    # (an estimate's velocity jump) made the warm start's nominal a poor
+                                    # linearisation: a plan tumbling to -1.5 rad pitch, and the next warm
+                                    # starts linearised about that one
     max_angular_rate: float = 30.0  # rad/s; a faster or upside-down body is refused (ValueError)
     qp_equilibration: bool = False  # proxsuite's Ruiz preconditioner: off, the variables are
                                     # already in units of m g (same iterations, half the QP time)
@@ -756,6 +766,8 @@ class ConvexMpc:
         # 12 N_max one with zero bounds on half of its variables (proxsuite's dense KKT
         # work grows with the variable count whether a variable is pinned or not).
         self._pool: dict[int, tuple] = {}
+        if not (math.isfinite(s.warm_lin_err_max) and s.warm_lin_err_max >= 0.0):
+            raise ValueError(f"warm_lin_err_max must be >= 0 (0: off), got {s.warm_lin_err_max}")
         lo_s, hi_s = (float(v) for v in s.toe_share)
         if not 0.0 <= lo_s < hi_s <= 1.0:
             raise ValueError(f"toe_share must satisfy 0 <= lo < hi <= 1, got {s.toe_share}")
@@ -858,20 +870,28 @@ class ConvexMpc:
         f[idx] = np.linalg.lstsq(A, b, rcond=1e-9)[0].reshape(-1, 3)
         return f
 
+    def _passes(self, passes: int, state, reference, t_knots, dt, contact, p_W, nominal, f_nom):
+        """`passes` linearise-solve passes (sequential convex programming), each about the rollout
+        of the one before; returns the last pass's `_solve_once` tuple."""
+        for _ in range(passes):
+            out = self._solve_once(state, reference, t_knots, dt, contact, p_W, nominal, f_nom)
+            f_nom, nominal = out[0], out[5]
+        return out
+
     def _nominal_forces(self, t_knots: np.ndarray, contact: np.ndarray, p_W: np.ndarray,
-                        state: SrbState, reference: MpcReference) -> np.ndarray:
+                        state: SrbState, reference: MpcReference, use_prev: bool = True) -> np.ndarray:
         """(N,4,3) nominal forces for the linearisation and the QP's warm start, world N.
 
         The previous solved plan sampled at the knot midpoints where it reaches and the
-        contact pattern agrees; elsewhere (cold start, new knots, changed contacts) the
-        static-equilibrium forces. Clipped into the bounds.
+        contact pattern agrees (not with use_prev False); elsewhere (cold start, new knots, changed
+        contacts) the static-equilibrium forces. Clipped into the bounds.
         """
         n = len(t_knots) - 1
         f = np.zeros((n, NUM_POINTS, 3))
         prev = self._prev
         t_mid = 0.5 * (t_knots[:-1] + t_knots[1:])
         reuse = np.zeros(n, dtype=bool)
-        if prev is not None and prev.status == "solved":
+        if use_prev and prev is not None and prev.status == "solved":
             j = np.clip(np.searchsorted(prev.t_knots, t_mid, side="right") - 1, 0, len(prev.dt) - 1)
             reuse = (t_mid < prev.t_knots[-1]) & np.all(prev.contact[j] == contact, axis=1)
             f[reuse] = prev.f_W[j[reuse]]
@@ -1183,7 +1203,8 @@ class ConvexMpc:
         #        (sequential convex programming).
         f_nom = self._nominal_forces(t_knots, contact, p_W, state, reference)
         prev = self._prev
-        if prev is not None and prev.status == "solved" and prev.t_knots[0] <= t0 < prev.t_knots[-1]:
+        warm = prev is not None and prev.status == "solved" and prev.t_knots[0] <= t0 < prev.t_knots[-1]
+        if warm:
             # the previous plan's prediction at t0, rolled on with its shifted forces
             x0 = prev.sample(t0)
             nominal = self._rollout(SrbState(x0.p_WC, x0.R_WB, x0.v_WC, x0.w_B), f_nom, p_W, dt, jacobians=True)
@@ -1191,10 +1212,14 @@ class ConvexMpc:
         else:
             nominal = (reference.p_WC, reference.R_WB, reference.v_WC, reference.w_B)
             passes = max(1, s.cold_start_passes)
-        for _ in range(passes):
-            f_opt, status, iters, qp_time, lin_err, roll = self._solve_once(
-                state, reference, t_knots, dt, contact, p_W, nominal, f_nom)
-            f_nom, nominal = f_opt, roll
+        out = self._passes(passes, state, reference, t_knots, dt, contact, p_W, nominal, f_nom)
+        if warm and s.warm_lin_err_max > 0.0 and out[4] > s.warm_lin_err_max:
+            f_cold = self._nominal_forces(t_knots, contact, p_W, state, reference, use_prev=False)
+            cold = self._passes(max(1, s.cold_start_passes), state, reference, t_knots, dt, contact, p_W,
+                                (reference.p_WC, reference.R_WB, reference.v_WC, reference.w_B), f_cold)
+            if cold[4] < out[4]:
+                out = cold
+        f_opt, status, iters, qp_time, lin_err, roll = out
         Pn, Rn, Vn, Wn = roll
         toc = time.perf_counter()
         plan = MpcPlan(

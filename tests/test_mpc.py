@@ -346,6 +346,41 @@ def test_warm_start_from_a_pushed_state_keeps_the_linear_model_accurate():
     assert plan.linearization_error < 8e-3
 
 
+def test_a_poor_warm_start_is_solved_again_from_cold():
+    """A state far off the previous plan's prediction (an estimate's velocity jump: 0.5 m/s
+    backwards, 0.3 m/s up, a spin) makes the warm start's nominal a poor linearisation: the QP's
+    forces, rolled out, leave its linear prediction by decimetres and tip the body. With
+    `warm_lin_err_max` the solve is redone from cold (the reference) and keeps that plan."""
+    def jumped(mpc):
+        sch = walking_schedule()
+        pred = solve(mpc, sch, 0.0, perturbed_state()).sample(0.03)
+        state = M.SrbState(pred.p_WC, pred.R_WB, pred.v_WC + [-0.5, 0.0, 0.3], pred.w_B + [0.4, -0.5, -0.2])
+        plan = solve(mpc, sch, 0.03, state)
+        mpc.reset()
+        return plan, solve(mpc, sch, 0.03, state)
+
+    off, cold = jumped(make_mpc())
+    assert off.linearization_error > 0.3                      # measured 0.57 m
+    assert cold.linearization_error < 0.03                    # 0.013
+    assert np.abs(off.rpy[:, 1]).max() > 0.1                  # the warm plan pitches 0.17 rad
+    on, cold_on = jumped(make_mpc(warm_lin_err_max=0.05))
+    assert on.status == "solved"
+    assert on.linearization_error == pytest.approx(cold.linearization_error, abs=1e-9)
+    assert np.allclose(on.f_W, cold_on.f_W, atol=1e-6) and np.allclose(on.f_W, cold.f_W, atol=1e-6)
+    assert np.abs(on.rpy[:, 1]).max() < 0.05                  # 0.023
+    # a good warm start (a small push) is kept as it is: the same forces with the option on or off
+    plans = []
+    for lim in (0.0, 0.05):
+        mpc = make_mpc(warm_lin_err_max=lim)
+        sch = walking_schedule()
+        pred = solve(mpc, sch, 0.0, perturbed_state()).sample(0.03)
+        plans.append(solve(mpc, sch, 0.03, M.SrbState(pred.p_WC, pred.R_WB, pred.v_WC + [0.0, 0.05, 0.0], pred.w_B)))
+    assert plans[0].linearization_error < 0.05
+    assert np.array_equal(plans[0].f_W, plans[1].f_W)
+    with pytest.raises(ValueError, match="warm_lin_err_max"):
+        make_mpc(warm_lin_err_max=-0.1)
+
+
 def test_a_fallen_state_is_refused_explicitly():
     mpc = make_mpc()
     sch = walking_schedule()
