@@ -1204,19 +1204,19 @@ class ConvexMpc:
         f_nom = self._nominal_forces(t_knots, contact, p_W, state, reference)
         prev = self._prev
         warm = prev is not None and prev.status == "solved" and prev.t_knots[0] <= t0 < prev.t_knots[-1]
+        cold_nominal = (reference.p_WC, reference.R_WB, reference.v_WC, reference.w_B)
+        cold_passes = max(1, s.cold_start_passes)
         if warm:
             # the previous plan's prediction at t0, rolled on with its shifted forces
             x0 = prev.sample(t0)
             nominal = self._rollout(SrbState(x0.p_WC, x0.R_WB, x0.v_WC, x0.w_B), f_nom, p_W, dt, jacobians=True)
             passes = 1
         else:
-            nominal = (reference.p_WC, reference.R_WB, reference.v_WC, reference.w_B)
-            passes = max(1, s.cold_start_passes)
+            nominal, passes = cold_nominal, cold_passes
         out = self._passes(passes, state, reference, t_knots, dt, contact, p_W, nominal, f_nom)
         if warm and s.warm_lin_err_max > 0.0 and out[4] > s.warm_lin_err_max:
             f_cold = self._nominal_forces(t_knots, contact, p_W, state, reference, use_prev=False)
-            cold = self._passes(max(1, s.cold_start_passes), state, reference, t_knots, dt, contact, p_W,
-                                (reference.p_WC, reference.R_WB, reference.v_WC, reference.w_B), f_cold)
+            cold = self._passes(cold_passes, state, reference, t_knots, dt, contact, p_W, cold_nominal, f_cold)
             if cold[4] < out[4]:
                 out = cold
         f_opt, status, iters, qp_time, lin_err, roll = out
